@@ -1,0 +1,33 @@
+# Two entry points that do all set-up themselves on a fresh machine:
+#   make demo   - verify the shipped Playground Module S against specs/playground.spec
+#   make test   - the default test suite (slow tests excluded)
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-slow bench install clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[envs,train,dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/fearl-spec check specs/playground.spec specs/indoor_nav.spec specs/outdoor_nav.spec
+	$(BIN)/fearl verify models/playground/module_s.onnx specs/playground.spec --out out/playground.cert.json --json out/playground.result.json --plot out/playground.png
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+bench: $(STAMP)
+	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

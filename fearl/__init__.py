@@ -1,0 +1,40 @@
+"""FEARL: Foundation-Enabled Assured Robot Learning.
+
+Formal verification of Module S (a small ReLU MLP on ``[s; z]``) for **every**
+context ``z`` in ``[-1, 1]^dc``.  ``import fearl`` stays light: no torch, no
+gymnasium; heavy parts are imported on use.
+
+Public API (lazily imported)::
+
+    fearl.load_spec(path)        -> fearl.spec.property.Spec
+    fearl.load_network(path)     -> fearl.nn.Network
+    fearl.verify(model, spec, backend="exact", ...) -> report
+"""
+
+from __future__ import annotations
+
+from fearl.errors import FearlError
+
+__version__ = "0.1.0"
+__all__ = ["FearlError", "load_spec", "load_network", "verify", "__version__"]
+
+
+def load_spec(path, **kwargs):
+    """Parse, lower and validate a ``.spec`` or ``.vnnlib`` file (see :mod:`fearl.spec`)."""
+    from fearl.spec import load_spec as _load
+
+    return _load(path, **kwargs)
+
+
+def load_network(path, **kwargs):
+    """Load an ONNX MLP into a :class:`fearl.nn.Network` (checked against onnxruntime)."""
+    from fearl.nn.onnx_io import load_onnx
+
+    return load_onnx(path, **kwargs)
+
+
+def verify(model, spec, backend: str = "exact", **kwargs):
+    """Verify every property of ``spec`` on ``model`` (see :mod:`fearl.api`)."""
+    from fearl.api import verify as _verify
+
+    return _verify(model, spec, backend=backend, **kwargs)

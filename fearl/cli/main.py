@@ -1,0 +1,57 @@
+"""``fearl`` command line: a thin layer over the library.
+
+Sub-commands live in their own modules (one concept each) and are registered
+here.  Modules must only import light things (typer, rich, numpy) at top level;
+torch/gymnasium are imported inside the commands that need them.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+app = typer.Typer(
+    name="fearl",
+    help="FEARL: verify Module S policies for every context z, certify safe regions, shield at run time.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# (module, kind, name): kind "command" registers module.<name> function as a command,
+# kind "group" adds module.app as a sub-command group named <name>.
+_COMMANDS = [
+    ("fearl.cli.verify_cmd", "command", "verify"),
+    ("fearl.cli.verify_cmd", "command", "run-instance"),
+    ("fearl.cli.certificate_cmd", "group", "certificate"),
+    ("fearl.cli.plot_cmd", "command", "plot"),
+    ("fearl.cli.regress_cmd", "command", "regress"),
+    ("fearl.cli.envs_cmd", "group", "envs"),
+    ("fearl.cli.train_cmd", "group", "train"),
+]
+
+
+def _register() -> None:
+    for modname, kind, name in _COMMANDS:
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as exc:
+            if exc.name == modname:  # not written yet
+                continue
+            raise
+        if kind == "group":
+            app.add_typer(mod.app, name=name)
+        else:
+            app.command(name=name)(getattr(mod, name.replace("-", "_")))
+
+
+_register()
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Typed, frozen configuration helpers.
+
+Every stage takes a frozen dataclass config.  :func:`from_mapping` builds one
+from a plain mapping (TOML/JSON/CLI) and rejects unknown keys, listing all of
+them at once; :func:`to_dict` gives the resolved config written beside results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from typing import Any, Mapping, TypeVar
+
+from fearl.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, *, where: str = "config") -> T:
+    """Build dataclass ``cls`` from ``mapping``; unknown keys are errors.
+
+    Values are coerced to the annotated scalar type where that is lossless
+    (int -> float, list -> tuple).  Nested dataclass fields accept mappings.
+    """
+    if mapping is None:
+        return cls()  # type: ignore[call-arg]
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    unknown = [k for k in mapping if k not in fields]
+    if unknown:
+        msgs = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, fields.keys(), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            msgs.append(f"{where}: unknown key {k!r}{hint}")
+        raise ConfigError("; ".join(msgs) + f". Known keys: {', '.join(sorted(fields))}")
+    kwargs: dict[str, Any] = {}
+    for k, v in mapping.items():
+        kwargs[k] = _coerce(hints.get(k), v, f"{where}.{k}")
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _coerce(tp: Any, v: Any, where: str) -> Any:
+    if tp is None:
+        return v
+    if dataclasses.is_dataclass(tp) and isinstance(v, Mapping):
+        return from_mapping(tp, v, where=where)
+    origin = typing.get_origin(tp)
+    if tp is float and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    if tp is float and not isinstance(v, (int, float)) or tp is int and (
+        not isinstance(v, int) or isinstance(v, bool)
+    ):
+        raise ConfigError(f"{where}: expected {tp.__name__}, got {v!r}")
+    if tp is bool and not isinstance(v, bool):
+        raise ConfigError(f"{where}: expected true/false, got {v!r}")
+    if origin is tuple and isinstance(v, list):
+        return tuple(v)
+    return v
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """The resolved configuration as JSON-ready data."""
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,116 @@
+"""A plain float64 feed-forward ReLU network.
+
+This is the only network representation solvers see: a list of affine layers
+``y = W x + b`` with a ReLU after every layer except the last.  ONNX files are
+converted into it by :mod:`fearl.nn.onnx_io`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+
+def _ro(a) -> np.ndarray:
+    a = np.array(a, dtype=np.float64, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """Affine layers with ReLU between them (none after the last).
+
+    Attributes:
+        weights: ``W_i`` with shape ``(n_out_i, n_in_i)``, float64, read-only.
+        biases: ``b_i`` with shape ``(n_out_i,)``.
+        name: free-form label (e.g. the file it came from).
+    """
+
+    weights: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+    name: str = ""
+    _digest: str = field(default="", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        ws = tuple(_ro(w) for w in self.weights)
+        bs = tuple(_ro(b).reshape(-1) for b in self.biases)
+        if not ws or len(ws) != len(bs):
+            raise ValueError("a network needs one bias per weight matrix, and at least one layer")
+        for i, (w, b) in enumerate(zip(ws, bs)):
+            if w.ndim != 2 or w.shape[0] != b.shape[0]:
+                raise ValueError(f"layer {i}: weight {w.shape} and bias {b.shape} do not match")
+            if i and ws[i - 1].shape[0] != w.shape[1]:
+                raise ValueError(f"layer {i}: expects {w.shape[1]} inputs, previous layer gives {ws[i-1].shape[0]}")
+        object.__setattr__(self, "weights", ws)
+        object.__setattr__(self, "biases", bs)
+        h = hashlib.sha256()
+        for w, b in zip(ws, bs):
+            h.update(np.asarray(w.shape, dtype=np.int64).tobytes())
+            h.update(np.ascontiguousarray(w).tobytes())
+            h.update(np.ascontiguousarray(b).tobytes())
+        object.__setattr__(self, "_digest", h.hexdigest())
+
+    # -- shape -------------------------------------------------------------
+    @property
+    def input_dim(self) -> int:
+        return int(self.weights[0].shape[1])
+
+    @property
+    def output_dim(self) -> int:
+        return int(self.weights[-1].shape[0])
+
+    @property
+    def hidden_sizes(self) -> tuple[int, ...]:
+        return tuple(int(w.shape[0]) for w in self.weights[:-1])
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.weights)
+
+    @property
+    def digest(self) -> str:
+        """sha256 over layer shapes, weights and biases (float64 bytes)."""
+        return self._digest
+
+    # -- evaluation ---------------------------------------------------------
+    def forward(self, x) -> np.ndarray:
+        """Outputs for inputs ``x`` of shape ``(n_in,)`` or ``(batch, n_in)`` (float64)."""
+        h = np.asarray(x, dtype=np.float64)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w.T + b
+            if i < last:
+                h = np.maximum(h, 0.0)
+        return h
+
+    __call__ = forward
+
+    def pre_activations(self, x) -> list[np.ndarray]:
+        """Pre-ReLU values of every hidden layer, then the output (batched)."""
+        h = np.asarray(x, dtype=np.float64)
+        out = []
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w.T + b
+            out.append(h)
+            if i < len(self.weights) - 1:
+                h = np.maximum(h, 0.0)
+        return out
+
+    @classmethod
+    def from_layers(cls, layers: Sequence[tuple], name: str = "") -> "Network":
+        """Build from ``[(W0, b0), (W1, b1), ...]``."""
+        return cls(tuple(w for w, _ in layers), tuple(b for _, b in layers), name=name)
+
+    @classmethod
+    def random(cls, sizes: Sequence[int], seed: int | np.random.Generator = 0, name: str = "") -> "Network":
+        """He-initialised random net with layer widths ``sizes`` (input first)."""
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        ws, bs = [], []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            ws.append(rng.normal(0.0, np.sqrt(2.0 / a), size=(b, a)))
+            bs.append(rng.normal(0.0, 0.1, size=b))
+        return cls(tuple(ws), tuple(bs), name=name or f"random{tuple(sizes)}")
