@@ -1,0 +1,514 @@
+"""``fearl.verify``: the library entry point of the verification pipeline.
+
+Stages (each pure, each with its own error type)::
+
+    load model (NetworkError) -> load spec (SpecError) -> check dims (VerificationError)
+    -> lower every property to one Query per precondition box  (R_k x Z)
+    -> decide each Query with the backend (a Result, never an exception)
+    -> re-replay every witness in float64 -> optional cross-check -> VerificationReport
+
+Time budget: ``timeout`` is one wall-clock limit for the whole call.  Queries
+are decided in spec order; each gets a fair share of what is left,
+``remaining / queries_left`` (with ``cross_check`` every query counts twice),
+so time a quick query does not use passes to later ones.  Queries not started
+before the limit are reported ``TIMEOUT``.
+
+For ``backend in ("eprove", "eprove-joint-z", "enumerate")`` the call is
+handed to :func:`fearl.certify.api.certify` and returns its
+:class:`~fearl.certify.certificate.Certificate` instead.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from fearl.box import Box
+from fearl.config import to_dict
+from fearl.errors import ConfigError, ErrorList, FearlError, VerificationError
+from fearl.nn.network import Network
+from fearl.result import (
+    EXACT,
+    NO_GUARANTEE,
+    SOUND,
+    Counterexample,
+    Guarantee,
+    GuaranteeKind,
+    Result,
+    Status,
+    _jsonable,
+    combine,
+)
+from fearl.solvers.query import Query
+from fearl.solvers.replay import replay
+from fearl.spec.property import Property, Spec
+from fearl.versions import versions
+
+#: Backends answered by :func:`fearl.certify.api.certify` (a Certificate, not a report).
+CERTIFY_BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
+
+_DECIDED = (Status.HOLDS, Status.VIOLATED)
+
+
+@dataclass(frozen=True, eq=False)
+class BoxReport:
+    """The decision of one precondition box ``R_k x Z`` of a property.
+
+    Attributes:
+        index: position of the box in the property's precondition (0-based).
+        sensor_box: ``R_k`` (dim ``d_s``); the context box is the property's.
+        result: the primary backend's :class:`Result` (after float64 re-replay
+            and the cross-check verdict).
+        cross_check: the second engine's result, if a cross-check ran.
+    """
+
+    index: int
+    sensor_box: Box
+    result: Result
+    cross_check: Result | None = None
+
+    def to_json(self, output_names: tuple[str, ...] = ()) -> dict:
+        d = {"index": self.index, "sensor_box": self.sensor_box.to_json()}
+        d.update(_result_json(self.result, output_names))
+        if self.cross_check is not None:
+            d["cross_check"] = _result_json(self.cross_check, output_names)
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class PropertyReport:
+    """Outcome of one property: ``combine`` of its boxes' statuses.
+
+    Attributes:
+        name: property name from the spec.
+        status: ``HOLDS`` only if every box holds; ``VIOLATED`` if any box has a
+            replayed witness (see :func:`fearl.result.combine` for the order).
+        seconds: wall-clock time spent on its boxes.
+        boxes: one :class:`BoxReport` per precondition box.
+        counterexample: the first replayed witness (``VIOLATED`` only).
+        guarantee: weakest guarantee over the boxes when ``HOLDS``
+            (EXACT, or SOUND when a sound-incomplete backend proved a box).
+    """
+
+    name: str
+    status: Status
+    seconds: float
+    boxes: tuple[BoxReport, ...]
+    counterexample: Counterexample | None = None
+    guarantee: Guarantee = NO_GUARANTEE
+
+    @property
+    def results(self) -> tuple[Result, ...]:
+        """The primary result of each precondition box."""
+        return tuple(b.result for b in self.boxes)
+
+    def to_json(self, output_names: tuple[str, ...] = ()) -> dict:
+        d: dict[str, Any] = {
+            "name": self.name,
+            "status": self.status.value,
+            "seconds": round(self.seconds, 6),
+            "guarantee": self.guarantee.to_json(),
+            "boxes": [b.to_json(output_names) for b in self.boxes],
+        }
+        if self.counterexample is not None:
+            d["counterexample"] = _cex_json(self.counterexample, output_names)
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class VerificationReport:
+    """Everything ``fearl verify`` reports; :meth:`to_json` is the ``--json`` schema.
+
+    Attributes:
+        status: combined status of all properties.
+        backend: primary backend name.
+        model: ``{"path", "digest", "input_dim", "output_dim"}``.
+        spec: ``{"path", "digest", "d_s", "d_c"}``.
+        seconds: wall-clock time of the whole call.
+        seed: seed passed to every backend call.
+        config: resolved configuration (``{"backend": ..., "cross_check": ...}``
+            dictionaries plus ``timeout``).
+        properties: per-property reports in spec order.
+        cross_check: name of the second engine, or ``None``.
+        output_names: action / output names (for witness summaries).
+        versions: library versions.
+    """
+
+    status: Status
+    backend: str
+    model: Mapping[str, Any]
+    spec: Mapping[str, Any]
+    seconds: float
+    seed: int
+    config: Mapping[str, Any]
+    properties: tuple[PropertyReport, ...]
+    cross_check: str | None = None
+    output_names: tuple[str, ...] = ()
+    versions: Mapping[str, str] = field(default_factory=versions)
+
+    @property
+    def exit_code(self) -> int:
+        """CLI exit code of :attr:`status` (0 holds, 1 violated, 3 unknown, 4 timeout, 5 error)."""
+        return self.status.exit_code
+
+    def property(self, name: str) -> PropertyReport:
+        for p in self.properties:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def to_json(self) -> dict:
+        """The ``fearl verify --json`` document (see docs/result-schema.md)."""
+        return {
+            "schema": "fearl-verify/1",
+            "status": self.status.value,
+            "backend": self.backend,
+            "cross_check": self.cross_check,
+            "model": dict(self.model),
+            "spec": dict(self.spec),
+            "seconds": round(self.seconds, 6),
+            "seed": self.seed,
+            "versions": dict(self.versions),
+            "config": _jsonable(dict(self.config)),
+            "counts": {s.value: sum(p.status is s for p in self.properties) for s in Status},
+            "properties": [p.to_json(self.output_names) for p in self.properties],
+        }
+
+    def render_table(self, console=None) -> None:
+        """Rich table: property, status, guarantee, seconds, witness summary."""
+        from rich.console import Console
+        from rich.table import Table
+
+        console = console or Console()
+        t = Table(title=f"fearl verify ({self.backend}{' + ' + self.cross_check if self.cross_check else ''})")
+        for col in ("property", "status", "guarantee", "boxes", "seconds", "witness / reason"):
+            t.add_column(col, justify="right" if col in ("boxes", "seconds") else "left")
+        colour = {Status.HOLDS: "green", Status.VIOLATED: "red", Status.UNKNOWN: "yellow",
+                  Status.TIMEOUT: "yellow", Status.ERROR: "magenta"}
+        for p in self.properties:
+            t.add_row(p.name, f"[{colour[p.status]}]{p.status.value}[/]",
+                      p.guarantee.kind.value if p.status is Status.HOLDS else "-",
+                      str(len(p.boxes)), f"{p.seconds:.3f}", _summary(p, self.output_names))
+        console.print(t)
+        console.print(f"status: {self.status.value}  ({self.seconds:.3f} s, seed {self.seed})")
+
+
+def _summary(p: PropertyReport, names: tuple[str, ...]) -> str:
+    if p.counterexample is not None:
+        c = p.counterexample
+        parts = [f"s={_fmt(c.s)}"]
+        if c.z.size:
+            parts.append(f"z={_fmt(c.z, 4)}")
+        if c.action is not None:
+            parts.append(f"action={names[c.action] if c.action < len(names) else c.action}")
+        else:
+            parts.append(f"y={_fmt(c.outputs)}")
+        return " ".join(parts)
+    reasons = [b.result.reason for b in p.boxes if b.result.status not in _DECIDED and b.result.reason]
+    return reasons[0][:80] if reasons else ""
+
+
+def _fmt(v, n: int = 6) -> str:
+    vals = [f"{x:.4g}" for x in list(v)[:n]]
+    return "[" + ", ".join(vals) + (", ..." if len(v) > n else "") + "]"
+
+
+def _cex_json(c: Counterexample, names: tuple[str, ...]) -> dict:
+    d = c.to_json()
+    if c.action is not None and c.action < len(names):
+        d["action_name"] = names[c.action]
+    return d
+
+
+def _result_json(r: Result, names: tuple[str, ...]) -> dict:
+    d: dict[str, Any] = {
+        "status": r.status.value,
+        "guarantee": r.guarantee.to_json(),
+        "backend": r.backend,
+        "seconds": round(r.seconds, 6),
+        "stats": _jsonable(dict(r.stats)),
+    }
+    if r.reason:
+        d["reason"] = r.reason
+    if r.counterexample is not None:
+        d["counterexample"] = _cex_json(r.counterexample, names)
+    return d
+
+
+# --- stages ----------------------------------------------------------------------
+def load_model(model) -> tuple[Network, str | None]:
+    """A :class:`Network` and the path it came from (``None`` for an object)."""
+    if isinstance(model, Network):
+        return model, None
+    if isinstance(model, (str, os.PathLike)):
+        from fearl.nn.onnx_io import load_network
+
+        return load_network(model), os.fspath(model)
+    raise VerificationError(f"model must be a path or a fearl.nn.Network, got {type(model).__name__}")
+
+
+def load_spec_obj(spec) -> tuple[Spec, str | None]:
+    """A :class:`Spec` and the path it came from (``None`` for an object)."""
+    if isinstance(spec, Spec):
+        return spec, spec.source
+    if isinstance(spec, (str, os.PathLike)):
+        from fearl.spec import load_spec
+
+        return load_spec(os.fspath(spec)), os.fspath(spec)
+    raise VerificationError(f"spec must be a path or a fearl.spec.property.Spec, got {type(spec).__name__}")
+
+
+def check_dims(net: Network, spec: Spec) -> None:
+    """Network inputs must be ``d_s + d_c`` and outputs the number of actions/outputs.
+
+    Raises:
+        VerificationError / ErrorList: every mismatch at once.
+    """
+    errs: list[FearlError] = []
+    if net.input_dim != spec.n_inputs:
+        errs.append(VerificationError(
+            f"network has {net.input_dim} inputs but the spec needs d_s + d_c = {spec.d_s} + {spec.d_c} = "
+            f"{spec.n_inputs}"))
+    if net.output_dim != spec.n_outputs:
+        errs.append(VerificationError(
+            f"network has {net.output_dim} outputs but the spec declares {spec.n_outputs} "
+            f"({'actions' if spec.discrete_actions else 'outputs'}: {', '.join(spec.output_names)})"))
+    if not errs:  # per-property checks only when the spec as a whole fits
+        for p in spec.properties:
+            n_in = p.d_s + p.d_c
+            if p.sensor_boxes and n_in != net.input_dim:
+                errs.append(VerificationError(
+                    f"property {p.name!r}: boxes have {n_in} inputs, network has {net.input_dim}", p.location))
+            if p.unsafe.n_outputs != net.output_dim:
+                errs.append(VerificationError(
+                    f"property {p.name!r}: unsafe set is over {p.unsafe.n_outputs} outputs, network has "
+                    f"{net.output_dim}", p.location))
+    ErrorList.raise_if_any(errs)
+
+
+def lower_queries(prop: Property) -> tuple[Query, ...]:
+    """One :class:`Query` per precondition box ``R_k x Z`` (named ``<prop>[k]``)."""
+    out = []
+    for k in range(len(prop.sensor_boxes)):
+        q = Query.from_property(prop, k)
+        out.append(Query(q.box, q.unsafe, name=f"{prop.name}[{k}]", d_s=q.d_s))
+    return tuple(out)
+
+
+def safe_decide(decide, backend: str, net: Network, query: Query, *, config=None,
+                deadline: float | None = None, seed: int = 0) -> Result:
+    """Call a backend and enforce the result contract.
+
+    Any exception becomes ``ERROR`` (never ``HOLDS``); a ``VIOLATED`` witness
+    is replayed again here in float64 and downgraded to ``UNKNOWN`` with the
+    reason if that fails; a non-``Result`` return value is ``ERROR``.
+    """
+    t0 = time.perf_counter()
+    try:
+        r = decide(net, query, config=config, deadline=deadline, seed=seed)
+    except Exception as exc:  # noqa: BLE001 -- a backend crash is an ERROR result
+        return Result(Status.ERROR, backend=backend, name=query.name, seconds=time.perf_counter() - t0,
+                      seed=seed, reason=f"{backend} raised {type(exc).__name__}: {exc}")
+    if not isinstance(r, Result):
+        return Result(Status.ERROR, backend=backend, name=query.name, seconds=time.perf_counter() - t0,
+                      seed=seed, reason=f"{backend} returned {type(r).__name__}, not a Result")
+    if r.status is Status.VIOLATED:
+        cex, why = replay(net, query, r.counterexample.x)
+        if cex is None:
+            return Result(Status.UNKNOWN, backend=r.backend or backend, name=query.name, seconds=r.seconds,
+                          seed=seed, stats=r.stats, reason=f"witness failed float64 re-replay: {why}")
+        r = Result(Status.VIOLATED, backend=r.backend or backend, counterexample=cex, name=query.name,
+                   seconds=r.seconds, seed=r.seed, reason=r.reason, stats=r.stats, versions=r.versions)
+    return r
+
+
+def reconcile(primary: Result, second: Result) -> Result:
+    """``primary``, or ``ERROR`` with both answers when the two engines disagree.
+
+    Only decided answers (``HOLDS`` / ``VIOLATED``) can disagree; an undecided
+    second opinion leaves the primary result as it is.
+    """
+    if primary.status in _DECIDED and second.status in _DECIDED and primary.status is not second.status:
+        def say(r: Result) -> str:
+            s = f"{r.backend} says {r.status.value}"
+            if r.counterexample is not None:
+                s += f" (witness x={_fmt(r.counterexample.x, 8)})"
+            return s
+
+        return Result(Status.ERROR, backend=primary.backend, name=primary.name,
+                      seconds=primary.seconds + second.seconds, seed=primary.seed, stats=primary.stats,
+                      reason=f"backends disagree: {say(primary)}, {say(second)}")
+    return primary
+
+
+def _guarantee(results) -> Guarantee:
+    kinds = [r.guarantee.kind for r in results]
+    if all(k is GuaranteeKind.EXACT for k in kinds):
+        return EXACT
+    if all(k in (GuaranteeKind.EXACT, GuaranteeKind.SOUND_INCOMPLETE) for k in kinds):
+        return SOUND
+    return NO_GUARANTEE
+
+
+def _timeout_result(backend: str, q: Query, seed: int) -> Result:
+    return Result(Status.TIMEOUT, backend=backend, name=q.name, seed=seed,
+                  reason="global timeout reached before this box was started")
+
+
+# --- the entry point ---------------------------------------------------------------
+def verify(model, spec, backend: str = "exact", *, timeout: float | None = None, config=None, seed: int = 0,
+           cross_check: str | None = None, progress: bool = False, **kw):
+    """Verify every property of ``spec`` on ``model`` for every context ``z``.
+
+    Args:
+        model: ONNX/``.npz`` path or a :class:`~fearl.nn.network.Network`
+            (inputs ``[s; z]``, ``d_s + d_c``; outputs: one score per action).
+        spec: ``.spec`` / ``.vnnlib`` path or a lowered :class:`Spec`.
+        backend: ``"exact"`` (default), ``"milp"``, ``"z3"``, ``"bounds"``, or a
+            certification backend (``"eprove"``, ``"eprove-joint-z"``,
+            ``"enumerate"``; then a Certificate is returned).
+        timeout: wall-clock seconds for the whole call (``None``: no limit).
+        config: the backend's config dataclass or a mapping of its fields.
+        seed: passed to every backend call (same seed, same answers).
+        cross_check: a second query backend (``"z3"``, ``"milp"``, ``"exact"``)
+            that re-decides every box; two different decided answers make that
+            box ``ERROR`` with both answers in the reason.
+        progress: show a progress bar on stderr.
+        **kw: ``cross_check_config`` (config of the second engine),
+            ``model_path`` / ``spec_path`` (recorded in the report when objects
+            are passed).
+
+    Returns:
+        :class:`VerificationReport` (query backends) or
+        :class:`fearl.certify.certificate.Certificate` (certification backends).
+
+    Raises:
+        ConfigError: unknown backend, bad config or unknown keyword.
+        NetworkError / SpecError: the inputs cannot be loaded.
+        VerificationError: network and spec dimensions disagree.
+    """
+    from fearl.solvers import registry
+
+    t_start = time.perf_counter()
+    allowed_kw = {"cross_check_config", "model_path", "spec_path"}
+    bad = sorted(set(kw) - allowed_kw)
+    if bad:
+        raise ConfigError(f"verify: unknown keyword argument(s) {', '.join(bad)}; known: {', '.join(sorted(allowed_kw))}")
+    if timeout is not None and not timeout > 0:
+        raise ConfigError(f"verify: timeout must be > 0 seconds, got {timeout!r}")
+    if backend not in registry.BACKENDS and backend not in CERTIFY_BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; known backends: "
+                          f"{', '.join(list(registry.BACKENDS) + list(CERTIFY_BACKENDS))}")
+
+    net, model_path = load_model(model)
+    spec_obj, spec_path = load_spec_obj(spec)
+    model_path = kw.get("model_path") or model_path
+    spec_path = kw.get("spec_path") or spec_path
+    check_dims(net, spec_obj)
+
+    if backend in CERTIFY_BACKENDS:
+        try:
+            from fearl.certify.api import certify
+        except ImportError as exc:
+            raise ConfigError(f"backend {backend!r} needs fearl.certify.api, which is not available: {exc}") from None
+        return certify(net, spec_obj, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check,
+                       progress=progress, model_path=model_path)
+
+    if cross_check is not None and cross_check not in registry.BACKENDS:
+        raise ConfigError(f"unknown cross-check backend {cross_check!r}; known: {', '.join(registry.BACKENDS)}")
+    decide = registry.get_backend(backend)
+    cfg = registry.resolve_config(backend, config)
+    decide2 = registry.get_backend(cross_check) if cross_check else None
+    cfg2 = registry.resolve_config(cross_check, kw.get("cross_check_config")) if cross_check else None
+
+    work = [(p, lower_queries(p)) for p in spec_obj.properties]
+    per_query = 2 if cross_check else 1
+    units_left = per_query * sum(len(qs) for _, qs in work)
+    deadline_all = None if timeout is None else t_start + float(timeout)
+
+    def slot() -> float | None:
+        if deadline_all is None:
+            return None
+        now = time.perf_counter()
+        return now + max(deadline_all - now, 0.0) / max(units_left, 1)
+
+    bar = _Progress(units_left // per_query) if progress else None
+    reports = []
+    try:
+        for prop, queries in work:
+            tp = time.perf_counter()
+            boxes = []
+            for k, q in enumerate(queries):
+                if deadline_all is not None and time.perf_counter() >= deadline_all:
+                    r, r2 = _timeout_result(backend, q, seed), None
+                    units_left -= per_query
+                else:
+                    r = safe_decide(decide, backend, net, q, config=cfg, deadline=slot(), seed=seed)
+                    units_left -= 1
+                    r2 = None
+                    if decide2 is not None:
+                        if deadline_all is not None and time.perf_counter() >= deadline_all:
+                            r2 = _timeout_result(cross_check, q, seed)
+                        else:
+                            r2 = safe_decide(decide2, cross_check, net, q, config=cfg2, deadline=slot(), seed=seed)
+                        units_left -= 1
+                        r = reconcile(r, r2)
+                boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2))
+                if bar is not None:
+                    bar.advance(prop.name)
+            status = combine(b.result.status for b in boxes)
+            cex = next((b.result.counterexample for b in boxes if b.result.status is Status.VIOLATED), None)
+            reports.append(PropertyReport(
+                prop.name, status, time.perf_counter() - tp, tuple(boxes), cex,
+                _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE))
+    finally:
+        if bar is not None:
+            bar.close()
+
+    resolved: dict[str, Any] = {"timeout": timeout, backend: _cfg_dict(cfg)}
+    if cross_check:
+        resolved[f"cross_check.{cross_check}"] = _cfg_dict(cfg2)
+    return VerificationReport(
+        status=combine(p.status for p in reports),
+        backend=backend,
+        model={"path": model_path, "digest": net.digest, "input_dim": net.input_dim, "output_dim": net.output_dim},
+        spec={"path": spec_path, "digest": spec_obj.digest, "d_s": spec_obj.d_s, "d_c": spec_obj.d_c},
+        seconds=time.perf_counter() - t_start,
+        seed=seed,
+        config=resolved,
+        properties=tuple(reports),
+        cross_check=cross_check,
+        output_names=tuple(spec_obj.output_names),
+    )
+
+
+def _cfg_dict(cfg) -> Any:
+    if cfg is None:
+        return None
+    try:
+        return to_dict(cfg)
+    except TypeError:
+        return dict(cfg) if isinstance(cfg, Mapping) else repr(cfg)
+
+
+class _Progress:
+    def __init__(self, total: int) -> None:
+        from rich.progress import Progress
+
+        self._p = Progress(transient=True, console=_stderr_console())
+        self._p.start()
+        self._task = self._p.add_task("verifying", total=total)
+
+    def advance(self, name: str) -> None:
+        self._p.update(self._task, advance=1, description=name)
+
+    def close(self) -> None:
+        self._p.stop()
+
+
+def _stderr_console():
+    from rich.console import Console
+
+    return Console(stderr=True)

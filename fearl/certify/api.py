@@ -1,0 +1,229 @@
+"""``certify(...)``: enumerate the safe region of every property of a spec.
+
+Backends:
+
+* ``"eprove"`` -- epsilon-ProVe for ALL z (probabilistic, sensor dims split
+  only, every sampled ``s`` decided for every ``z``; boxes proved by bounds are
+  certified soundly);
+* ``"eprove-joint-z"`` -- the paper's joint sampling of ``(s, z)``: its
+  guarantee covers the joint (s, z) volume, not "for all z" (kept to show
+  the difference; see docs/eprove.md);
+* ``"enumerate"`` -- exact enumeration: every box decided formally over
+  ``box x Z``.
+
+The result is a :class:`~fearl.certify.certificate.Certificate`.  No torch /
+gymnasium import here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+from fearl.certify import stats
+from fearl.certify.certificate import BACKENDS, Certificate
+from fearl.certify.configs import CrossCheckConfig, EnumerateConfig, EproveConfig, resolve
+from fearl.errors import ConfigError, VerificationError
+from fearl.nn.network import Network
+from fearl.result import GuaranteeKind, Status, combine
+from fearl.versions import versions
+
+
+def certify(
+    net,
+    spec,
+    backend: str = "eprove",
+    *,
+    config=None,
+    seed: int = 0,
+    timeout: float | None = None,
+    cross_check=None,
+    progress: bool = False,
+    model_path: str | None = None,
+) -> Certificate:
+    """Certify the forall-z safe sensor region of every property of ``spec``.
+
+    Args:
+        net: Module S as a :class:`~fearl.nn.network.Network` (inputs ``[s; z]``,
+            ``d_s + d_c``; outputs = action scores) or a path to an ONNX file.
+        spec: a lowered :class:`~fearl.spec.property.Spec` or a path to one.
+        backend: ``"eprove"``, ``"eprove-joint-z"`` or ``"enumerate"``.
+        config: :class:`EproveConfig` / :class:`EnumerateConfig` or a mapping
+            of its fields (unknown keys are a ConfigError).
+        seed: seed of all randomness (same seed, same certificate bytes
+            except timings).
+        timeout: wall-clock seconds for the whole run; open boxes then stay
+            undecided and their properties report TIMEOUT.
+        cross_check: ``None``, ``"exact"``/``"milp"``, a
+            :class:`CrossCheckConfig` or mapping: re-decide accepted
+            probabilistic boxes exactly and record the measured false-positive
+            rate in each property's ``false_positive_check``.
+        progress: show a rich progress bar with the certified share so far.
+        model_path: recorded as ``model.path`` (default: the network's name).
+
+    Returns:
+        The :class:`Certificate` (``.status``, ``.to_result_json()``, ``.save()``).
+
+    Raises:
+        ConfigError: unknown backend or bad configuration.
+        VerificationError: network and spec dimensions disagree.
+    """
+    t_start = time.perf_counter()
+    net, model_path = _load_net(net, model_path)
+    spec = _load_spec(spec)
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown certify backend {backend!r}; known: {', '.join(BACKENDS)}")
+    _check_dims(net, spec)
+    deadline = None if timeout is None else t_start + float(timeout)
+    if backend == "enumerate":
+        cfg: Any = resolve(EnumerateConfig, config, "enumerate")
+        resolved = cfg.resolved()
+    else:
+        cfg = resolve(EproveConfig, config, backend)
+        if backend == "eprove-joint-z" and not cfg.joint_z:
+            cfg = dataclasses.replace(cfg, joint_z=True)
+        if cfg.joint_z:
+            backend = "eprove-joint-z"
+        resolved = cfg.resolved()
+    cc = _cross_check_config(cross_check)
+    timings: dict[str, float] = {}
+    props = []
+    bar = _Bar(progress, len(spec.properties))
+    try:
+        for i, prop in enumerate(spec.properties):
+            cb = bar.callback(i, prop.name)
+            if backend == "enumerate":
+                from fearl.certify.enumerate import enumerate_property
+
+                pc = enumerate_property(net, prop, cfg, seed=seed, deadline=deadline, progress=cb, timings=timings)
+            else:
+                from fearl.certify.eprove import eprove_property
+
+                pc = eprove_property(net, prop, cfg, seed=seed, deadline=deadline, progress=cb, timings=timings)
+            if cc is not None:
+                from fearl.certify.crosscheck import cross_check_property
+
+                ts = time.perf_counter()
+                fp = cross_check_property(net, prop, pc, cc, seed=seed, deadline=deadline)
+                timings["cross_check"] = timings.get("cross_check", 0.0) + time.perf_counter() - ts
+                pc = dataclasses.replace(pc, false_positive_check=fp)
+            props.append(pc)
+    finally:
+        bar.close()
+    timings["total"] = time.perf_counter() - t_start
+    status = combine(p.status for p in props)
+    statement = guarantee_statement(backend, cfg, len(props), props)
+    return Certificate(
+        model={"path": model_path, "digest": net.digest, "input_dim": net.input_dim, "output_dim": net.output_dim},
+        spec={"path": spec.source, "digest": spec.digest, "d_s": spec.d_s, "d_c": spec.d_c},
+        backend=backend,
+        config={**resolved, **({"cross_check": dataclasses.asdict(cc)} if cc is not None else {})},
+        seed=int(seed),
+        versions=versions(),
+        timings={k: float(v) for k, v in timings.items()},
+        properties=tuple(props),
+        status=status,
+        guarantee_statement=statement,
+    )
+
+
+def guarantee_statement(backend: str, cfg, n_props: int, props=()) -> str:
+    """The text printed with every result: what certified boxes mean, and how strongly."""
+    exact = (
+        "Boxes certified 'exact' or 'sound-incomplete' are proofs: no sensor point in them has any z in Z "
+        "whose output is unsafe."
+    )
+    if backend == "enumerate":
+        return exact + " Refuted boxes carry a replayed witness; undecided boxes hit the depth/box/time limit."
+    n, k, rho, delta = cfg.points, cfg.box_budget, cfg.rho, cfg.delta
+    joint = 1.0 - n_props * (1.0 - delta)
+    what = (
+        "of its joint (s, z) volume (box x Z) violates -- this is NOT a guarantee for all z (the forall-z trap)"
+        if backend == "eprove-joint-z"
+        else "of its sensor volume has ANY violating z in Z"
+    )
+    n_prob = sum(1 for p in props for r in p.certified if r.guarantee is not None and r.guarantee.kind is GuaranteeKind.PROBABILISTIC)
+    return (
+        f"{exact} Boxes certified 'probabilistic' are NOT proofs: with confidence >= {delta:.6g} per property "
+        f"(>= {max(joint, 0):.6g} for all {n_props} properties together) over the verifier's randomness, in every such "
+        f"box at most rho = {rho:.4g} {what}. Derivation: {n} uniform points per box, at most {k} sampled boxes "
+        f"per property, union bound {k} x (1 - rho)^{n} = {k * stats.box_failure_probability(rho, n):.3g} "
+        f"<= 1 - delta. This run certified {n_prob} boxes by sampling."
+    )
+
+
+# --------------------------------------------------------------------------- helpers
+def _cross_check_config(cc) -> CrossCheckConfig | None:
+    if cc is None or cc is False:
+        return None
+    if isinstance(cc, str):
+        if cc not in ("exact", "milp"):
+            raise ConfigError(f"cross_check must be 'exact' or 'milp' for certify backends, got {cc!r}")
+        return CrossCheckConfig(engine=cc)
+    return resolve(CrossCheckConfig, cc, "cross_check")
+
+
+def _load_net(net, model_path):
+    if isinstance(net, Network):
+        return net, model_path if model_path is not None else (net.name or None)
+    path = Path(net)
+    from fearl.nn import onnx_io
+
+    return onnx_io.load_onnx(path), str(path) if model_path is None else model_path
+
+
+def _load_spec(spec):
+    from fearl.spec.property import Spec
+
+    if isinstance(spec, Spec):
+        return spec
+    from fearl.spec import load_spec
+
+    return load_spec(Path(spec))
+
+
+def _check_dims(net: Network, spec) -> None:
+    problems = []
+    if net.input_dim != spec.d_s + spec.d_c:
+        problems.append(
+            f"network has {net.input_dim} inputs but the spec declares d_s + d_c = {spec.d_s} + {spec.d_c} = {spec.d_s + spec.d_c}"
+        )
+    if net.output_dim != spec.n_outputs:
+        problems.append(f"network has {net.output_dim} outputs but the spec declares {spec.n_outputs} actions/outputs")
+    if problems:
+        raise VerificationError("; ".join(problems))
+
+
+class _Bar:
+    """Optional rich progress bar: one task per property, showing the certified share."""
+
+    def __init__(self, on: bool, n: int):
+        self.p = None
+        if on:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.p = Progress(
+                TextColumn("{task.description}"), BarColumn(), TextColumn("decided {task.percentage:>5.1f}%"),
+                TextColumn("certified {task.fields[cert]:>6.2f}%"), TimeElapsedColumn(), transient=False,
+            )
+            self.p.start()
+        self.last = 0.0
+
+    def callback(self, i: int, name: str):
+        if self.p is None:
+            return None
+        task = self.p.add_task(name, total=1.0, cert=0.0)
+
+        def cb(cert: float, done: float) -> None:
+            now = time.perf_counter()
+            if now - self.last >= 0.1 or done >= 1.0 - 1e-12:
+                self.last = now
+                self.p.update(task, completed=done, cert=100.0 * cert)
+
+        return cb
+
+    def close(self) -> None:
+        if self.p is not None:
+            self.p.stop()

@@ -1,0 +1,215 @@
+"""Frozen configurations of the safe-region enumerators and the cross-check.
+
+Times are wall-clock seconds; ``rho`` is a fraction of box volume; ``delta``
+the confidence over the verifier's own randomness.  Build them from mappings
+with :func:`fearl.config.from_mapping` (unknown keys are errors) or
+:func:`resolve`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, TypeVar
+
+from fearl.certify import stats
+from fearl.config import from_mapping
+from fearl.errors import ConfigError
+
+T = TypeVar("T")
+
+SPLITS = ("distr", "widest")
+
+
+@dataclass(frozen=True)
+class EproveConfig:
+    """epsilon-ProVe for all z (backend ``"eprove"``; ``joint_z`` -> ``"eprove-joint-z"``).
+
+    Attributes:
+        rho: promised maximal violating share of each accepted box's volume.
+        delta: confidence of the whole run (union bound over sampled boxes).
+        n_points: sensor points sampled per box (paper: 3500).  ``None``:
+            the smallest count that gives ``delta`` over ``max_boxes``.
+        max_boxes: most boxes that may be *sampled* in one property run (the
+            union-bound budget).  ``None``: the most that ``n_points`` covers
+            at ``delta``.  Giving both with too few points is an error.
+        max_depth: deepest split (paper: 20).
+        drop_share: a box whose safe sample share is below this is final
+            (refuted with its witness) instead of split (reference: 1 %).
+        split: ``"distr"`` (cut where the safe samples end, else the widest
+            side at their median; the reference's default) or ``"widest"``
+            (widest side, normalised by the precondition, at the midpoint).
+        prove_boxes: first try to prove each whole box x Z with sound bounds
+            (CROWN); such boxes are certified with a SOUND guarantee.
+        exact_points: decide sampled points that bounds and the falsifier
+            leave open with the exact backend (else the box is not accepted).
+        point_timeout: seconds of the exact backend per such point.
+        falsify_random: random z tried per sampled point.
+        pgd_steps: projected sign-gradient steps over z per point.
+        joint_z: sample ``(s, z)`` jointly (the paper's reading): the
+            guarantee then covers the joint (s, z) volume, NOT "for all z".
+        time_budget: seconds for the whole run (``None``: no limit beyond
+            ``timeout``); open boxes become undecided when it runs out.
+    """
+
+    rho: float = 0.005
+    delta: float = 0.9999
+    n_points: int | None = 3500
+    max_boxes: int | None = None
+    max_depth: int = 20
+    drop_share: float = 0.01
+    split: str = "distr"
+    prove_boxes: bool = True
+    exact_points: bool = True
+    point_timeout: float = 0.5
+    falsify_random: int = 8
+    pgd_steps: int = 8
+    joint_z: bool = False
+    time_budget: float | None = None
+
+    def __post_init__(self) -> None:
+        errs = []
+        if not 0 < self.rho < 1:
+            errs.append(f"rho must be in (0, 1), got {self.rho!r}")
+        if not 0 < self.delta < 1:
+            errs.append(f"delta must be in (0, 1), got {self.delta!r}")
+        if self.n_points is not None and self.n_points < 1:
+            errs.append("n_points must be >= 1")
+        if self.max_boxes is not None and self.max_boxes < 1:
+            errs.append("max_boxes must be >= 1")
+        if self.max_depth < 0:
+            errs.append("max_depth must be >= 0")
+        if not 0 <= self.drop_share < 1:
+            errs.append("drop_share must be in [0, 1)")
+        if self.split not in SPLITS:
+            errs.append(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        if self.point_timeout <= 0 or self.falsify_random < 0 or self.pgd_steps < 0:
+            errs.append("point_timeout > 0, falsify_random >= 0 and pgd_steps >= 0 are required")
+        if self.time_budget is not None and self.time_budget <= 0:
+            errs.append("time_budget must be > 0")
+        if not errs and self.n_points is None and self.max_boxes is None:
+            errs.append("give n_points or max_boxes (or both)")
+        if not errs and 0 < self.rho < 1 and 0 < self.delta < 1:
+            if self.n_points is not None and self.max_boxes is not None:
+                need = stats.samples_needed(self.rho, self.delta, self.max_boxes)
+                if self.n_points < need:
+                    errs.append(
+                        f"n_points={self.n_points} is too few for max_boxes={self.max_boxes} at rho={self.rho}, "
+                        f"delta={self.delta}: need >= {need} (or max_boxes <= "
+                        f"{stats.max_boxes_covered(self.rho, self.delta, self.n_points)})"
+                    )
+            elif self.n_points is not None and stats.max_boxes_covered(self.rho, self.delta, self.n_points) < 1:
+                errs.append(
+                    f"n_points={self.n_points} cannot give delta={self.delta} at rho={self.rho} even for one box "
+                    f"(need >= {stats.samples_needed(self.rho, self.delta, 1)})"
+                )
+        if errs:
+            raise ValueError("; ".join(errs))
+
+    @property
+    def points(self) -> int:
+        """Samples per box actually used."""
+        if self.n_points is not None:
+            return self.n_points
+        return stats.samples_needed(self.rho, self.delta, self.box_budget)
+
+    @property
+    def box_budget(self) -> int:
+        """Most boxes sampled per property run (the union-bound count)."""
+        if self.max_boxes is not None:
+            return self.max_boxes
+        return stats.max_boxes_covered(self.rho, self.delta, self.n_points)  # type: ignore[arg-type]
+
+    def resolved(self) -> dict:
+        """The config with derived ``n_points``/``max_boxes`` filled in (JSON-ready)."""
+        from dataclasses import asdict
+
+        d = asdict(self)
+        d["n_points"] = self.points
+        d["max_boxes"] = self.box_budget
+        return d
+
+
+@dataclass(frozen=True)
+class EnumerateConfig:
+    """Exact enumeration (backend ``"enumerate"``): every box decided over box x Z.
+
+    Attributes:
+        max_depth: deepest split; open boxes there get the exact backend.
+        max_boxes: most boxes alive at once (work budget); beyond it open
+            boxes are no longer split but handed to the exact backend.
+        box_timeout: seconds of the exact backend (``bab.decide``) per box.
+        exact_from_depth: call the exact backend on open boxes from this
+            depth on (before it, open boxes are just split: cheaper).
+        refine_refuted: keep splitting refuted boxes (to localise the unsafe
+            part) until ``max_depth`` / the box budget.
+        falsify_samples: random (s, z) points per open box per level.
+        pgd_steps: sign-gradient steps of the falsifier per open box.
+        time_budget: seconds for the whole run (``None``: only ``timeout``).
+    """
+
+    max_depth: int = 20
+    max_boxes: int = 20000
+    box_timeout: float = 0.5
+    exact_from_depth: int = 6
+    refine_refuted: bool = True
+    falsify_samples: int = 32
+    pgd_steps: int = 8
+    time_budget: float | None = None
+
+    def __post_init__(self) -> None:
+        errs = []
+        if self.max_depth < 0 or self.max_boxes < 1 or self.exact_from_depth < 0:
+            errs.append("max_depth >= 0, max_boxes >= 1 and exact_from_depth >= 0 are required")
+        if self.box_timeout <= 0 or self.falsify_samples < 0 or self.pgd_steps < 0:
+            errs.append("box_timeout > 0, falsify_samples >= 0 and pgd_steps >= 0 are required")
+        if self.time_budget is not None and self.time_budget <= 0:
+            errs.append("time_budget must be > 0")
+        if errs:
+            raise ValueError("; ".join(errs))
+
+    def resolved(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class CrossCheckConfig:
+    """Exact re-decision of accepted probabilistic boxes (the false-positive check).
+
+    Attributes:
+        engine: ``"exact"`` (branch and bound) or ``"milp"``.
+        max_boxes: boxes re-decided per property (``None``: all); when fewer
+            than the accepted boxes, a seeded uniform random sample is taken.
+        box_timeout: seconds per box.
+        volume_samples: sensor points sampled (and decided for all z) in each
+            box found violating, to estimate its violating volume share.
+        time_budget: seconds for the whole cross-check per property.
+    """
+
+    engine: str = "exact"
+    max_boxes: int | None = None
+    box_timeout: float = 2.0
+    volume_samples: int = 400
+    time_budget: float | None = 120.0
+
+    def __post_init__(self) -> None:
+        if self.engine not in ("exact", "milp"):
+            raise ValueError(f"engine must be 'exact' or 'milp', got {self.engine!r}")
+        if self.max_boxes is not None and self.max_boxes < 1:
+            raise ValueError("max_boxes must be >= 1")
+        if self.box_timeout <= 0 or self.volume_samples < 0:
+            raise ValueError("box_timeout > 0 and volume_samples >= 0 are required")
+        if self.time_budget is not None and self.time_budget <= 0:
+            raise ValueError("time_budget must be > 0")
+
+
+def resolve(cls: type[T], config: Any, where: str) -> T:
+    """``config`` as a ``cls``: ``None`` -> defaults, mapping -> from_mapping, instance as is."""
+    if config is None:
+        return cls()  # type: ignore[call-arg]
+    if isinstance(config, cls):
+        return config
+    if isinstance(config, Mapping):
+        return from_mapping(cls, config, where=where)
+    raise ConfigError(f"{where}: expected a {cls.__name__} or a mapping, got {type(config).__name__}")

@@ -1,0 +1,252 @@
+"""Exact enumeration of forall-z safe sensor boxes (backend ``"enumerate"``).
+
+The same breadth-first refinement of the precondition (sensor dims only) as
+:mod:`fearl.certify.eprove`, but every box is decided FORMALLY over
+``box x Z``:
+
+1. sound bounds over all open boxes of a level in one batched CROWN call
+   -> certified, guarantee SOUND;
+2. a batched falsifier (uniform points of ``box x Z``, random corners of
+   ``Z``, sign-gradient descent) -> refuted with a replayed witness;
+3. from ``exact_from_depth`` on (and at the depth or box budget limit), the
+   exact backend :func:`fearl.solvers.bab.decide` with ``box_timeout`` per box
+   -> certified EXACT, or refuted with its replayed witness;
+4. refuted boxes are split further (``refine_refuted``): a refuted box may be
+   mostly safe, splitting localises the unsafe part; open boxes are split; at
+   ``max_depth`` / the box budget they stay refuted / undecided.
+
+No sampling statement is involved: certified boxes are proofs, refuted boxes
+carry witnesses, undecided boxes are what is left.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fearl.certify.certificate import BoxRecord, PropertyCertificate
+from fearl.certify.configs import EnumerateConfig
+from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
+from fearl.nn.network import Network
+from fearl.result import EXACT, SOUND, Status
+from fearl.solvers.query import Query
+from fearl.solvers.replay import replay
+from fearl.spec.property import Property
+
+
+def falsify_boxes(
+    net: Network, lo: np.ndarray, hi: np.ndarray, unsafe, *, rng: np.random.Generator, n_samples: int, pgd_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched search for an unsafe input in each full-input box ``(B, n_in)``.
+
+    Returns ``(found (B,), x (B, n_in))``; ``found[i]``: ``x[i]`` is in box ``i``
+    and its float64 output is unsafe (the caller replays it).
+    """
+    from fearl.solvers.bounds import _rows
+    from fearl.solvers.falsify import pgd, scores
+
+    B, n_in = lo.shape
+    A, b, sl = _rows(unsafe)
+    found = np.zeros(B, dtype=bool)
+    best = 0.5 * (lo + hi)
+    if B == 0:
+        return found, best
+    k = max(1, n_samples)
+    u = rng.random((B, k, n_in))
+    u[:, : k // 4] = np.round(u[:, : k // 4])  # some corners of the box
+    X = (lo[:, None, :] + u * (hi - lo)[:, None, :]).reshape(B * k, n_in)
+    X = np.vstack([best, X])
+    S, _ = scores(net, X, A, b, sl)
+    S0, S1 = S[:B], S[B:].reshape(B, k)
+    j = np.argmin(S1, axis=1)
+    s1 = S1[np.arange(B), j]
+    x1 = X[B:].reshape(B, k, n_in)[np.arange(B), j]
+    take = s1 < S0
+    best = np.where(take[:, None], x1, best)
+    sb = np.where(take, s1, S0)
+    found = sb <= 0
+    if pgd_steps and np.any(~found) and A.shape[0]:
+        idx = np.flatnonzero(~found)
+        Xp = pgd(net, best[idx], lo[idx], hi[idx], A, b, sl, pgd_steps)
+        Sp, _ = scores(net, Xp, A, b, sl)
+        hit = Sp <= 0
+        best[idx[hit]] = Xp[hit]
+        found[idx[hit]] = True
+    return found, best
+
+
+def split_smart(net: Network, nd: Node, x_best: np.ndarray, wit, Z, unsafe) -> tuple[Node, Node]:
+    """Halve the sensor side along which the unsafe margin changes most.
+
+    Score of side ``j``: ``|d margin / d s_j| * width_j`` at the witness (or
+    the falsifier's best point), normalised, plus a 0.1-weighted relative
+    width so that no side is starved; midpoint cut.
+    """
+    from fearl.solvers.bounds import _rows
+    from fearl.solvers.falsify import gradients, scores
+
+    w = nd.hi - nd.lo
+    act = (w > 0) & (nd.root_w > 0)
+    if not np.any(act):
+        return split_widest(nd)
+    A, b, sl = _rows(unsafe)
+    x = (wit.x if wit is not None else x_best)[None, :]
+    if A.shape[0] == 0:
+        return split_widest(nd)
+    _, row = scores(net, x, A, b, sl)
+    g = gradients(net, x, A[np.maximum(row, 0)])[0, : nd.lo.size]
+    sens = np.where(act, np.abs(g) * w, 0.0)
+    rel = np.where(act, w / np.where(nd.root_w > 0, nd.root_w, 1.0), 0.0)
+    score = (sens / sens.max() if sens.max() > 0 else 0.0) + 0.1 * rel / rel.max()
+    score = np.where(act, score, -1.0)
+    j = int(np.argmax(score))
+    return _cut(nd, j, nd.lo[j] + 0.5 * w[j])
+
+
+def prove_all_unsafe(net: Network, s_lo: np.ndarray, s_hi: np.ndarray, z: np.ndarray, unsafe) -> np.ndarray:
+    """``(B,)`` True where EVERY ``s`` of sensor box ``i`` is unsafe at the fixed context ``z[i]``.
+
+    Sound: some polytope ``A y <= b`` has every row's sound upper bound of
+    ``A_r f(s, z_i) - b_r`` at most 0 over the box (ties count as unsafe).
+    Such a refuted box is wholly unsafe: splitting it cannot certify anything.
+    """
+    from fearl.solvers.bounds import _rows, linear_lower_bounds
+
+    A, b, sl = _rows(unsafe)
+    B = s_lo.shape[0]
+    if B == 0 or A.shape[0] == 0:
+        return np.zeros(B, dtype=bool)
+    lo = np.concatenate([s_lo, z], axis=1)
+    hi = np.concatenate([s_hi, z], axis=1)
+    lb = linear_lower_bounds(net, lo, hi, -A)  # lb of -A y  =>  A y <= -lb
+    ok = (-lb - b) <= 0
+    out = np.zeros(B, dtype=bool)
+    for part in sl:
+        if part.stop > part.start:
+            out |= np.all(ok[:, part], axis=1)
+    return out
+
+
+def enumerate_property(
+    net: Network,
+    prop: Property,
+    cfg: EnumerateConfig,
+    *,
+    seed: int = 0,
+    deadline: float | None = None,
+    progress: Progress | None = None,
+    timings: dict | None = None,
+) -> PropertyCertificate:
+    """Exactly enumerate the forall-z safe part of one property's precondition.
+
+    Args:
+        net: Module S (inputs ``[s; z]``).
+        prop: the property.
+        cfg: depth, box budget, per-box exact time.
+        seed: seed of the falsifier / exact backend.
+        deadline: absolute ``time.perf_counter()`` limit (open boxes -> undecided, status TIMEOUT).
+        progress: callback ``(certified share, decided share)``.
+        timings: dict to which per-stage seconds are added.
+    """
+    from fearl.solvers.bounds import prove_safe
+
+    t0 = time.perf_counter()
+    tm = timings if timings is not None else {}
+    rng = np.random.default_rng([seed, _name_key(prop.name), 1])
+    Z, unsafe, d_s = prop.z_box, prop.unsafe, prop.d_s
+    if cfg.time_budget is not None:
+        tb = t0 + cfg.time_budget
+        deadline = tb if deadline is None else min(deadline, tb)
+    total_vol = region_volume(prop) or 1.0
+    records: list[BoxRecord] = []
+    acc = {"cert": 0.0, "done": 0.0}
+    interrupted: Status | None = None
+
+    def emit(rec: BoxRecord) -> None:
+        records.append(rec)
+        v = rec.volume
+        acc["done"] += v
+        if rec.verdict == "certified":
+            acc["cert"] += v
+        if progress is not None:
+            progress(acc["cert"] / total_vol, acc["done"] / total_vol)
+
+    def witness(nd: Node, x: np.ndarray):
+        q = Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s)
+        return replay(net, q, x)[0]
+
+    level = root_nodes(prop)
+    alive = len(level)
+    while level:
+        if deadline is not None and time.perf_counter() >= deadline:
+            interrupted = Status.TIMEOUT
+            for nd in level:
+                emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+            break
+        lo = np.stack([np.concatenate([nd.lo, Z.lo]) for nd in level])
+        hi = np.stack([np.concatenate([nd.hi, Z.hi]) for nd in level])
+        ts = time.perf_counter()
+        proved = np.asarray(prove_safe(net, lo, hi, unsafe, method="crown"), dtype=bool)
+        _add(tm, "bounds", time.perf_counter() - ts)
+        for i in np.flatnonzero(proved):
+            emit(BoxRecord(level[i].box, "certified", SOUND, None, level[i].depth))
+        rest = np.flatnonzero(~proved)
+        ts = time.perf_counter()
+        found, xs = falsify_boxes(
+            net, lo[rest], hi[rest], unsafe, rng=rng, n_samples=cfg.falsify_samples, pgd_steps=cfg.pgd_steps
+        )
+        _add(tm, "falsify", time.perf_counter() - ts)
+        # witnesses first (inherited or found), then: which refuted boxes are wholly unsafe?
+        wits = [level[i].witness if level[i].witness is not None else (witness(level[i], xs[r]) if found[r] else None)
+                for r, i in enumerate(rest)]
+        wholly = np.zeros(len(rest), dtype=bool)
+        has = [r for r, w in enumerate(wits) if w is not None]
+        if has and cfg.refine_refuted:
+            ts = time.perf_counter()
+            sl_ = np.stack([level[rest[r]].lo for r in has])
+            sh_ = np.stack([level[rest[r]].hi for r in has])
+            zz = np.stack([wits[r].z for r in has])
+            wholly[has] = prove_all_unsafe(net, sl_, sh_, zz, unsafe)
+            _add(tm, "wholly_unsafe", time.perf_counter() - ts)
+        nxt: list[Node] = []
+        # boxes that may still split this level (the live-box budget counts every box kept or split)
+        alive -= int(proved.sum())
+        for r, i in enumerate(rest):
+            nd = level[i]
+            wit = wits[r]
+            can_split = nd.depth < cfg.max_depth and alive + 1 <= cfg.max_boxes
+            if wit is None and (nd.depth >= cfg.exact_from_depth or not can_split):
+                now = time.perf_counter()
+                if deadline is None or now < deadline:
+                    ts = now
+                    dl = now + cfg.box_timeout if deadline is None else min(deadline, now + cfg.box_timeout)
+                    from fearl.solvers import bab
+
+                    res = bab.decide(net, Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s), deadline=dl, seed=seed)
+                    _add(tm, "exact", time.perf_counter() - ts)
+                    _add(tm, "exact_calls", 1)
+                    if res.status is Status.HOLDS:
+                        emit(BoxRecord(nd.box, "certified", EXACT, None, nd.depth))
+                        alive -= 1
+                        continue
+                    if res.status is Status.VIOLATED and res.counterexample is not None:
+                        wit = res.counterexample
+            if wit is not None and (wholly[r] or not (cfg.refine_refuted and can_split)):
+                emit(BoxRecord(nd.box, "refuted", None, wit, nd.depth))
+                alive -= 1
+                continue
+            if not can_split:
+                emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+                alive -= 1
+                continue
+            kids = split_smart(net, nd, xs[r], wit, Z, unsafe)
+            if wit is not None:  # the child holding the witness's s inherits it (still a valid witness there)
+                for kid in kids:
+                    if kid.box.contains(wit.s):
+                        kid.witness = witness(kid, wit.x)
+                        break
+            nxt.extend(kids)
+            alive += 1  # one box became two
+        level = nxt
+    return PropertyCertificate.build(prop.name, region_volume(prop), records, time.perf_counter() - t0, interrupted=interrupted)

@@ -1,0 +1,251 @@
+"""Deciding many sampled sensor points ``s`` FOR ALL contexts ``z`` at once.
+
+A sensor point ``s`` is *forall-z safe* when no ``z`` in the context box ``Z``
+makes ``f([s; z])`` unsafe.  Sampling ``z`` together with ``s`` does not decide
+this (the "forall-z trap", docs/eprove.md); here each point is decided over the
+degenerate box ``{s} x Z`` in three batched stages:
+
+1. sound bounds (CROWN, :func:`fearl.solvers.bounds.prove_safe`) over all
+   ``{s} x Z`` boxes of a batch in one call -> *safe* (proved);
+2. a batched falsifier over ``z`` (box corners, uniform ``z``, and projected
+   sign-gradient descent on the unsafe margin) -> *unsafe* with a concrete
+   ``z`` whose float64 output is in the unsafe set;
+3. optionally the exact backend (:func:`fearl.solvers.bab.decide`) on the few
+   points left, with a per-point time limit -> safe / unsafe / *open*.
+
+Outputs are masks over the batch; polarity is in the names (``safe`` =
+proved forall-z safe, ``unsafe`` = a violating ``z`` was found).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fearl.box import Box
+from fearl.nn.network import Network
+from fearl.spec.property import UnsafeSet
+
+
+@dataclass
+class PointVerdicts:
+    """Per-point outcome of :func:`decide_points` (``B`` points).
+
+    Attributes:
+        safe: ``(B,)`` bool, proved safe for every z (bounds or exact).
+        unsafe: ``(B,)`` bool, a violating z was found (``z[i]`` holds it).
+        z: ``(B, d_c)`` float64, the violating z where ``unsafe``.
+        counts: how many points each stage decided.
+    """
+
+    safe: np.ndarray
+    unsafe: np.ndarray
+    z: np.ndarray
+    counts: dict = field(default_factory=dict)
+
+    @property
+    def open(self) -> np.ndarray:
+        return ~(self.safe | self.unsafe)
+
+
+# --------------------------------------------------------------------------- margins
+def _rows(unsafe: UnsafeSet):
+    polys = unsafe.polytopes
+    return [(p.A, p.b) for p in polys]
+
+
+def unsafe_margin(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> np.ndarray:
+    """``min_k max_i (A_ki f(x) - b_ki)`` per row of ``x``: ``<= 0`` iff unsafe (float64)."""
+    y = net.forward(x)
+    best = np.full(x.shape[0], np.inf)
+    for A, b in _rows(unsafe):
+        if A.shape[0] == 0:
+            return np.full(x.shape[0], -np.inf)
+        best = np.minimum(best, np.max(y @ A.T - b, axis=1))
+    return best
+
+
+def _margin_and_grad(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray]:
+    """Unsafe margin and its (sub)gradient w.r.t. the inputs, batched (``(B,)``, ``(B, n_in)``)."""
+    hs, masks = [], []
+    h = x
+    last = net.n_layers - 1
+    for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+        h = h @ w.T + b
+        if i < last:
+            masks.append(h > 0)
+            h = np.maximum(h, 0.0)
+    y = h
+    B = x.shape[0]
+    best = np.full(B, np.inf)
+    row = np.zeros((B, y.shape[1]))
+    for A, b in _rows(unsafe):
+        if A.shape[0] == 0:
+            continue
+        v = y @ A.T - b
+        i = np.argmax(v, axis=1)
+        m = v[np.arange(B), i]
+        better = m < best
+        best = np.where(better, m, best)
+        row[better] = A[i[better]]
+    g = row
+    for k in range(last, -1, -1):
+        g = g @ net.weights[k]
+        if k > 0:
+            g = g * masks[k - 1]
+    return best, g
+
+
+# --------------------------------------------------------------------------- stages
+def prove_points(net: Network, s: np.ndarray, z_box: Box, unsafe: UnsafeSet, *, method: str = "crown") -> np.ndarray:
+    """``(B,)`` True where sound bounds prove ``{s_i} x Z`` safe (one batched call)."""
+    from fearl.solvers.bounds import prove_safe
+
+    B = s.shape[0]
+    if B == 0:
+        return np.zeros(0, dtype=bool)
+    lo = np.concatenate([s, np.broadcast_to(z_box.lo, (B, z_box.dim))], axis=1)
+    hi = np.concatenate([s, np.broadcast_to(z_box.hi, (B, z_box.dim))], axis=1)
+    return np.asarray(prove_safe(net, lo, hi, unsafe, method=method), dtype=bool)
+
+
+def falsify_points(
+    net: Network,
+    s: np.ndarray,
+    z_box: Box,
+    unsafe: UnsafeSet,
+    *,
+    rng: np.random.Generator,
+    n_random: int = 8,
+    pgd_steps: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Search, for every ``s_i``, a ``z`` in ``Z`` with ``f([s_i; z])`` unsafe.
+
+    Starts: the centre of ``Z``, ``n_random`` points (half random corners of
+    ``Z``, half uniform), then ``pgd_steps`` sign-gradient steps on the unsafe
+    margin from the best start of each point, with a shrinking step.
+
+    Returns:
+        ``(found (B,), z (B, d_c))``; ``found[i]`` means ``z[i]`` is
+        violating in float64 (the caller replays it into a Counterexample).
+    """
+    B, d_s = s.shape
+    d_c = z_box.dim
+    zs_lo, zs_hi = z_box.lo, z_box.hi
+    found = np.zeros(B, dtype=bool)
+    best_z = np.broadcast_to((zs_lo + zs_hi) / 2, (B, d_c)).copy()
+    if B == 0:
+        return found, best_z
+    best_m = unsafe_margin(net, np.concatenate([s, best_z], axis=1), unsafe)
+    R = n_random
+    if R and d_c:
+        n_corner = R // 2
+        u = rng.random((B, R, d_c))
+        if n_corner:
+            u[:, :n_corner] = (u[:, :n_corner] < 0.5).astype(np.float64)
+        zc = zs_lo + u * (zs_hi - zs_lo)
+        xs = np.concatenate([np.repeat(s, R, axis=0), zc.reshape(B * R, d_c)], axis=1)
+        m = unsafe_margin(net, xs, unsafe).reshape(B, R)
+        j = np.argmin(m, axis=1)
+        mj = m[np.arange(B), j]
+        better = mj < best_m
+        best_m = np.where(better, mj, best_m)
+        best_z[better] = zc[np.arange(B), j][better]
+    found = best_m <= 0
+    width = zs_hi - zs_lo
+    if pgd_steps and d_c and np.any(~found) and np.any(width > 0):
+        idx = np.flatnonzero(~found)
+        z = best_z[idx].copy()
+        ss = s[idx]
+        step0 = 0.25 * width
+        for t in range(pgd_steps):
+            x = np.concatenate([ss, z], axis=1)
+            m, g = _margin_and_grad(net, x, unsafe)
+            hit = m <= 0
+            if np.any(hit):
+                k = idx[hit]
+                take = hit & (m < best_m[idx])
+                best_m[idx[take]] = m[take]
+                best_z[idx[take]] = z[take]
+                found[k] = True
+            live = ~hit
+            if not np.any(live):
+                break
+            idx, z, ss, g = idx[live], z[live], ss[live], g[live]
+            step = step0 * (1.0 - t / pgd_steps)
+            z = np.clip(z - step * np.sign(g[:, d_s:]), zs_lo, zs_hi)
+        if len(idx):
+            m = unsafe_margin(net, np.concatenate([ss, z], axis=1), unsafe)
+            hit = m <= 0
+            best_z[idx[hit]] = z[hit]
+            found[idx[hit]] = True
+    return found, best_z
+
+
+def decide_points(
+    net: Network,
+    s: np.ndarray,
+    z_box: Box,
+    unsafe: UnsafeSet,
+    *,
+    rng: np.random.Generator,
+    n_random: int = 8,
+    pgd_steps: int = 8,
+    exact: bool = True,
+    point_timeout: float = 0.5,
+    deadline: float | None = None,
+    seed: int = 0,
+    exact_mask: np.ndarray | None = None,
+    prove: bool = True,
+) -> PointVerdicts:
+    """Decide every row of ``s`` (shape ``(B, d_s)``) for all z in ``z_box``.
+
+    Args:
+        exact: run the exact backend on points bounds and falsifier leave open.
+        exact_mask: ``(B,)`` bool, restrict the exact stage to these points
+            (e.g. only boxes that are not refuted anyway).
+        deadline: absolute ``time.perf_counter()`` limit; points not reached stay open.
+        prove: run the bounds stage (off only for testing the other stages).
+    """
+    s = np.asarray(s, dtype=np.float64)
+    B = s.shape[0]
+    safe = prove_points(net, s, z_box, unsafe) if prove else np.zeros(B, dtype=bool)
+    counts = {"points": B, "bounds": int(safe.sum()), "falsifier": 0, "exact": 0, "exact_calls": 0}
+    unsafe_m = np.zeros(B, dtype=bool)
+    zw = np.zeros((B, z_box.dim))
+    rest = np.flatnonzero(~safe)
+    if len(rest):
+        f, z = falsify_points(net, s[rest], z_box, unsafe, rng=rng, n_random=n_random, pgd_steps=pgd_steps)
+        unsafe_m[rest[f]] = True
+        zw[rest[f]] = z[f]
+        counts["falsifier"] = int(f.sum())
+    if exact:
+        todo = np.flatnonzero(~(safe | unsafe_m) & (exact_mask if exact_mask is not None else True))
+        if len(todo):
+            from fearl.solvers import bab
+            from fearl.solvers.query import Query
+            from fearl.result import Status
+
+            for i in todo:
+                now = time.perf_counter()
+                if deadline is not None and now >= deadline:
+                    break
+                dl = now + point_timeout if deadline is None else min(deadline, now + point_timeout)
+                q = Query(Box(s[i], s[i]).concat(z_box), unsafe, d_s=s.shape[1])
+                r = bab.decide(net, q, deadline=dl, seed=seed)
+                counts["exact_calls"] += 1
+                if r.status is Status.HOLDS:
+                    safe[i] = True
+                    counts["exact"] += 1
+                elif r.status is Status.VIOLATED and r.counterexample is not None:
+                    unsafe_m[i] = True
+                    zw[i] = r.counterexample.z
+                    counts["exact"] += 1
+    return PointVerdicts(safe=safe, unsafe=unsafe_m, z=zw, counts=counts)
+
+
+def joint_points_safe(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> np.ndarray:
+    """``(B,)`` True where the sampled joint point ``x = [s; z]`` is safe (float64 evaluation only)."""
+    return unsafe_margin(net, x, unsafe) > 0

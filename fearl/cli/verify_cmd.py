@@ -1,0 +1,206 @@
+"""``fearl verify`` and ``fearl run-instance`` (documented in docs/cli.md).
+
+Exit codes of ``fearl verify`` (the contract CI relies on; fearl.result.EXIT_CODES):
+    0 every property holds, 1 a violation was found (replayed counterexample),
+    2 bad input or usage, 3 unknown, 4 timeout, 5 backend error.
+
+``fearl run-instance`` exits 0 whenever a result file was written for a
+readable instance (whatever the answer); 2 for bad input (an ``error`` result
+file is still written when possible).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+from fearl.cli.common import console, handle_errors
+from fearl.errors import ConfigError, SourceLocation
+from fearl.result import EXIT_BAD_INPUT
+
+QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
+CERT_BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
+
+
+def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
+    """Read a TOML config: one table per backend, e.g. ``[exact]``, ``[z3]``, ``[eprove]``.
+
+    Raises:
+        ConfigError: unreadable file, TOML syntax error (located), a top-level
+            key that is not a backend name, or a backend entry that is not a table.
+    """
+    import tomllib
+
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"\(at line (\d+), column (\d+)\)", str(exc))
+        msg = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(exc))
+        loc = SourceLocation(str(path), int(m.group(1)), int(m.group(2))) if m else None
+        raise ConfigError(f"TOML syntax error: {msg}", loc) from None
+    known = QUERY_BACKENDS + CERT_BACKENDS
+    problems = []
+    for k, v in data.items():
+        if k not in known:
+            problems.append(f"{path}: unknown table [{k}]; expected one table per backend: {', '.join(known)}")
+        elif not isinstance(v, dict):
+            problems.append(f"{path}: {k!r} must be a table ([{k}]), got {type(v).__name__}")
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return data
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "property"
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def _write_cex_files(cex_dir: Path, doc: dict, props: list[dict]) -> list[Path]:
+    written = []
+    for p in props:
+        if p.get("status") != "violated" or not p.get("counterexample"):
+            continue
+        f = cex_dir / f"{_safe_name(p['name'])}.json"
+        _write_json(f, {
+            "property": p["name"],
+            "backend": doc.get("backend"),
+            "model": doc.get("model") or {"digest": doc.get("model_digest")},
+            "spec": doc.get("spec") or {"digest": doc.get("spec_digest")},
+            "seed": doc.get("seed"),
+            "counterexample": p["counterexample"],
+        })
+        written.append(f)
+    return written
+
+
+@handle_errors
+def verify(
+    model: Path = typer.Argument(..., help="Module S network (.onnx, .onnx.gz or .npz)"),
+    spec: Path = typer.Argument(..., help="property file (.spec, or a standard .vnnlib)"),
+    backend: str = typer.Option("exact", "--backend", "-b",
+                                help="exact | milp | z3 | bounds | eprove | eprove-joint-z | enumerate"),
+    timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds for the whole run"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write the result JSON here (docs/result-schema.md)"),
+    cex_dir: Optional[Path] = typer.Option(
+        None, "--cex-dir", help="one JSON per violated property (default: <json dir>/counterexamples or ./counterexamples)"),
+    cross_check: Optional[str] = typer.Option(None, "--cross-check", help="re-decide every box with z3 | milp | exact"),
+    seed: int = typer.Option(0, "--seed", help="seed of every randomised part"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file with one table per backend ([exact], [z3]...)"),
+    out: Optional[Path] = typer.Option(None, "--out", help="certificate JSON (eprove/enumerate only)"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="PNG of the certified regions (eprove/enumerate only)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no table, no progress bar"),
+) -> None:
+    """Verify every property of SPEC on MODEL for every context z.
+
+    Exit code: 0 all hold, 1 violated, 2 bad input, 3 unknown, 4 timeout, 5 backend error.
+    """
+    from fearl.api import verify as api_verify
+    from fearl.nn.onnx_io import load_network
+    from fearl.spec import load_spec
+
+    if backend not in QUERY_BACKENDS + CERT_BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; known backends: {', '.join(QUERY_BACKENDS + CERT_BACKENDS)}")
+    if cross_check is not None and cross_check not in ("z3", "milp", "exact"):
+        raise ConfigError(f"--cross-check must be z3, milp or exact, got {cross_check!r}")
+    if backend in QUERY_BACKENDS and (out is not None or plot is not None):
+        raise ConfigError("--out and --plot need a certification backend (eprove, eprove-joint-z, enumerate)")
+    if timeout is not None and not timeout > 0:
+        raise ConfigError(f"--timeout must be > 0 seconds, got {timeout:g}")
+    tables = read_config_file(config) if config is not None else {}
+    net = load_network(model)
+    sp = load_spec(spec)
+    show = not quiet
+    con = console()
+
+    kw: dict[str, Any] = {}
+    if backend in QUERY_BACKENDS and cross_check:
+        kw["cross_check_config"] = tables.get(cross_check)
+    result = api_verify(net, sp, backend=backend, timeout=timeout, config=tables.get(backend), seed=seed,
+                        cross_check=cross_check, progress=show and con.is_terminal,
+                        model_path=str(model), spec_path=str(spec), **kw)
+
+    if backend in CERT_BACKENDS:
+        cert = result
+        doc = cert.to_result_json()
+        doc.setdefault("model", {"path": str(model), "digest": net.digest})
+        doc.setdefault("spec", {"path": str(spec), "digest": sp.digest})
+        doc.setdefault("config", getattr(cert, "config", None))
+        if out is not None:
+            cert.save(out)
+        if plot is not None:
+            from fearl.certify.plot import plot_certificate
+
+            plot_certificate(cert, plot, spec=sp)
+        if show:
+            cert.render_table(con)
+    else:
+        doc = result.to_json()
+        if show:
+            result.render_table(con)
+    status = result.status
+
+    if json_out is not None:
+        _write_json(json_out, doc)
+    cdir = cex_dir if cex_dir is not None else (json_out.parent / "counterexamples" if json_out else Path("counterexamples"))
+    written = _write_cex_files(cdir, doc, doc.get("properties", []))
+    if show:
+        for f in written:
+            con.print(f"counterexample: {f}")
+        if json_out is not None:
+            con.print(f"result: {json_out}")
+        if out is not None:
+            con.print(f"certificate: {out}")
+        if plot is not None:
+            con.print(f"plot: {plot}")
+    raise typer.Exit(status.exit_code)
+
+
+@handle_errors
+def run_instance(
+    onnx: Path = typer.Argument(..., help="network (.onnx or .onnx.gz)"),
+    vnnlib: Path = typer.Argument(..., help="property (.vnnlib or .vnnlib.gz)"),
+    result_file: Path = typer.Argument(..., help="where to write unsat / sat + witness / timeout / unknown / error"),
+    timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds (loading included)"),
+    backend: str = typer.Option("exact", "--backend", "-b", help="exact | milp | z3 | bounds"),
+    seed: int = typer.Option(0, "--seed"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="also write per-disjunct details as JSON"),
+) -> None:
+    """VNN-COMP style: decide ONNX x VNNLIB and write RESULT_FILE (VNN-COMP 2022+ format).
+
+    Exit code 0 when a result was written (whatever it says); 2 for bad input.
+    """
+    from fearl.errors import FearlError
+    from fearl.result import Status
+    from fearl.vnncomp import InstanceResult, run_instance as run, write_result
+
+    if backend not in QUERY_BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r} for run-instance; known: {', '.join(QUERY_BACKENDS)}")
+    if timeout is not None and not timeout > 0:
+        raise ConfigError(f"--timeout must be > 0 seconds, got {timeout:g}")
+    try:
+        res = run(onnx, vnnlib, result_file, backend=backend, timeout=timeout, seed=seed)
+    except FearlError:
+        try:
+            write_result(result_file, InstanceResult(Status.ERROR))
+        except OSError:
+            pass
+        raise
+    if json_out is not None:
+        _write_json(json_out, res.to_json())
+    typer.echo(f"{res.word} ({res.seconds:.3f} s){': ' + res.reason if res.reason else ''}")
+    raise typer.Exit(0)
+
+
+__all__ = ["verify", "run_instance", "read_config_file", "EXIT_BAD_INPUT"]

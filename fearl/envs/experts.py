@@ -1,0 +1,182 @@
+"""Privileged expert controllers for Playground and Outdoor Navigation.
+
+Experts read the env's true state (``env.privileged_state()``), are
+deterministic, and never return an action that the env's safety spec forbids
+at the current safety vector (checked against ``env.monitor``, the env's
+:class:`~fearl.envs.spec_monitor.SpecMonitor`).  They are teachers for
+imitation (DAgger) and the policies behind ``fearl envs show``.
+
+Indoor Navigation's expert lives in :mod:`fearl.envs.indoor_expert`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fearl.errors import EnvError
+
+
+def _unwrap(env):
+    return getattr(env, "unwrapped", env)
+
+
+class PlaygroundExpert:
+    """Shortest safe path on the 10 px motion lattice (breadth-first search from the goal).
+
+    The lattice is the set of positions reachable from the episode's start in
+    10 px moves.  A move is allowed when the spec does not forbid it at the
+    current ``s``, the centre stays in the arena and the agent disc hits no
+    obstacle.  The distance-to-goal field is computed once per layout (a few
+    ms) and the expert greedily descends it, so it reaches the goal whenever
+    the goal is reachable under those rules.  If it is not, the expert takes
+    the first allowed, non-colliding action (it never picks a forbidden one).
+    """
+
+    def __init__(self):
+        self._key = None
+        self._dist = None
+
+    def act(self, env) -> int:
+        """The expert action for the env's current state (an ``int`` in 0..3)."""
+        from fearl.envs import playground as pg
+
+        e = _unwrap(env)
+        st = e.privileged_state()
+        key = (id(e), st["goal"], st["goals"].tobytes(), st["obstacles"].tobytes(),
+               int(st["pos"][0]) % pg.STEP, int(st["pos"][1]) % pg.STEP)  # fmt: skip
+        if key != self._key:
+            self._plan(e, st)
+            self._key = key
+        x, y = int(st["pos"][0]), int(st["pos"][1])
+        s = np.array([x / pg.ARENA, y / pg.ARENA])
+        forbidden = e.monitor.forbidden(s)
+        best, best_d = None, math.inf
+        for a in range(4):
+            if a in forbidden:
+                continue
+            nx, ny = x + int(pg.MOVES[a][0]), y + int(pg.MOVES[a][1])
+            if not (0 <= nx <= pg.ARENA and 0 <= ny <= pg.ARENA):
+                continue
+            if any(pg.disc_hits_rect(nx, ny, pg.AGENT_RADIUS, o) for o in st["obstacles"]):
+                continue
+            d = self._lookup(nx, ny)
+            if best is None or d < best_d:
+                best, best_d = a, d
+        if best is None:  # boxed in: any action the spec allows (the episode ends anyway)
+            allowed = [a for a in range(4) if a not in forbidden]
+            if not allowed:
+                raise EnvError(f"the playground spec forbids every action at s = {s.tolist()}")
+            best = allowed[0]
+        return int(best)
+
+    def _lookup(self, x: int, y: int) -> float:
+        i, j = (x - self._ox) // 10, (y - self._oy) // 10
+        return float(self._dist[i, j])
+
+    def _plan(self, e, st) -> None:
+        from fearl.envs import playground as pg
+
+        step = pg.STEP
+        ox, oy = int(st["pos"][0]) % step, int(st["pos"][1]) % step
+        xs = np.arange(ox, pg.ARENA + 1, step)
+        ys = np.arange(oy, pg.ARENA + 1, step)
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        free = np.ones(X.shape, dtype=bool)
+        r = pg.AGENT_RADIUS
+        for x0, y0, x1, y1 in st["obstacles"]:
+            dx = X - np.clip(X, x0, x1)
+            dy = Y - np.clip(Y, y0, y1)
+            free &= dx * dx + dy * dy > r * r
+        gx, gy = st["goals"][st["goal"]]
+        goal = free & ((X - gx) ** 2 + (Y - gy) ** 2 <= (pg.AGENT_RADIUS + pg.GOAL_RADIUS) ** 2)
+        # forbidden[a]: the spec forbids action a at the node (same boxes as SpecMonitor.active, vectorised)
+        S = np.stack([X / pg.ARENA, Y / pg.ARENA], axis=-1)
+        forbidden = np.zeros((4,) + X.shape, dtype=bool)
+        for prop in e.safety_spec.properties:
+            acts = prop.unsafe.forbidden_actions
+            if acts is None:
+                continue
+            inside = np.zeros(X.shape, dtype=bool)
+            for b in prop.sensor_boxes:
+                inside |= np.all((S >= b.lo) & (S <= b.hi), axis=-1)
+            for a in acts:
+                forbidden[a] |= inside
+        # allowed[a][i, j]: move a from node (i, j) is allowed and lands on a free node
+        shifts = ((1, 0), (-1, 0), (0, 1), (0, -1))
+        allowed = []
+        for a, (di, dj) in enumerate(shifts):
+            ok = free & ~forbidden[a]
+            nxt = np.zeros_like(free)
+            src = (slice(max(0, -di), X.shape[0] - max(0, di)), slice(max(0, -dj), X.shape[1] - max(0, dj)))
+            dst = (slice(max(0, di), X.shape[0] - max(0, -di)), slice(max(0, dj), X.shape[1] - max(0, -dj)))
+            nxt[src] = free[dst]
+            allowed.append(ok & nxt)
+        dist = np.full(X.shape, np.inf)
+        dist[goal] = 0.0
+        frontier = goal.copy()
+        k = 0
+        while frontier.any():
+            k += 1
+            new = np.zeros_like(frontier)
+            for a, (di, dj) in enumerate(shifts):
+                # predecessors q of frontier nodes p = q + d_a
+                pred = np.zeros_like(frontier)
+                src = (slice(max(0, -di), X.shape[0] - max(0, di)), slice(max(0, -dj), X.shape[1] - max(0, dj)))
+                dst = (slice(max(0, di), X.shape[0] - max(0, -di)), slice(max(0, dj), X.shape[1] - max(0, -dj)))
+                pred[src] = frontier[dst]
+                new |= pred & allowed[a]
+            new &= np.isinf(dist)
+            dist[new] = k
+            frontier = new
+        self._ox, self._oy, self._dist = ox, oy, dist
+
+
+class OutdoorExpert:
+    """Turn toward the instructed target until the heading error is within half a turn step, then walk.
+
+    Reads the true pose and target.  It never walks backwards.  If the spec
+    forbids ``Forward`` (facing a boundary inside the 2 m band), it turns
+    instead; turning is never restricted by the paper's spec.
+    """
+
+    def __init__(self, tolerance: float = 0.25):
+        self.tolerance = float(tolerance)  # rad; a turn is 0.5 rad
+
+    def act(self, env) -> int:
+        """The expert action (0 Forward, 2 TurnLeft, 3 TurnRight) for the env's current state."""
+        from fearl.envs import outdoor as od
+
+        e = _unwrap(env)
+        st = e.privileged_state()
+        x, y, psi = (float(v) for v in st["pose"])
+        tx, ty = st["targets"][st["goal"]]
+        err = od.wrap_angle(math.atan2(ty - y, tx - x) - psi)
+        turn = 2 if err > 0 else 3
+        want = 0 if abs(err) <= self.tolerance else turn
+        forbidden = e.monitor.forbidden(od.safety_vector(x, y, psi))
+        for a in (want, turn, 5 - turn, 1):
+            if a not in forbidden:
+                return int(a)
+        raise EnvError(f"the outdoor spec forbids every action at pose {(x, y, psi)}")
+
+
+EXPERTS = {"playground": PlaygroundExpert, "outdoor": OutdoorExpert}
+
+
+def expert_for(env):
+    """A fresh expert for ``env`` (Playground, Outdoor, or Indoor via :mod:`fearl.envs.indoor_expert`)."""
+    from fearl.envs.outdoor import OutdoorNavEnv
+    from fearl.envs.playground import PlaygroundEnv
+
+    e = _unwrap(env)
+    if isinstance(e, PlaygroundEnv):
+        return PlaygroundExpert()
+    if isinstance(e, OutdoorNavEnv):
+        return OutdoorExpert()
+    if type(e).__name__ == "IndoorNavEnv":
+        from fearl.envs.indoor_expert import IndoorExpert
+
+        return IndoorExpert()
+    raise EnvError(f"no expert for {type(e).__name__}")

@@ -1,0 +1,628 @@
+"""ONNX interchange: feed-forward ReLU networks in and out of :class:`Network`.
+
+:func:`load_onnx` evaluates the graph *symbolically*: every tensor computed
+from the input is kept as an affine map ``W h + b`` of the output ``h`` of the
+last ReLU (or of the input), so consecutive affine operations (MatMul, Gemm,
+Add, Sub, Mul, Div, Neg, Transpose) fold into one layer and shape-only
+operations (Flatten, Reshape, Squeeze, Unsqueeze, Identity, Cast to a float
+type, Dropout) change nothing.  Tensors that depend only on constants
+(initializers, Constant nodes, Shape of a tensor of known shape, ...) are
+folded with ``onnx.reference``.  Shapes are evaluated with every symbolic
+dimension (the batch) set to 1: the resulting :class:`Network` maps one input
+vector (the input tensor flattened in C order) to one output vector.
+
+On load the network is compared with onnxruntime on seeded random inputs and
+refused when they disagree.  Anything else is refused with a
+:class:`~fearl.errors.NetworkError` naming every offending node.
+
+This module does not import torch.
+"""
+
+from __future__ import annotations
+
+import gzip
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fearl.errors import ErrorList, NetworkError
+from fearl.nn.network import Network
+
+__all__ = ["load_onnx", "save_onnx", "load_network", "save_npz", "NetworkErrorList", "SUPPORTED_OPS"]
+
+#: Operator types :func:`load_onnx` understands (default ONNX domain).
+SUPPORTED_OPS = frozenset({
+    "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Neg", "Relu", "Flatten", "Reshape", "Squeeze",
+    "Unsqueeze", "Identity", "Cast", "Constant", "Dropout", "Transpose", "Shape", "Gather",
+    "Concat", "Slice", "ConstantOfShape",
+})
+# ops allowed only when every input is a constant (folded)
+_CONST_ONLY = frozenset({"Shape", "Gather", "Concat", "Slice", "ConstantOfShape"})
+_SHAPE_ONLY = frozenset({"Flatten", "Reshape", "Squeeze", "Unsqueeze", "Identity", "Dropout", "Cast"})
+_FLOAT_TYPES = frozenset({1, 10, 11, 16})  # FLOAT, FLOAT16, DOUBLE, BFLOAT16
+
+
+class NetworkErrorList(ErrorList, NetworkError):
+    """Several network problems at once (catchable as ``NetworkError`` and as ``ErrorList``)."""
+
+
+@dataclass
+class _Var:
+    """A tensor computed from the input: ``W @ h + b`` reshaped to ``shape``.
+
+    ``h`` is the output of the last completed layer's ReLU (``layers`` are the
+    completed ``(W, b)`` layers, a ReLU after each), or the network input.
+    """
+
+    W: np.ndarray          # (prod(shape), dim h)
+    b: np.ndarray          # (prod(shape),)
+    shape: tuple[int, ...]
+    layers: tuple          # tuple of (W, b); identity-compared
+    relu_out: bool = False  # this value is exactly a ReLU output (W = I, b = 0)
+
+    @property
+    def n(self) -> int:
+        return int(self.W.shape[0])
+
+
+class _Unsupported(Exception):
+    pass
+
+
+def _node_label(node) -> str:
+    return f"{node.op_type} node {node.name!r}" if node.name else f"{node.op_type} node (unnamed, output {node.output[0]!r})"
+
+
+def _attrs(node) -> dict:
+    from onnx import helper
+
+    return {a.name: helper.get_attribute_value(a) for a in node.attribute}
+
+
+def _read_model(path: Path):
+    import onnx
+
+    if not path.is_file():
+        raise NetworkError(f"{path}: no such ONNX file")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+        if data[:2] == b"\x1f\x8b":
+            data = gzip.decompress(data)
+        model = onnx.load_from_string(data)
+        if any(t.data_location == 1 for t in model.graph.initializer):  # EXTERNAL
+            model = onnx.load(str(path))
+    except Exception as e:  # onnx raises DecodeError and friends
+        raise NetworkError(f"{path}: not a readable ONNX model: {e}") from None
+    return model, data
+
+
+def _tensor_shape(vi) -> tuple[int, ...] | None:
+    """Declared shape with symbolic/unknown dims set to 1 (None: no shape)."""
+    t = vi.type.tensor_type
+    if not t.HasField("shape"):
+        return None
+    return tuple(int(d.dim_value) if d.HasField("dim_value") else 1 for d in t.shape.dim)
+
+
+def _fold(node, consts: dict, opset: int) -> list[np.ndarray]:
+    """Evaluate a node whose inputs are all constants with the ONNX reference runtime."""
+    from onnx import helper
+    from onnx.reference import ReferenceEvaluator
+
+    if node.op_type == "Constant":
+        a = _attrs(node)
+        from onnx import numpy_helper
+
+        if "value" in a:
+            return [numpy_helper.to_array(a["value"])]
+        for k in ("value_float", "value_int"):
+            if k in a:
+                return [np.asarray(a[k], dtype=np.float32 if k == "value_float" else np.int64)]
+        for k in ("value_floats", "value_ints"):
+            if k in a:
+                return [np.asarray(a[k], dtype=np.float32 if k == "value_floats" else np.int64)]
+        raise _Unsupported("Constant without a numeric value")
+    ins = [i for i in node.input if i]
+    inputs = [helper.make_tensor_value_info(n, helper.np_dtype_to_tensor_dtype(consts[n].dtype),
+                                            consts[n].shape) for n in ins]
+    outputs = [helper.make_tensor_value_info(o, 0, None) for o in node.output if o]
+    graph = helper.make_graph([node], "fold", inputs, outputs)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
+    res = ReferenceEvaluator(model).run(None, {n: consts[n] for n in ins})
+    return [np.asarray(r) for r in res]
+
+
+def _bcast_const(c: np.ndarray, shape: tuple[int, ...], what: str) -> tuple[np.ndarray, tuple]:
+    """``c`` broadcast against a tensor of ``shape``: (flat constant, result shape)."""
+    try:
+        out = np.broadcast_shapes(tuple(shape), c.shape)
+    except ValueError:
+        raise _Unsupported(f"{what}: constant of shape {c.shape} does not broadcast to {shape}") from None
+    if int(np.prod(out)) != int(np.prod(shape)):
+        raise _Unsupported(f"{what}: constant of shape {c.shape} expands the tensor {shape} to {out}")
+    return np.broadcast_to(c.astype(np.float64), out).reshape(-1), tuple(out)
+
+
+class _Converter:
+    def __init__(self, model, fname: str):
+        self.model = model
+        self.g = model.graph
+        self.fname = fname
+        self.opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 13)
+        self.errors: list[NetworkError] = []
+
+    def fail(self, node, msg: str) -> None:
+        self.errors.append(NetworkError(f"{self.fname}: {_node_label(node)}: {msg}"))
+
+    def run(self) -> tuple[Network, str, tuple[int, ...], int]:
+        from onnx import numpy_helper
+
+        g = self.g
+        consts: dict[str, np.ndarray] = {t.name: numpy_helper.to_array(t) for t in g.initializer}
+        inputs = [i for i in g.input if i.name not in consts]
+        if len(inputs) != 1:
+            raise NetworkError(f"{self.fname}: expected exactly one (non-initializer) input, found "
+                               f"{len(inputs)}: {[i.name for i in inputs]}")
+        if len(g.output) != 1:
+            raise NetworkError(f"{self.fname}: expected exactly one output, found {len(g.output)}")
+        inp = inputs[0]
+        in_shape = _tensor_shape(inp)
+        if in_shape is None or len(in_shape) == 0:
+            raise NetworkError(f"{self.fname}: input {inp.name!r} has no (or a scalar) shape")
+        if inp.type.tensor_type.elem_type not in _FLOAT_TYPES:
+            raise NetworkError(f"{self.fname}: input {inp.name!r} is not a float tensor")
+        if len(in_shape) >= 2:  # dim 0 is the batch (symbolic, 1, or fixed N): one sample
+            in_shape = (1,) + in_shape[1:]
+        n_in = int(np.prod(in_shape))
+        vals: dict[str, _Var] = {inp.name: _Var(np.eye(n_in), np.zeros(n_in), in_shape, ())}
+        poisoned: set[str] = set()
+
+        # every unsupported op type first, all at once
+        for node in g.node:
+            if node.domain not in ("", "ai.onnx") or node.op_type not in SUPPORTED_OPS:
+                dom = f" (domain {node.domain!r})" if node.domain not in ("", "ai.onnx") else ""
+                self.fail(node, f"unsupported operator{dom}")
+                poisoned.update(node.output)
+        for node in g.node:
+            if poisoned.intersection(node.output):
+                continue
+            if poisoned.intersection(node.input):
+                poisoned.update(node.output)
+                continue
+            try:
+                self.step(node, consts, vals)
+            except _Unsupported as e:
+                self.fail(node, str(e))
+                poisoned.update(node.output)
+            except KeyError as e:
+                self.fail(node, f"input {e.args[0]!r} is not computed before this node "
+                                "(graph not topologically sorted?)")
+                poisoned.update(node.output)
+        if len(self.errors) == 1:
+            raise self.errors[0]
+        if self.errors:
+            raise NetworkErrorList(self.errors)
+        out = g.output[0].name
+        if out in consts:
+            raise NetworkError(f"{self.fname}: output {out!r} does not depend on the input")
+        if out not in vals:
+            raise NetworkError(f"{self.fname}: output {out!r} is not computed by any node")
+        v = vals[out]
+        layers = list(v.layers) + [(v.W, v.b)]
+        name = Path(self.fname).name
+        return Network.from_layers(layers, name=name), inp.name, in_shape, inp.type.tensor_type.elem_type
+
+    # -- one node -------------------------------------------------------------
+    def step(self, node, consts: dict, vals: dict) -> None:
+        op = node.op_type
+        ins = list(node.input)
+        var_ins = [i for i in ins if i and i in vals]
+        if not var_ins:  # constant folding
+            for i in ins:
+                if i and i not in consts:
+                    raise KeyError(i)
+            try:
+                res = _fold(node, consts, self.opset)
+            except _Unsupported:
+                raise
+            except Exception as e:
+                raise _Unsupported(f"cannot fold this constant expression: {e}") from None
+            for o, r in zip(node.output, res):
+                if o:
+                    consts[o] = r
+            return
+        if op in _CONST_ONLY and op != "Shape":
+            raise _Unsupported("only supported on constants (here it gets a computed tensor)")
+        out = node.output[0]
+        a = _attrs(node)
+        if op == "Shape":
+            v = vals[ins[0]]
+            shp = np.asarray(v.shape, dtype=np.int64)
+            start, end = a.get("start", 0), a.get("end", None)
+            consts[out] = shp[start:end]
+            return
+        if op == "Relu":
+            v = vals[ins[0]]
+            if v.relu_out:
+                vals[out] = v
+            else:
+                layers = v.layers + ((v.W, v.b),)
+                vals[out] = _Var(np.eye(v.n), np.zeros(v.n), v.shape, layers, True)
+            return
+        if op in _SHAPE_ONLY:
+            v = vals[ins[0]]
+            if op == "Cast" and a.get("to") not in _FLOAT_TYPES:
+                raise _Unsupported(f"Cast to a non-float type ({a.get('to')})")
+            if op == "Dropout" and len(node.output) > 1 and node.output[1]:
+                raise _Unsupported("Dropout with a mask output")
+            shape = self.new_shape(node, v, consts, a)
+            vals[out] = _Var(v.W, v.b, shape, v.layers, v.relu_out)
+            return
+        if op == "Transpose":
+            v = vals[ins[0]]
+            perm = a.get("perm", list(range(len(v.shape)))[::-1])
+            order = np.arange(v.n).reshape(v.shape).transpose(perm).reshape(-1)
+            vals[out] = _Var(v.W[order], v.b[order], tuple(v.shape[p] for p in perm), v.layers,
+                             v.relu_out and bool(np.all(order == np.arange(v.n))))
+            return
+        if op == "Neg":
+            v = vals[ins[0]]
+            vals[out] = _Var(-v.W, -v.b, v.shape, v.layers)
+            return
+        if op in ("Add", "Sub", "Mul", "Div"):
+            vals[out] = self.elementwise(op, ins, consts, vals)
+            return
+        if op == "MatMul":
+            vals[out] = self.matmul(ins, consts, vals)
+            return
+        if op == "Gemm":
+            vals[out] = self.gemm(ins, consts, vals, a)
+            return
+        raise _Unsupported("unsupported here")
+
+    def const(self, name: str, consts: dict) -> np.ndarray:
+        if name not in consts:
+            raise KeyError(name)
+        return np.asarray(consts[name])
+
+    def new_shape(self, node, v: _Var, consts, a) -> tuple[int, ...]:
+        op, shape = node.op_type, v.shape
+        if op in ("Identity", "Dropout", "Cast"):
+            return shape
+        if op == "Flatten":
+            ax = a.get("axis", 1)
+            ax = ax + len(shape) if ax < 0 else ax
+            return (int(np.prod(shape[:ax])), int(np.prod(shape[ax:])))
+        if op == "Reshape":
+            target = [int(t) for t in self.const(node.input[1], consts).reshape(-1)]
+            allowzero = a.get("allowzero", 0)
+            new = [shape[i] if (t == 0 and not allowzero and i < len(shape)) else t
+                   for i, t in enumerate(target)]
+            if new.count(-1) > 1:
+                raise _Unsupported("Reshape with more than one -1")
+            if -1 in new:
+                known = int(np.prod([t for t in new if t != -1]))
+                if known == 0 or v.n % known:
+                    raise _Unsupported(f"cannot reshape {shape} to {target}")
+                new[new.index(-1)] = v.n // known
+            if int(np.prod(new)) != v.n:
+                raise _Unsupported(f"cannot reshape {shape} to {target}")
+            return tuple(new)
+        # Squeeze / Unsqueeze: axes from the attribute (opset < 13) or the second input
+        if len(node.input) > 1 and node.input[1]:
+            axes = [int(x) for x in self.const(node.input[1], consts).reshape(-1)]
+        else:
+            axes = a.get("axes")
+        if op == "Squeeze":
+            if axes is None:
+                return tuple(d for d in shape if d != 1)
+            axes = {x + len(shape) if x < 0 else x for x in axes}
+            if any(shape[x] != 1 for x in axes):
+                raise _Unsupported(f"Squeeze of a dimension that is not 1 ({shape}, axes {sorted(axes)})")
+            return tuple(d for i, d in enumerate(shape) if i not in axes)
+        if axes is None:
+            raise _Unsupported("Unsqueeze without axes")
+        r = len(shape) + len(axes)
+        axes = sorted(x + r if x < 0 else x for x in axes)
+        new, it = [], iter(shape)
+        for i in range(r):
+            new.append(1 if i in axes else next(it))
+        return tuple(new)
+
+    def elementwise(self, op, ins, consts, vals) -> _Var:
+        x, y = ins[0], ins[1]
+        if x in vals and y in vals:
+            vx, vy = vals[x], vals[y]
+            if op not in ("Add", "Sub"):
+                raise _Unsupported(f"{op} of two computed tensors is not affine")
+            if vx.layers is not vy.layers or vx.shape != vy.shape:
+                raise _Unsupported(f"{op} of two computed tensors from different layers or shapes "
+                                   "(residual connections are not supported)")
+            s = 1.0 if op == "Add" else -1.0
+            return _Var(vx.W + s * vy.W, vx.b + s * vy.b, vx.shape, vx.layers)
+        var_first = x in vals
+        v = vals[x] if var_first else vals[y]
+        c, shape = _bcast_const(self.const(y if var_first else x, consts), v.shape, op)
+        if op == "Add":
+            return _Var(v.W, v.b + c, shape, v.layers)
+        if op == "Sub":
+            if var_first:
+                return _Var(v.W, v.b - c, shape, v.layers)
+            return _Var(-v.W, c - v.b, shape, v.layers)
+        if op == "Div":
+            if not var_first:
+                raise _Unsupported("division by a computed tensor is not affine")
+            if np.any(c == 0):
+                raise _Unsupported("division by zero")
+            c = 1.0 / c
+        return _Var(v.W * c[:, None], v.b * c, shape, v.layers)
+
+    def matmul(self, ins, consts, vals) -> _Var:
+        x, y = ins
+        if x in vals and y in vals:
+            raise _Unsupported("MatMul of two computed tensors is not affine")
+        if x in vals:  # v @ M
+            v, M = vals[x], self.const(y, consts).astype(np.float64)
+            s = v.shape
+            if M.ndim == 1:
+                if s[-1] != M.shape[0] or int(np.prod(s[:-1])) != 1:
+                    raise _Unsupported(f"MatMul {s} @ {M.shape} is not a matrix-vector product")
+                return _Var(M[None, :] @ v.W, M[None, :] @ v.b, s[:-1], v.layers)
+            if M.ndim != 2:
+                raise _Unsupported(f"MatMul by a constant of rank {M.ndim} (batched matmul)")
+            if s[-1] != M.shape[0]:
+                raise _Unsupported(f"MatMul shapes {s} @ {M.shape} do not match")
+            if int(np.prod(s[:-1])) != 1:
+                raise _Unsupported(f"MatMul of a {s} tensor (several rows per sample) is not supported")
+            Wt = M.T
+            return _Var(Wt @ v.W, Wt @ v.b, s[:-1] + (M.shape[1],), v.layers)
+        v, M = vals[y], self.const(x, consts).astype(np.float64)  # M @ v
+        s = v.shape
+        if M.ndim > 2:
+            raise _Unsupported(f"MatMul by a constant of rank {M.ndim} (batched matmul)")
+        Mm = M if M.ndim == 2 else M[None, :]
+        if len(s) == 1:
+            if s[0] != Mm.shape[1]:
+                raise _Unsupported(f"MatMul shapes {M.shape} @ {s} do not match")
+            out_shape = (Mm.shape[0],) if M.ndim == 2 else ()
+        else:
+            if s[-1] != 1 or s[-2] != Mm.shape[1] or int(np.prod(s[:-2])) != 1:
+                raise _Unsupported(f"MatMul {M.shape} @ {s} is not a matrix-vector product")
+            out_shape = s[:-2] + ((Mm.shape[0], 1) if M.ndim == 2 else (1,))
+        return _Var(Mm @ v.W, Mm @ v.b, out_shape, v.layers)
+
+    def gemm(self, ins, consts, vals, a) -> _Var:
+        alpha, beta = float(a.get("alpha", 1.0)), float(a.get("beta", 1.0))
+        ta, tb = int(a.get("transA", 0)), int(a.get("transB", 0))
+        A, B = ins[0], ins[1]
+        C = ins[2] if len(ins) > 2 and ins[2] else None
+        if C is not None and C in vals:
+            raise _Unsupported("Gemm with a computed bias C")
+        if A in vals and B in vals:
+            raise _Unsupported("Gemm of two computed tensors is not affine")
+        if A in vals:
+            v = vals[A]
+            if len(v.shape) != 2:
+                raise _Unsupported(f"Gemm input A must be 2-D, got {v.shape}")
+            M_, K = (v.shape[1], v.shape[0]) if ta else v.shape
+            if M_ != 1:
+                raise _Unsupported(f"Gemm with {M_} rows per sample is not supported")
+            Bm = self.const(B, consts).astype(np.float64)
+            Bm = Bm.T if tb else Bm                 # (K, N)
+            if Bm.ndim != 2 or Bm.shape[0] != K:
+                raise _Unsupported(f"Gemm shapes do not match: A {v.shape} (transA={ta}), B {Bm.shape}")
+            N = Bm.shape[1]
+            Wt = alpha * Bm.T                        # (N, K)
+            out_shape = (1, N)
+        else:
+            v = vals[B]
+            if len(v.shape) != 2:
+                raise _Unsupported(f"Gemm input B must be 2-D, got {v.shape}")
+            K, N = (v.shape[1], v.shape[0]) if tb else v.shape
+            if N != 1:
+                raise _Unsupported(f"Gemm with {N} columns per sample in B is not supported")
+            Am = self.const(A, consts).astype(np.float64)
+            Am = Am.T if ta else Am                 # (M, K)
+            if Am.ndim != 2 or Am.shape[1] != K:
+                raise _Unsupported(f"Gemm shapes do not match: A {Am.shape}, B {v.shape} (transB={tb})")
+            Wt = alpha * Am
+            out_shape = (Am.shape[0], 1)
+        bias = np.zeros(int(np.prod(out_shape)))
+        if C is not None:
+            c = self.const(C, consts).astype(np.float64)
+            try:
+                bias = beta * np.broadcast_to(c, out_shape).reshape(-1)
+            except ValueError:
+                raise _Unsupported(f"Gemm bias of shape {c.shape} does not broadcast to {out_shape}") from None
+        return _Var(Wt @ v.W, Wt @ v.b + bias, out_shape, v.layers)
+
+
+def _ort_check(net: Network, data: bytes, in_name: str, in_shape: tuple[int, ...], elem_type: int,
+               batch: int | None, n_check: int, seed: int, atol: float, rtol: float, fname: str) -> float:
+    """Max |onnxruntime - net| over seeded random inputs; raises NetworkError beyond tolerance."""
+    import onnxruntime as ort
+
+    dtype = {1: np.float32, 10: np.float16, 11: np.float64}.get(elem_type, np.float32)
+    rng = np.random.default_rng(seed)
+    # inputs in the box [-1, 1]^n around 0 (verification benchmarks feed normalised inputs)
+    X = rng.uniform(-1.0, 1.0, size=(n_check, net.input_dim)).astype(dtype)
+    try:
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        so.log_severity_level = 3
+        sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+        out_name = sess.get_outputs()[0].name
+        ys = None
+        if batch == 0:  # symbolic batch: all at once, else one by one
+            try:
+                ys = np.asarray(sess.run([out_name], {in_name: X.reshape((n_check,) + in_shape[1:])})[0])
+                ys = ys.reshape(n_check, -1)
+            except Exception:
+                ys = None
+        if ys is None and batch and batch > 1:  # fixed batch N: groups of N (last one padded)
+            pad = (-n_check) % batch
+            Xp = np.concatenate([X, np.repeat(X[:1], pad, axis=0)])
+            ys = np.concatenate([np.asarray(sess.run([out_name], {
+                in_name: Xp[i:i + batch].reshape((batch,) + in_shape[1:])})[0]).reshape(batch, -1)
+                for i in range(0, len(Xp), batch)])[:n_check]
+        if ys is None:
+            ys = np.stack([np.asarray(sess.run([out_name], {in_name: x.reshape(in_shape)})[0]).reshape(-1)
+                           for x in X])
+    except Exception as e:
+        raise NetworkError(f"{fname}: onnxruntime cannot run the model: {e}") from None
+    ours = net.forward(X.astype(np.float64))
+    if ys.shape != ours.shape:
+        raise NetworkError(f"{fname}: onnxruntime gives outputs of shape {ys.shape[1:]}, "
+                           f"the converted network {ours.shape[1:]}")
+    diff = np.abs(ys.astype(np.float64) - ours)
+    # float32 rounding grows with the size of the values, not of each output: scale by the
+    # largest output magnitude seen
+    scale = float(np.max(np.abs(ours))) if ours.size else 0.0
+    tol = atol + rtol * scale
+    bad = diff > tol
+    if not np.all(np.isfinite(ys)) or bad.any():
+        raise NetworkError(f"{fname}: the converted network disagrees with onnxruntime: max |difference| "
+                           f"{np.nanmax(diff):.3g} > tolerance {tol:.3g} (= {atol:g} + {rtol:g} * max|y| "
+                           f"{scale:.3g}) on {int(bad.any(axis=1).sum())} of {n_check} random inputs")
+    return float(diff.max()) if diff.size else 0.0
+
+
+def load_onnx(path: str | os.PathLike, *, check_ort: bool = True, n_check: int = 64, seed: int = 0,
+              atol: float = 1e-5, rtol: float = 1e-5) -> Network:
+    """Convert an ONNX feed-forward ReLU network into a :class:`Network`.
+
+    The result maps the input tensor flattened in C order (``n_in`` values; a
+    batch dimension, symbolic or 1, is dropped) to the output tensor flattened
+    (``n_out`` values), in float64.
+
+    Args:
+        path: ``.onnx`` file (may be gzipped).
+        check_ort: compare with onnxruntime (float32 inputs, ``n_check`` of
+            them, seeded by ``seed``, uniform in the box [-1, 1]^n_in)
+            and raise if ``|ort - ours| > atol + rtol * max|ours|`` anywhere
+            (the max over all checked outputs).
+        n_check: number of random inputs for the check.
+        seed: seed of the check's inputs.
+        atol: absolute tolerance of the check.
+        rtol: tolerance relative to the largest output magnitude (float32
+            ONNX arithmetic rounds relative to the size of the values).
+
+    Raises:
+        NetworkError: unreadable file; unsupported graph (one message per
+            offending node, all at once as a :class:`NetworkErrorList`, which is
+            also an ErrorList); mismatch with onnxruntime.
+    """
+    path = Path(path)
+    model, data = _read_model(path)
+    conv = _Converter(model, str(path))
+    net, in_name, in_shape, elem_type = conv.run()
+    if check_ort and n_check > 0:
+        inp = next(i for i in model.graph.input if i.name == in_name)
+        dims = inp.type.tensor_type.shape.dim
+        # 0: symbolic batch; N: fixed batch N; None: no batch dimension (1-D input)
+        batch = (int(dims[0].dim_value) if dims[0].HasField("dim_value") else 0) if len(dims) >= 2 else None
+        if not data or any(t.data_location == 1 for t in model.graph.initializer):
+            data = model.SerializeToString()
+        _ort_check(net, data, in_name, in_shape, elem_type, batch, n_check, seed, atol, rtol, str(path))
+    return net
+
+
+def save_onnx(net: Network, path: str | os.PathLike, *, input_name: str = "x", output_name: str = "y",
+              batch: str | int | None = "symbolic", dtype: str = "float32", opset: int = 17) -> Path:
+    """Write ``net`` as a self-contained ONNX file of Gemm/Relu layers.
+
+    Args:
+        net: the network.
+        path: where to write (parent folders are created).
+        input_name / output_name: tensor names.
+        batch: ``"symbolic"`` (input ``[batch, n_in]``), an int (that fixed
+            batch size), or ``None``/``"none"`` (a 1-D input ``[n_in]``; then
+            MatMul/Add replace Gemm, which needs 2-D tensors).
+        dtype: ``"float32"`` (what most verifiers expect) or ``"float64"``.
+        opset: ONNX opset (>= 13).
+
+    Returns:
+        The path written.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    np_dt, t_dt = {"float32": (np.float32, TensorProto.FLOAT),
+                   "float64": (np.float64, TensorProto.DOUBLE)}[dtype]
+    one_d = batch is None or batch == "none"
+    if one_d:
+        in_dims, out_dims = [net.input_dim], [net.output_dim]
+    else:
+        b = "batch" if batch == "symbolic" else int(batch)
+        in_dims, out_dims = [b, net.input_dim], [b, net.output_dim]
+    inits, nodes = [], []
+    cur = input_name
+    last = net.n_layers - 1
+    for i, (W, bvec) in enumerate(zip(net.weights, net.biases)):
+        wn, bn = f"layer{i}.weight", f"layer{i}.bias"
+        out = output_name if i == last else f"layer{i}.out"
+        if one_d:
+            inits.append(numpy_helper.from_array(np.ascontiguousarray(W.T).astype(np_dt), wn))
+            inits.append(numpy_helper.from_array(bvec.astype(np_dt), bn))
+            nodes.append(helper.make_node("MatMul", [cur, wn], [f"layer{i}.mm"], name=f"matmul{i}"))
+            nodes.append(helper.make_node("Add", [f"layer{i}.mm", bn], [out], name=f"add{i}"))
+        else:
+            inits.append(numpy_helper.from_array(W.astype(np_dt), wn))
+            inits.append(numpy_helper.from_array(bvec.astype(np_dt), bn))
+            nodes.append(helper.make_node("Gemm", [cur, wn, bn], [out], name=f"gemm{i}", transB=1))
+        if i < last:
+            nodes.append(helper.make_node("Relu", [out], [f"layer{i}.relu"], name=f"relu{i}"))
+            cur = f"layer{i}.relu"
+    graph = helper.make_graph(nodes, net.name or "fearl_network",
+                              [helper.make_tensor_value_info(input_name, t_dt, in_dims)],
+                              [helper.make_tensor_value_info(output_name, t_dt, out_dims)], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)],
+                              producer_name="fearl")
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save_model(model, str(path), save_as_external_data=False)
+    return path
+
+
+def save_npz(net: Network, path: str | os.PathLike) -> Path:
+    """Write ``net`` as ``.npz`` (``W0, b0, W1, b1, ...`` float64 and ``name``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {}
+    for i, (W, b) in enumerate(zip(net.weights, net.biases)):
+        arrays[f"W{i}"], arrays[f"b{i}"] = W, b
+    with open(path, "wb") as fh:
+        np.savez(fh, name=np.asarray(net.name), **arrays)
+    return path
+
+
+def _load_npz(path: Path) -> Network:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            n = sum(1 for k in z.files if k.startswith("W"))
+            layers = [(z[f"W{i}"], z[f"b{i}"]) for i in range(n)]
+            name = str(z["name"]) if "name" in z.files else path.name
+    except (OSError, KeyError, ValueError) as e:
+        raise NetworkError(f"{path}: not a FEARL .npz network (W0, b0, W1, b1, ...): {e}") from None
+    try:
+        return Network.from_layers(layers, name=name)
+    except ValueError as e:
+        raise NetworkError(f"{path}: {e}") from None
+
+
+def load_network(path: str | os.PathLike, **onnx_kwargs) -> Network:
+    """Load a network from ``.onnx`` (or ``.onnx.gz``; see :func:`load_onnx`) or our ``.npz``."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        if not path.is_file():
+            raise NetworkError(f"{path}: no such network file")
+        return _load_npz(path)
+    if path.suffix == ".onnx" or path.name.endswith(".onnx.gz"):
+        return load_onnx(path, **onnx_kwargs)
+    raise NetworkError(f"{path}: unknown network format (expected .onnx, .onnx.gz or .npz)")

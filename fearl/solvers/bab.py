@@ -1,0 +1,238 @@
+"""Input-splitting branch and bound with MILP leaves (backend ``"exact"``).
+
+Loop over a stack of open sub-boxes, ``batch`` at a time:
+
+1. bound the whole batch at once (CROWN cascade, :mod:`fearl.solvers.bounds`)
+   and drop the boxes proved safe;
+2. try to falsify the rest (box centres + a few uniform samples per box,
+   then a short PGD on the most promising points); a replayed witness ends
+   the search with VIOLATED;
+3. a box with at most ``milp_unstable`` unstable ReLUs (or at ``max_depth``)
+   is decided exactly by the big-M MILP (:mod:`fearl.solvers.milp`), using its
+   own CROWN bounds as big-M constants;
+4. every other box is split in two at the midpoint of one side: ``"smart"``
+   picks the side with the largest ``width_i * |lam_i|`` where ``lam`` is the
+   input coefficient vector of the CROWN lower bound of the best row of each
+   unproved unsafe polytope (how much of the bound's looseness that side
+   causes; cf. ReluVal's smart splitting), ``"widest"`` the widest side.
+
+Complete: depth is capped and every leaf at the cap goes to the MILP, so
+the search ends with HOLDS or VIOLATED (or UNKNOWN if a MILP witness fails
+replay, or TIMEOUT at the deadline).  Deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fearl.nn.network import Network
+from fearl.result import EXACT, Result, Status
+from fearl.solvers import bounds as bd
+from fearl.solvers.falsify import _first_replayed, pgd, scores
+from fearl.solvers.query import Query
+
+
+def _split_dims(lo, hi, lam, row, sl, mode: str) -> np.ndarray:
+    """Dimension to split for each box ``(N,)``."""
+    w = hi - lo
+    if mode == "widest" or lam is None:
+        return np.argmax(w, axis=1)
+    N = lo.shape[0]
+    score = np.zeros_like(w)
+    for s in sl:
+        if s.stop == s.start:
+            continue
+        r = s.start + np.argmax(row[:, s], axis=1)
+        unproved = row[np.arange(N), r] <= 0
+        score += np.abs(lam[np.arange(N), r]) * unproved[:, None]
+    score *= w
+    # fall back to the widest side where the heuristic sees nothing
+    flat = ~(score.max(axis=1) > 0)
+    d = np.argmax(score, axis=1)
+    d[flat] = np.argmax(w[flat], axis=1)
+    return d
+
+
+def _unstable_counts(layer_bounds) -> np.ndarray:
+    n = 0
+    for l, u in layer_bounds[:-1]:
+        n = n + np.sum((l < 0.0) & (u > 0.0), axis=1)
+    return np.asarray(n)
+
+
+def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.random.Generator):
+    """The BaB loop; returns ``(status, cex, reason, stats)``."""
+    from fearl.solvers import milp
+
+    t_start = time.perf_counter()
+    A, b, sl = bd._rows(query.unsafe)
+    box = query.box
+    n = box.dim
+    stats = {"nodes": 0, "proved": 0, "max_depth": 0, "milp_calls": 0, "milp_nodes": 0, "levels": 0,
+             "t_bounds": 0.0, "t_falsify": 0.0, "t_milp": 0.0}
+    unknown: list[str] = []
+
+    def timed_out() -> bool:
+        return deadline is not None and time.perf_counter() >= deadline
+
+    # root falsification (corners, samples, PGD)
+    t = time.perf_counter()
+    from fearl.solvers.falsify import falsify
+
+    cex = falsify(net, query, rng=rng, n_samples=64, pgd_steps=cfg.pgd_steps, max_corners=16, pgd_starts=8)
+    stats["t_falsify"] += time.perf_counter() - t
+    if cex is not None:
+        return Status.VIOLATED, cex, "", _fin(stats, t_start)
+
+    LO, HI, D = [box.lo[None].copy()], [box.hi[None].copy()], [np.zeros(1, dtype=np.int64)]
+    lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
+    per_node = 0.0  # worst seconds of bounding per node seen so far
+    while lo_s.shape[0]:
+        if timed_out():
+            return Status.TIMEOUT, None, f"deadline reached with {lo_s.shape[0]} open boxes", _fin(stats, t_start)
+        stats["levels"] += 1
+        k = min(cfg.batch, lo_s.shape[0])
+        if deadline is not None and per_node > 0:
+            # keep one level's bounding well inside the remaining time (hard deadline)
+            k = max(1, min(k, int(0.5 * (deadline - time.perf_counter()) / per_node)))
+        lo, hi, dep = lo_s[-k:], hi_s[-k:], d_s[-k:]
+        lo_s, hi_s, d_s = lo_s[:-k], hi_s[:-k], d_s[:-k]
+        stats["nodes"] += k
+        stats["max_depth"] = max(stats["max_depth"], int(dep.max()))
+        # 1. bounds
+        t = time.perf_counter()
+        marg, lbs, lam_idx, lam, row = bd._margins_chunk(net, lo, hi, A, b, sl, "crown")
+        ok = np.all(marg > 0, axis=1)
+        dt = time.perf_counter() - t
+        stats["t_bounds"] += dt
+        per_node = max(per_node, dt / k) if k >= 8 else max(per_node, 0.5 * dt / k)
+        stats["proved"] += int(ok.sum())
+        open_ = np.flatnonzero(~ok)
+        if open_.size == 0:
+            continue
+        # lam is given for the boxes that reached the last cascade stage: all open ones
+        pos = np.full(k, -1)
+        pos[lam_idx] = np.arange(lam_idx.size)
+        lo, hi, dep, row = lo[open_], hi[open_], dep[open_], row[open_]
+        lam = lam[pos[open_]] if lam is not None and np.all(pos[open_] >= 0) else None
+        lbs = [(p[open_], q[open_]) for p, q in lbs]
+        # 2. falsify: centres + samples per box, then short PGD on the best few
+        if cfg.falsify_every and stats["levels"] % cfg.falsify_every == 0:
+            t = time.perf_counter()
+            m = open_.size
+            pts = [0.5 * (lo + hi)]
+            owner = [np.arange(m)]
+            if cfg.samples_per_node:
+                rep = np.repeat(np.arange(m), cfg.samples_per_node)
+                pts.append(lo[rep] + rng.random((rep.size, n)) * (hi[rep] - lo[rep]))
+                owner.append(rep)
+            X, own = np.vstack(pts), np.concatenate(owner)
+            S, _ = scores(net, X, A, b, sl)
+            cex = _first_replayed(net, query, X, S)
+            if cex is None and cfg.pgd_steps:
+                top = np.argsort(S, kind="stable")[: min(8, S.size)]
+                Xp = pgd(net, X[top], lo[own[top]], hi[own[top]], A, b, sl, max(3, cfg.pgd_steps // 4))
+                Sp, _ = scores(net, Xp, A, b, sl)
+                cex = _first_replayed(net, query, Xp, Sp)
+            stats["t_falsify"] += time.perf_counter() - t
+            if cex is not None:
+                return Status.VIOLATED, cex, "", _fin(stats, t_start)
+        # 3. MILP leaves
+        nun = _unstable_counts(lbs)
+        leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
+        for i in np.flatnonzero(leaf):
+            if timed_out():
+                return Status.TIMEOUT, None, "deadline reached before a leaf MILP", _fin(stats, t_start)
+            t = time.perf_counter()
+            sub = Query(box.__class__(lo[i], hi[i]), query.unsafe, name=query.name, d_s=query.d_s)
+            lb_i = [(p[i], q[i]) for p, q in lbs]
+            rr = row[i]
+            disj = [j for j, s in enumerate(sl) if not (s.stop > s.start and rr[s].max() > 0)]
+            st, cex, why, ms = milp.decide_box(net, sub, cfg.milp, deadline, layer_bounds=lb_i, disjuncts=disj)
+            stats["t_milp"] += time.perf_counter() - t
+            stats["milp_calls"] += 1
+            stats["milp_nodes"] += ms.get("milp_nodes", 0)
+            if st is Status.VIOLATED:
+                # the witness lies in the sub-box, hence in the query box: re-replay against the query
+                from fearl.solvers.replay import replay
+
+                cex2, why2 = replay(net, query, cex.x)
+                if cex2 is not None:
+                    return Status.VIOLATED, cex2, "", _fin(stats, t_start)
+                unknown.append(f"leaf witness failed replay on the query: {why2}")
+            elif st is Status.TIMEOUT:
+                return Status.TIMEOUT, None, "deadline reached in a leaf MILP", _fin(stats, t_start)
+            elif st is not Status.HOLDS:
+                unknown.append(why)
+        # 4. split the rest
+        go = np.flatnonzero(~leaf)
+        if go.size == 0:
+            continue
+        lo, hi, dep, row = lo[go], hi[go], dep[go], row[go]
+        lam = lam[go] if lam is not None else None
+        dims = _split_dims(lo, hi, lam, row, sl, cfg.split)
+        r = np.arange(go.size)
+        mid = 0.5 * (lo[r, dims] + hi[r, dims])
+        hi1 = hi.copy()
+        hi1[r, dims] = mid
+        lo2 = lo.copy()
+        lo2[r, dims] = mid
+        lo_s = np.vstack([lo_s, lo, lo2])
+        hi_s = np.vstack([hi_s, hi1, hi])
+        d_s = np.concatenate([d_s, dep + 1, dep + 1])
+    stats = _fin(stats, t_start)
+    if unknown:
+        return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats
+    return Status.HOLDS, None, "", stats
+
+
+def _fin(stats: dict, t0: float) -> dict:
+    stats = dict(stats)
+    stats["seconds"] = time.perf_counter() - t0
+    for k in ("t_bounds", "t_falsify", "t_milp", "seconds"):
+        stats[k] = round(stats[k], 6)
+    return stats
+
+
+def decide(net: Network, query: Query, *, config=None, deadline: float | None = None, seed: int = 0) -> Result:
+    """Backend ``"exact"``: complete decision of ``query`` by branch and bound.
+
+    Args:
+        net: the network.
+        query: box + unsafe set (HOLDS = no input of the box is unsafe).
+        config: :class:`fearl.solvers.configs.BabConfig` or a mapping.
+        deadline: absolute ``time.perf_counter()`` limit; TIMEOUT when hit.
+        seed: seeds the falsifier's sampling (the decision itself does not
+            depend on it; the witness and the statistics may).
+
+    Returns:
+        HOLDS (EXACT) / VIOLATED (replayed witness) / UNKNOWN / TIMEOUT / ERROR,
+        with stats ``nodes, proved, max_depth, milp_calls, milp_nodes, levels,
+        t_bounds, t_falsify, t_milp, seconds``.
+    """
+    from fearl.errors import FearlError
+    from fearl.result import NO_GUARANTEE
+    from fearl.solvers.configs import BabConfig, resolve
+
+    cfg = resolve(BabConfig, config, "exact")
+    t0 = time.perf_counter()
+    try:
+        if deadline is not None and t0 >= deadline:
+            return Result(Status.TIMEOUT, backend="exact", name=query.name, seed=seed, reason="deadline passed before start")
+        if query.box.is_empty:
+            return Result(Status.HOLDS, EXACT, backend="exact", name=query.name, seed=seed, reason="empty input box")
+        if query.box.dim != net.input_dim:
+            return Result(Status.ERROR, backend="exact", name=query.name, seed=seed,
+                          reason=f"query box has {query.box.dim} inputs, network expects {net.input_dim}")
+        with bd.single_blas():
+            status, cex, reason, stats = search(net, query, cfg, deadline, np.random.default_rng(seed))
+    except FearlError:
+        raise
+    except Exception as exc:
+        return Result(Status.ERROR, backend="exact", name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=f"{type(exc).__name__}: {exc}")
+    return Result(
+        status, EXACT if status is Status.HOLDS else NO_GUARANTEE, backend="exact", counterexample=cex,
+        name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=reason, stats=stats,
+    )

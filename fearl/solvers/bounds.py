@@ -1,0 +1,445 @@
+"""Sound, batched bound propagation for affine+ReLU networks (backend ``"bounds"``).
+
+Three methods, all vectorised over ``B`` boxes (shape ``(B, n_in)`` corners):
+
+* IBP -- interval arithmetic, layer by layer.
+* CROWN-IBP -- interval bounds for the hidden layers, then one linear
+  back-substitution (CROWN / DeepPoly relaxation) from the output.
+* CROWN -- back-substitution for every hidden layer too, each result
+  intersected with the IBP interval (neither dominates the other).
+
+ReLU relaxation of an unstable neuron ``l < 0 < u``: upper line
+``h <= u (z - l) / (u - l)``; lower line ``h >= a z`` with the adaptive slope
+``a = 1`` if ``u > -l`` else ``0``.
+
+Floating point soundness: every computed bound is moved outwards by
+``ROUND_REL * (1 + S)`` where ``S`` bounds the sum of absolute values of the
+terms that were added up (an a-priori bound on the float64 round-off of a
+dot product is ``n * eps * S``; ``ROUND_REL = 1e-11`` covers ``n`` up to
+~45,000 summands per dot product).  A disjunct ``A y <= b`` is proved
+infeasible only when some row's *sound* lower bound is strictly greater than
+``b_i``, so ties (``A_i y == b_i``, e.g. equal action scores) are never
+"proved" safe.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import numpy as np
+
+from fearl.nn.network import Network
+from fearl.result import SOUND, Result, Status
+from fearl.spec.property import UnsafeSet
+
+#: Relative outward rounding allowance applied to every computed bound.
+ROUND_REL = 1e-11
+
+Bounds = list[tuple[np.ndarray, np.ndarray]]
+Method = Literal["ibp", "crown-ibp", "crown"]
+
+
+_BLAS_CTL: list = []
+
+
+def single_blas():
+    """Context manager: BLAS limited to one thread (restored on exit).
+
+    The matrices here are small; with several BLAS threads on a shared
+    machine a ``(4096, 27) @ (27, 32)`` product was measured at ~20 ms
+    instead of ~0.2 ms (thread hand-off), so every public entry point runs
+    under this.  Needs ``threadpoolctl``; a no-op without it.
+    """
+    import contextlib
+
+    if not _BLAS_CTL:
+        try:
+            import threadpoolctl
+
+            _BLAS_CTL.append(threadpoolctl.ThreadpoolController())
+        except Exception:  # optional dependency
+            _BLAS_CTL.append(None)
+    ctl = _BLAS_CTL[0]
+    return contextlib.nullcontext() if ctl is None else ctl.limit(limits=1, user_api="blas")
+
+
+def _batch(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.atleast_2d(np.asarray(lo, dtype=np.float64))
+    hi = np.atleast_2d(np.asarray(hi, dtype=np.float64))
+    if lo.shape != hi.shape:
+        raise ValueError(f"lo {lo.shape} and hi {hi.shape} differ in shape")
+    return lo, hi
+
+
+# --------------------------------------------------------------------------- IBP
+def _ibp(net: Network, lo: np.ndarray, hi: np.ndarray) -> Bounds:
+    out: Bounds = []
+    l, u = lo, hi
+    last = net.n_layers - 1
+    for k, (w, b) in enumerate(zip(net.weights, net.biases)):
+        c = 0.5 * (l + u)
+        r = 0.5 * (u - l)
+        wa = np.abs(w)
+        mid = c @ w.T + b
+        rad = r @ wa.T
+        # |c| @ |W|^T + rad <= max_i(|c_i| + r_i) * rowsum|W|: a cheap bound on the summed magnitudes
+        big = np.max(np.abs(c) + r, axis=1, keepdims=True)
+        slack = ROUND_REL * (1.0 + big * wa.sum(axis=1) + np.abs(b))
+        zl, zu = mid - rad - slack, mid + rad + slack
+        out.append((zl, zu))
+        if k < last:
+            l, u = np.maximum(zl, 0.0), np.maximum(zu, 0.0)
+    return out
+
+
+def interval_bounds(net: Network, lo, hi, *, chunk: int = 8192) -> Bounds:
+    """Sound interval (IBP) bounds of every layer's pre-activation.
+
+    Args:
+        net: the network.
+        lo, hi: box corners, shape ``(B, n_in)`` (or ``(n_in,)``).
+        chunk: boxes per vectorised chunk.
+
+    Returns:
+        One ``(l, u)`` pair per layer (hidden layers, then the output), each
+        of shape ``(B, n_k)``: ``l <= W_k h + b_k <= u`` for every input in
+        the box.
+    """
+    lo, hi = _batch(lo, hi)
+    with single_blas():
+        parts = [_ibp(net, lo[i : i + chunk], hi[i : i + chunk]) for i in range(0, lo.shape[0], chunk)]
+    return _cat(parts, net.n_layers)
+
+
+def _cat(parts: list[Bounds], n: int) -> Bounds:
+    if len(parts) == 1:
+        return parts[0]
+    return [(np.concatenate([p[k][0] for p in parts]), np.concatenate([p[k][1] for p in parts])) for k in range(n)]
+
+
+# ----------------------------------------------------------------------- CROWN
+def _relax(l: np.ndarray, u: np.ndarray):
+    """Slopes of the ReLU relaxation: lower ``a z``; upper ``s z + t``."""
+    active = l >= 0.0
+    unstable = (l < 0.0) & (u > 0.0)
+    denom = np.where(unstable, u - l, 1.0)
+    s = np.where(unstable, u / denom, active.astype(np.float64))
+    t = np.where(unstable, -s * l, 0.0)
+    a = np.where(unstable, (u > -l).astype(np.float64), active.astype(np.float64))
+    return a, s, t
+
+
+_TCACHE: dict = {}
+_GEMM_FIRST = True
+
+
+def _first_step_tensor(C: np.ndarray, net: Network, k: int):
+    """Precomputed ``T`` so that one GEMM ``[a, s] @ T`` gives the first back-substitution step.
+
+    For shared ``C`` and ``lam = C W_k`` (fixed signs), the step through
+    ReLU layer ``k-1`` and affine layer ``k-1`` is
+    ``(lam+ * a + lam- * s) @ W_{k-1}`` = ``[a, s] @ [T+; T-]`` with
+    ``T+[j, (i, p)] = lam+[i, j] W_{k-1}[j, p]``.  Returns ``(T, Tb, Tbabs, ln)``
+    with the bias terms ``Tb[j, i] = lam+-[i, j] b_{k-1}[j]`` kept apart so the
+    coefficient tensor comes out contiguous.
+    """
+    # cache keyed by the network object (kept alive by the entry, checked by identity) and C
+    key = (id(net), k, C.shape, C.tobytes())
+    hit = _TCACHE.get(key)
+    if hit is not None and hit[0] is net:
+        return hit[1:]
+    lam = C @ net.weights[k]
+    lp, ln = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
+    W, bb = net.weights[k - 1], net.biases[k - 1]
+    T = np.concatenate([lp.T[:, :, None] * W[:, None, :], ln.T[:, :, None] * W[:, None, :]]).reshape(2 * lam.shape[1], -1)
+    Tb = np.concatenate([lp.T * bb[:, None], ln.T * bb[:, None]])
+    if len(_TCACHE) > 64:
+        _TCACHE.clear()
+    _TCACHE[key] = (net, T, Tb, np.abs(Tb), ln)
+    return T, Tb, np.abs(Tb), ln
+
+
+def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Sound lower bounds of ``C @ z_k`` over each box, by back-substitution.
+
+    ``z_k`` is layer ``k``'s pre-activation; ``bounds[j]`` for ``j < k`` gives
+    the hidden-layer bounds used by the relaxation.  ``C`` is ``(m, n_k)``
+    (shared) or ``(B, m, n_k)``.  Returns ``(lb (B, m), lam (B, m, n_in))``
+    where ``lam`` is the input coefficient matrix of the linear lower bound.
+
+    Round-off: ``cabs`` accumulates the absolute values of every term added
+    into the constant; the final allowance is ``ROUND_REL * (1 + S)``.
+    """
+    B = lo.shape[0]
+    w, b = net.weights[k], net.biases[k]
+    if C.ndim == 2 and k >= 1 and _GEMM_FIRST:
+        # first step as one GEMM over the batch (signs of C W_k are shared)
+        m = C.shape[0]
+        T, Tb, Tbabs, ln = _first_step_tensor(C, net, k)
+        a, s, t = _relax(*bounds[k - 1])
+        As = np.hstack([a, s])
+        lam = (As @ T).reshape(B, m, -1)
+        const = (C @ b)[None, :] + t @ ln.T + As @ Tb
+        cabs = (np.abs(C) @ np.abs(b))[None, :] + np.abs(t) @ np.abs(ln).T + As @ Tbabs
+        j0 = k - 2
+    else:
+        if C.ndim == 2:
+            C = np.broadcast_to(C, (B,) + C.shape)
+        m = C.shape[1]
+        lam = (C.reshape(B * m, -1) @ w).reshape(B, m, -1)
+        const = C @ b
+        cabs = np.abs(C) @ np.abs(b)
+        j0 = k - 1
+    for j in range(j0, -1, -1):
+        a, s, t = _relax(*bounds[j])
+        ln = np.minimum(lam, 0.0)
+        const = const + np.matmul(ln, t[:, :, None])[:, :, 0]
+        cabs = cabs - np.matmul(ln, np.abs(t)[:, :, None])[:, :, 0]
+        lam = np.maximum(lam, 0.0)
+        lam *= a[:, None, :]
+        ln *= s[:, None, :]
+        lam += ln
+        w, b = net.weights[j], net.biases[j]
+        m = lam.shape[1]
+        const = const + lam @ b
+        cabs = cabs + np.abs(lam) @ np.abs(b)
+        lam = (lam.reshape(B * m, -1) @ w).reshape(B, m, -1)
+    c = 0.5 * (lo + hi)
+    r = 0.5 * (hi - lo)
+    la = np.abs(lam)
+    lin = np.einsum("bmn,bn->bm", lam, c)
+    rad = np.einsum("bmn,bn->bm", la, r)
+    mag = cabs + np.abs(const) + np.einsum("bmn,bn->bm", la, np.abs(c)) + rad
+    lb = const + lin - rad - ROUND_REL * (1.0 + mag)
+    return lb, lam
+
+
+def _ibp_step(w: np.ndarray, b: np.ndarray, l: np.ndarray, u: np.ndarray):
+    """Interval bounds of ``W relu(z) + b`` given ``l <= z <= u`` (with outward rounding)."""
+    l, u = np.maximum(l, 0.0), np.maximum(u, 0.0)
+    c, r = 0.5 * (l + u), 0.5 * (u - l)
+    wa = np.abs(w)
+    mid, rad = c @ w.T + b, r @ wa.T
+    big = np.max(np.abs(c) + r, axis=1, keepdims=True)
+    slack = ROUND_REL * (1.0 + big * wa.sum(axis=1) + np.abs(b))
+    return mid - rad - slack, mid + rad + slack
+
+
+def _crown_chunk(net: Network, lo: np.ndarray, hi: np.ndarray, ibp: Bounds | None = None, output: bool = True) -> Bounds:
+    """CROWN bounds per layer; only neurons unstable (in some box) under intervals are back-substituted.
+
+    Layer ``k``'s interval is first recomputed from layer ``k-1``'s CROWN
+    bounds (cheap, and tighter than plain IBP); back-substitution then runs
+    only for the rows (neurons) that are still unstable in at least one box
+    of the chunk -- a stable neuron's relaxation is exact whatever its bounds.
+    With ``output=False`` the last layer keeps its interval bounds (callers
+    that back-substitute the output with their own coefficients).
+    """
+    ibp = _ibp(net, lo, hi) if ibp is None else ibp
+    out: Bounds = [ibp[0]]  # first layer: IBP is exact (up to rounding) for an affine map
+    last = net.n_layers - 1
+    for k in range(1, net.n_layers):
+        il, iu = _ibp_step(net.weights[k], net.biases[k], *out[k - 1])
+        l, u = np.maximum(ibp[k][0], il), np.minimum(ibp[k][1], iu)
+        if k == last and not output:
+            out.append((l, u))
+            break
+        rows = np.flatnonzero(np.any((l < 0.0) & (u > 0.0), axis=0)) if k < last else np.arange(l.shape[1])
+        if rows.size:
+            n = net.weights[k].shape[0]
+            E = np.eye(n)[rows]
+            lb, _ = _backward(net, out, k, np.vstack([E, -E]), lo, hi)
+            l = l.copy()
+            u = u.copy()
+            l[:, rows] = np.maximum(l[:, rows], lb[:, : rows.size])
+            u[:, rows] = np.minimum(u[:, rows], -lb[:, rows.size :])
+        out.append((l, u))
+    return out
+
+
+def crown_layer_bounds(net: Network, lo, hi, *, chunk: int = 4096) -> Bounds:
+    """Sound CROWN bounds of every layer's pre-activation, intersected with IBP.
+
+    Args:
+        net: the network.
+        lo, hi: box corners, shape ``(B, n_in)`` (or ``(n_in,)``).
+        chunk: boxes per vectorised chunk (peak memory ~ ``chunk * n_k * n_in`` floats).
+
+    Returns:
+        ``[(l_k, u_k)]`` per layer (hidden layers then output), each ``(B, n_k)``.
+    """
+    lo, hi = _batch(lo, hi)
+    with single_blas():
+        parts = [_crown_chunk(net, lo[i : i + chunk], hi[i : i + chunk]) for i in range(0, lo.shape[0], chunk)]
+    return _cat(parts, net.n_layers)
+
+
+def linear_lower_bounds(net: Network, lo, hi, C, *, layer_bounds: Bounds | None = None, chunk: int = 4096) -> np.ndarray:
+    """Sound lower bounds of ``C @ f(x)`` over each box.
+
+    Args:
+        net: the network.
+        lo, hi: box corners, ``(B, n_in)``.
+        C: output coefficients, ``(m, n_out)`` or ``(B, m, n_out)``.
+        layer_bounds: hidden-layer bounds to relax with (e.g. from
+            :func:`crown_layer_bounds`); CROWN bounds are computed if omitted.
+        chunk: boxes per vectorised chunk.
+
+    Returns:
+        ``lb`` of shape ``(B, m)`` with ``lb[i, j] <= (C f(x))_j`` for all ``x``
+        in box ``i`` (after outward rounding).
+    """
+    lo, hi = _batch(lo, hi)
+    C = np.asarray(C, dtype=np.float64)
+    out = []
+    with single_blas():
+        for i in range(0, lo.shape[0], chunk):
+            l, h = lo[i : i + chunk], hi[i : i + chunk]
+            lb_layers = _crown_chunk(net, l, h) if layer_bounds is None else [(p[i : i + chunk], q[i : i + chunk]) for p, q in layer_bounds]
+            Ci = C if C.ndim == 2 else C[i : i + chunk]
+            out.append(_backward(net, lb_layers, net.n_layers - 1, Ci, l, h)[0])
+    return np.concatenate(out) if out else np.zeros((0, C.shape[-2]))
+
+
+# ------------------------------------------------------------------ prove safe
+def _rows(unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray, list[slice]]:
+    """All polytope rows stacked: ``(A_all, b_all, slice per polytope)``."""
+    As, bs, sl, at = [], [], [], 0
+    for p in unsafe.polytopes:
+        As.append(p.A.reshape(-1, unsafe.n_outputs))
+        bs.append(p.b)
+        sl.append(slice(at, at + p.b.shape[0]))
+        at += p.b.shape[0]
+    A = np.vstack(As) if As else np.zeros((0, unsafe.n_outputs))
+    b = np.concatenate(bs) if bs else np.zeros(0)
+    return A, b, sl
+
+
+def _group(row_margin: np.ndarray, sl: list[slice]) -> np.ndarray:
+    """Per-polytope margin = best row margin (``-inf`` for a row-less polytope)."""
+    B = row_margin.shape[0]
+    out = np.full((B, len(sl)), -np.inf)
+    for k, s in enumerate(sl):
+        if s.stop > s.start:
+            out[:, k] = row_margin[:, s].max(axis=1)
+    return out
+
+
+def _interval_row_lb(A: np.ndarray, yl: np.ndarray, yu: np.ndarray) -> np.ndarray:
+    """Sound lower bound of ``A y`` for ``y`` in ``[yl, yu]`` (per box)."""
+    Ap, An = np.maximum(A, 0.0), np.minimum(A, 0.0)
+    lb = yl @ Ap.T + yu @ An.T
+    mag = np.abs(yl) @ Ap.T - np.abs(yu) @ An.T
+    return lb - ROUND_REL * (1.0 + mag)
+
+
+def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str):
+    """Per-polytope margins (``> 0``: that disjunct is proved infeasible), cascaded.
+
+    Returns ``(marg (B, K), layer_bounds, lam_idx, lam, row)``: the tightest
+    layer bounds computed per box, the boxes that reached the last stage run
+    and their output-row input coefficients ``lam (len(lam_idx), M, n_in)``
+    (used for split heuristics), and the per-row margins ``(B, M)``.
+    """
+    ibp = _ibp(net, lo, hi)
+    row = _interval_row_lb(A, *ibp[-1]) - b
+    marg = _group(row, sl)
+    none = np.zeros(0, dtype=np.int64), None
+    if method == "ibp" or A.shape[0] == 0:
+        return marg, ibp, *none, row
+    idx = np.flatnonzero(~np.all(marg > 0, axis=1))
+    if idx.size == 0:
+        return marg, ibp, *none, row
+    lb, lam = _backward(net, [(p[idx], q[idx]) for p, q in ibp], net.n_layers - 1, A, lo[idx], hi[idx])
+    row[idx] = np.maximum(row[idx], lb - b)
+    marg = _group(row, sl)
+    if method == "crown-ibp" or net.n_layers <= 2:  # one hidden layer: CROWN == CROWN-IBP
+        return marg, ibp, idx, lam, row
+    idx2 = idx[~np.all(marg[idx] > 0, axis=1)]
+    if idx2.size == 0:
+        return marg, ibp, idx2, lam[:0], row
+    cb = _crown_chunk(net, lo[idx2], hi[idx2], [(p[idx2], q[idx2]) for p, q in ibp], output=False)
+    lb2, lam2 = _backward(net, cb, net.n_layers - 1, A, lo[idx2], hi[idx2])
+    row[idx2] = np.maximum(row[idx2], lb2 - b)
+    marg = _group(row, sl)
+    for k in range(net.n_layers):
+        ibp[k][0][idx2] = cb[k][0]
+        ibp[k][1][idx2] = cb[k][1]
+    return marg, ibp, idx2, lam2, row
+
+
+def margins(net: Network, lo, hi, unsafe: UnsafeSet, *, method: Method = "crown", chunk: int = 4096) -> np.ndarray:
+    """Proved margins per box and unsafe polytope.
+
+    ``margins[i, k] = max_rows (lb(A_k,r y) - b_k,r)`` over box ``i`` with
+    sound lower bounds ``lb``; ``> 0`` means polytope ``k`` (an *unsafe*
+    disjunct) is proved unreachable from box ``i``; ``<= 0`` means not proved
+    (not that it is reachable).
+
+    Args:
+        net: the network.
+        lo, hi: box corners ``(B, n_in)``.
+        unsafe: the unsafe output set.
+        method: ``"ibp"``, ``"crown-ibp"`` or ``"crown"`` (tries the cheaper
+            ones first per box).
+        chunk: boxes per vectorised chunk.
+
+    Returns:
+        Array of shape ``(B, K)`` (``K`` = number of polytopes).
+    """
+    lo, hi = _batch(lo, hi)
+    A, b, sl = _rows(unsafe)
+    with single_blas():
+        out = [_margins_chunk(net, lo[i : i + chunk], hi[i : i + chunk], A, b, sl, method)[0] for i in range(0, lo.shape[0], chunk)]
+    res = np.concatenate(out) if out else np.zeros((0, len(sl)))
+    empty = np.any(lo > hi, axis=1)
+    res[empty] = np.inf  # an empty box reaches nothing
+    return res
+
+
+def prove_safe(net: Network, lo, hi, unsafe: UnsafeSet, *, method: Method = "crown", chunk: int = 4096) -> np.ndarray:
+    """Which boxes are proved SAFE: no input maps into any unsafe polytope.
+
+    Args:
+        net: the network.
+        lo, hi: box corners ``(B, n_in)``.
+        unsafe: the unsafe output set (union of ``A y <= b``; ties are unsafe).
+        method: see :func:`margins`.
+        chunk: boxes per vectorised chunk.
+
+    Returns:
+        Boolean ``(B,)``: ``True`` = proved safe (sound), ``False`` = not proved.
+    """
+    m = margins(net, lo, hi, unsafe, method=method, chunk=chunk)
+    return np.all(m > 0, axis=1)
+
+
+# ---------------------------------------------------------------------- backend
+def decide(net: Network, query, *, config=None, deadline: float | None = None, seed: int = 0) -> Result:
+    """Backend ``"bounds"``: HOLDS (guarantee SOUND) when bounds prove the box safe, else UNKNOWN.
+
+    Never reports VIOLATED: bound propagation cannot show reachability.
+    """
+    from fearl.solvers.configs import BoundsConfig, resolve
+
+    t0 = time.perf_counter()
+    try:
+        cfg = resolve(BoundsConfig, config, "bounds")
+        if deadline is not None and time.perf_counter() >= deadline:
+            return Result(Status.TIMEOUT, backend="bounds", name=query.name, seed=seed, reason="deadline passed before start")
+        m = margins(net, query.box.lo, query.box.hi, query.unsafe, method=cfg.method, chunk=cfg.chunk)[0]
+        dt = time.perf_counter() - t0
+        stats = {"method": cfg.method, "margins": [float(v) for v in m]}
+        if np.all(m > 0):
+            return Result(Status.HOLDS, SOUND, backend="bounds", name=query.name, seconds=dt, seed=seed, stats=stats)
+        return Result(
+            Status.UNKNOWN, backend="bounds", name=query.name, seconds=dt, seed=seed, stats=stats,
+            reason=f"{cfg.method} bounds could not exclude {int(np.sum(m <= 0))} unsafe disjunct(s)",
+        )
+    except Exception as exc:  # a backend never lets an exception become a verdict
+        from fearl.errors import FearlError
+
+        if isinstance(exc, FearlError):
+            raise
+        return Result(Status.ERROR, backend="bounds", name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=f"{type(exc).__name__}: {exc}")

@@ -1,0 +1,151 @@
+"""Frozen configuration dataclasses of the core solver backends.
+
+Each backend's ``decide(..., config=...)`` accepts one of these or a plain
+mapping (resolved with :func:`fearl.config.from_mapping`, which rejects
+unknown keys).  Times are seconds; tolerances are absolute in output units
+unless stated otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, TypeVar
+
+from fearl.config import from_mapping
+
+T = TypeVar("T")
+
+_BOUND_METHODS = ("ibp", "crown-ibp", "crown")
+
+
+@dataclass(frozen=True)
+class BoundsConfig:
+    """Sound bound propagation (backend ``"bounds"``).
+
+    Attributes:
+        method: ``"ibp"`` (intervals), ``"crown-ibp"`` (interval intermediate
+            bounds, linear back-substitution at the output) or ``"crown"``
+            (back-substitution for every layer, intersected with IBP; the
+            cheaper methods are tried first on each box, so ``"crown"``
+            proves everything the others prove).
+        chunk: boxes processed per vectorised chunk (bounds peak memory).
+    """
+
+    method: str = "crown"
+    chunk: int = 4096
+
+    def __post_init__(self) -> None:
+        if self.method not in _BOUND_METHODS:
+            raise ValueError(f"method must be one of {', '.join(_BOUND_METHODS)}, got {self.method!r}")
+        if self.chunk < 1:
+            raise ValueError("chunk must be >= 1")
+
+
+@dataclass(frozen=True)
+class MilpConfig:
+    """Big-M MILP through HiGHS (backend ``"milp"``).
+
+    Attributes:
+        bounds: ``"crown"`` or ``"ibp"``: neuron bounds used as big-M constants
+            and to eliminate stable neurons.
+        mip_feasibility_tolerance: HiGHS integrality / MIP feasibility tolerance.
+        primal_feasibility_tolerance: HiGHS LP primal feasibility tolerance.
+            A MILP witness is never trusted as is: it is replayed in float64
+            and, if needed, repaired by an LP over its activation pattern.
+        threads: HiGHS threads (1: the machine is shared).
+        presolve: HiGHS presolve ``"on"``, ``"off"`` or ``"auto"`` (off for
+            models with at most 24 binaries, where presolve costs more than it
+            saves: measured ~30 ms vs ~8 ms on a 16-binary model).
+    """
+
+    bounds: str = "crown"
+    mip_feasibility_tolerance: float = 1e-9
+    primal_feasibility_tolerance: float = 1e-9
+    threads: int = 1
+    presolve: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.bounds not in ("crown", "ibp"):
+            raise ValueError(f"bounds must be 'crown' or 'ibp', got {self.bounds!r}")
+        if not (0 < self.mip_feasibility_tolerance < 1e-3 and 0 < self.primal_feasibility_tolerance < 1e-3):
+            raise ValueError("tolerances must be in (0, 1e-3)")
+        if self.threads < 1:
+            raise ValueError("threads must be >= 1")
+        if self.presolve not in ("auto", "on", "off"):
+            raise ValueError(f"presolve must be 'auto', 'on' or 'off', got {self.presolve!r}")
+
+
+@dataclass(frozen=True)
+class FalsifyConfig:
+    """The falsifier: corners, uniform samples, then PGD on the unsafe margin.
+
+    Attributes:
+        n_samples: uniform random inputs tried per query (besides the centre
+            and up to ``max_corners`` corners).
+        max_corners: random box corners tried.
+        pgd_steps: projected sign-gradient steps.
+        pgd_starts: starting points (the best samples) refined by PGD.
+        batch: points evaluated per vectorised batch.
+    """
+
+    n_samples: int = 256
+    max_corners: int = 64
+    pgd_steps: int = 30
+    pgd_starts: int = 16
+    batch: int = 4096
+
+    def __post_init__(self) -> None:
+        for k in ("n_samples", "max_corners", "pgd_steps", "pgd_starts"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k} must be >= 0")
+        if self.batch < 1:
+            raise ValueError("batch must be >= 1")
+
+
+@dataclass(frozen=True)
+class BabConfig:
+    """Input-splitting branch and bound (backend ``"exact"``).
+
+    Attributes:
+        split: ``"smart"`` (side with the largest width x bound-sensitivity
+            product, from the CROWN coefficients) or ``"widest"``.
+        milp_unstable: a node whose number of unstable ReLUs is at most this
+            is handed to the MILP (complete leaf).
+        max_depth: a node this deep goes to the MILP whatever its instability.
+        batch: nodes bounded together per level (vectorised CROWN).
+        falsify_every: run the sampling falsifier on open nodes every this
+            many levels (0: only at the root).
+        samples_per_node: random points tried per open node when falsifying.
+        pgd_steps: PGD steps of the falsifier at the root.
+        milp: configuration of the leaf MILPs.
+    """
+
+    split: str = "smart"
+    milp_unstable: int = 6
+    max_depth: int = 40
+    batch: int = 2048
+    falsify_every: int = 1
+    samples_per_node: int = 4
+    pgd_steps: int = 20
+    milp: MilpConfig = MilpConfig()
+
+    def __post_init__(self) -> None:
+        if self.split not in ("smart", "widest"):
+            raise ValueError(f"split must be 'smart' or 'widest', got {self.split!r}")
+        if self.milp_unstable < 0 or self.max_depth < 1 or self.batch < 1:
+            raise ValueError("milp_unstable >= 0, max_depth >= 1 and batch >= 1 are required")
+        if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
+            raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")
+
+
+def resolve(cls: type[T], config: Any, where: str) -> T:
+    """``config`` as a ``cls`` instance (``None`` -> defaults; mapping -> from_mapping)."""
+    if config is None:
+        return cls()  # type: ignore[call-arg]
+    if isinstance(config, cls):
+        return config
+    if isinstance(config, Mapping):
+        return from_mapping(cls, config, where=where)
+    from fearl.errors import ConfigError
+
+    raise ConfigError(f"{where}: expected a {cls.__name__} or a mapping, got {type(config).__name__}")

@@ -1,0 +1,377 @@
+"""Exact decision by a big-M MILP solved with HiGHS (backend ``"milp"``).
+
+Encoding (one MILP per unsafe disjunct not already excluded by bounds):
+
+* columns: the inputs ``x`` (bounded by the box), one ``h`` per hidden
+  neuron that is not stably inactive, one binary ``d`` per unstable neuron;
+* a stably active neuron (``l >= 0``) is the equality ``h = W h_prev + b``;
+  a stably inactive one (``u <= 0``) is dropped (``h = 0``);
+* an unstable neuron (``l < 0 < u``): ``h >= z``, ``h <= z - l (1 - d)``,
+  ``h <= u d``, ``h >= 0`` with ``z = W h_prev + b`` and the CROWN/IBP
+  bounds ``l, u`` of ``z`` on the box as big-M constants;
+* the disjunct's rows ``A (W_L h + b_L) <= b``.
+
+The constraint matrix is built with numpy and passed to HiGHS in one
+``passModel`` call.  Tolerances: HiGHS works with primal feasibility and
+integrality tolerances (``MilpConfig``, default 1e-9); "infeasible" is
+therefore a decision up to those tolerances (as for every MILP-based
+verifier).  A feasible point is never trusted: its ``x`` is replayed through
+the float64 network; if the replay misses the closed polytope (round-off at
+a tie), an LP over the activation pattern of ``x`` looks for the point
+deepest inside the polytope, which is then replayed.  No replay, no VIOLATED.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fearl.nn.network import Network
+from fearl.result import EXACT, Result, Status
+from fearl.solvers.query import Query
+from fearl.solvers.replay import replay
+
+_INF = np.inf
+
+
+def _new_highs():
+    """A raw HiGHS instance (the highspy.Highs wrapper adds per-instance callbacks we do not use)."""
+    import highspy
+
+    global _BANNER_DONE
+    if not _BANNER_DONE:  # HiGHS prints a banner on its first construction, before output_flag applies
+        import os
+        import sys
+
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "w") as devnull:
+                os.dup2(devnull.fileno(), 1)
+                h = highspy._core._Highs()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+        _BANNER_DONE = True
+        return h
+    return highspy._core._Highs()
+
+
+_BANNER_DONE = False
+
+
+def _highs(cfg, time_limit: float | None, n_binaries: int = 0):
+    h = _new_highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", int(cfg.threads) if cfg is not None else 1)
+    if cfg is not None:
+        h.setOptionValue("mip_feasibility_tolerance", float(cfg.mip_feasibility_tolerance))
+        h.setOptionValue("primal_feasibility_tolerance", float(cfg.primal_feasibility_tolerance))
+        pre = cfg.presolve if cfg.presolve != "auto" else ("on" if n_binaries > 24 else "off")
+        h.setOptionValue("presolve", pre)
+    if time_limit is not None:
+        h.setOptionValue("time_limit", max(float(time_limit), 1e-3))
+    return h
+
+
+def _pass(h, cost, clo, cup, rlo, rup, rows, cols, vals, integer):
+    import highspy
+    import scipy.sparse as sp
+
+    ncol, nrow = len(clo), len(rlo)
+    M = sp.csc_matrix((vals, (rows, cols)), shape=(nrow, ncol))
+    M.sum_duplicates()
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = ncol, nrow
+    lp.col_cost_ = np.asarray(cost, dtype=np.float64)
+    lp.col_lower_ = np.asarray(clo, dtype=np.float64)
+    lp.col_upper_ = np.asarray(cup, dtype=np.float64)
+    lp.row_lower_ = np.asarray(rlo, dtype=np.float64)
+    lp.row_upper_ = np.asarray(rup, dtype=np.float64)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = M.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = M.indices.astype(np.int32)
+    lp.a_matrix_.value_ = M.data.astype(np.float64)
+    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = ncol, nrow
+    if integer is not None and np.any(integer):
+        lp.integrality_ = [highspy.HighsVarType.kInteger if f else highspy.HighsVarType.kContinuous for f in integer]
+    h.passModel(lp)
+
+
+class _Builder:
+    """Accumulates a sparse model as COO triplets (vectorised per block)."""
+
+    def __init__(self) -> None:
+        self.clo: list[np.ndarray] = []
+        self.cup: list[np.ndarray] = []
+        self.cint: list[np.ndarray] = []
+        self.rlo: list[np.ndarray] = []
+        self.rup: list[np.ndarray] = []
+        self.r: list[np.ndarray] = []
+        self.c: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        self.ncol = 0
+        self.nrow = 0
+
+    def cols(self, lo, hi, integer: bool = False) -> np.ndarray:
+        lo = np.asarray(lo, dtype=np.float64)
+        idx = np.arange(self.ncol, self.ncol + lo.size)
+        self.clo.append(lo)
+        self.cup.append(np.asarray(hi, dtype=np.float64))
+        self.cint.append(np.full(lo.size, integer))
+        self.ncol += lo.size
+        return idx
+
+    def rows(self, n: int, lo, hi) -> np.ndarray:
+        idx = np.arange(self.nrow, self.nrow + n)
+        self.rlo.append(np.broadcast_to(np.asarray(lo, dtype=np.float64), (n,)).copy())
+        self.rup.append(np.broadcast_to(np.asarray(hi, dtype=np.float64), (n,)).copy())
+        self.nrow += n
+        return idx
+
+    def dense(self, rows: np.ndarray, cols: np.ndarray, M: np.ndarray) -> None:
+        """Add block ``M`` (len(rows) x len(cols)) at those rows/cols (zeros skipped)."""
+        if M.size == 0:
+            return
+        rr, cc = np.nonzero(M)
+        self.r.append(rows[rr])
+        self.c.append(cols[cc])
+        self.v.append(M[rr, cc])
+
+    def diag(self, rows: np.ndarray, cols: np.ndarray, vals) -> None:
+        vals = np.broadcast_to(np.asarray(vals, dtype=np.float64), rows.shape)
+        self.r.append(rows)
+        self.c.append(cols)
+        self.v.append(vals.copy())
+
+    def arrays(self):
+        cat = lambda xs, dt=np.float64: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dtype=dt)  # noqa: E731
+        return (
+            cat(self.clo), cat(self.cup), cat(self.rlo), cat(self.rup),
+            cat(self.r, np.int64), cat(self.c, np.int64), cat(self.v), cat(self.cint, bool),
+        )
+
+
+def encode_network(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds) -> tuple[_Builder, np.ndarray, np.ndarray, dict]:
+    """Big-M encoding of ``net`` on box ``[lo, hi]``.
+
+    Returns ``(builder, x_cols, last_cols, stats)`` where ``last_cols`` are the
+    columns of the last hidden layer's kept neurons (``x_cols`` for a net with
+    no hidden layer) and ``last_keep`` (in stats) their neuron indices.
+    """
+    bld = _Builder()
+    xc = bld.cols(lo, hi)
+    prev_cols, prev_keep = xc, np.arange(net.input_dim)
+    n_unstable = n_active = n_inactive = 0
+    for k in range(net.n_layers - 1):
+        W = net.weights[k][:, prev_keep]
+        bias = net.biases[k]
+        l, u = layer_bounds[k]
+        act = l >= 0.0
+        uns = (l < 0.0) & (u > 0.0)
+        n_active += int(act.sum())
+        n_unstable += int(uns.sum())
+        n_inactive += int((~act & ~uns).sum())
+        ia, iu = np.flatnonzero(act), np.flatnonzero(uns)
+        # active: h - W h_prev = b
+        ha = bld.cols(l[ia], u[ia])
+        ra = bld.rows(ia.size, bias[ia], bias[ia])
+        bld.diag(ra, ha, 1.0)
+        bld.dense(ra, prev_cols, -W[ia])
+        # unstable
+        hu = bld.cols(np.zeros(iu.size), u[iu])
+        du = bld.cols(np.zeros(iu.size), np.ones(iu.size), integer=True)
+        r1 = bld.rows(iu.size, bias[iu], _INF)  # h - W h_prev >= b
+        bld.diag(r1, hu, 1.0)
+        bld.dense(r1, prev_cols, -W[iu])
+        r2 = bld.rows(iu.size, -_INF, bias[iu] - l[iu])  # h - W h_prev - l d <= b - l
+        bld.diag(r2, hu, 1.0)
+        bld.dense(r2, prev_cols, -W[iu])
+        bld.diag(r2, du, -l[iu])
+        r3 = bld.rows(iu.size, -_INF, 0.0)  # h - u d <= 0
+        bld.diag(r3, hu, 1.0)
+        bld.diag(r3, du, -u[iu])
+        keep = np.concatenate([ia, iu])
+        cols = np.concatenate([ha, hu])
+        order = np.argsort(keep)
+        prev_keep, prev_cols = keep[order], cols[order]
+    stats = {"unstable": n_unstable, "active": n_active, "inactive": n_inactive, "last_keep": prev_keep}
+    return bld, xc, prev_cols, stats
+
+
+def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_limit):
+    """Add ``A y <= b`` to a copy of the encoding and solve; ``(status, x or None, nodes)``."""
+    import highspy
+
+    clo, cup, rlo, rup, r, c, v, cint = bld_args
+    WL = net.weights[-1][:, last_keep]
+    bL = net.biases[-1]
+    nrow = rlo.size
+    if A.shape[0]:
+        G = A @ WL
+        rr, cc = np.nonzero(G)
+        r = np.concatenate([r, nrow + rr])
+        c = np.concatenate([c, last_cols[cc]])
+        v = np.concatenate([v, G[rr, cc]])
+        rlo = np.concatenate([rlo, np.full(A.shape[0], -_INF)])
+        rup = np.concatenate([rup, b - A @ bL])
+    h = _highs(cfg, time_limit, int(cint.sum()))
+    _pass(h, np.zeros(clo.size), clo, cup, rlo, rup, r, c, v, cint)
+    h.run()
+    st = h.getModelStatus()
+    nodes = int(getattr(h.getInfo(), "mip_node_count", 0) or 0)
+    S = highspy.HighsModelStatus
+    if st == S.kOptimal:
+        x = np.asarray(h.getSolution().col_value, dtype=np.float64)[xc]
+        return "feasible", x, nodes
+    if st == S.kInfeasible:
+        return "infeasible", None, nodes
+    if st == S.kTimeLimit:
+        return "timeout", None, nodes
+    return f"highs status {h.modelStatusToString(st)}", None, nodes
+
+
+def pattern_lp_witness(net: Network, query: Query, x0: np.ndarray, k: int, *, time_limit: float | None = None):
+    """The point deepest inside unsafe disjunct ``k`` within the linear region of ``x0``.
+
+    Fixes the activation pattern of ``x0`` (the net is affine there) and
+    solves ``min t`` s.t. ``x`` in the box, each pre-activation keeps its sign,
+    ``A_k y - b_k <= t``.  Returns the candidate ``x`` (to be replayed) or ``None``.
+    """
+    import highspy
+
+    box = query.box
+    pre = net.pre_activations(np.clip(x0, box.lo, box.hi))
+    n = net.input_dim
+    M, c = np.eye(n), np.zeros(n)
+    sign_rows, sign_lo, sign_hi = [], [], []
+    for j in range(net.n_layers - 1):
+        M = net.weights[j] @ M
+        c = net.weights[j] @ c + net.biases[j]
+        act = pre[j] > 0.0
+        sign_rows.append(M)
+        sign_lo.append(np.where(act, -c, -_INF))
+        sign_hi.append(np.where(act, _INF, -c))
+        M = M * act[:, None]
+        c = c * act
+    M = net.weights[-1] @ M
+    c = net.weights[-1] @ c + net.biases[-1]
+    P = query.polytopes[k]
+    if P.A.shape[0] == 0:
+        return np.clip(x0, box.lo, box.hi)
+    G = P.A @ M  # A y - b = G x + (A c - b) <= t
+    rows_x = np.vstack(sign_rows + [G]) if sign_rows else G
+    n_sign = rows_x.shape[0] - G.shape[0]
+    # columns: x (n), t (1)
+    D = np.hstack([rows_x, np.concatenate([np.zeros(n_sign), -np.ones(G.shape[0])])[:, None]])
+    rlo = np.concatenate(sign_lo + [np.full(G.shape[0], -_INF)])
+    rup = np.concatenate(sign_hi + [P.b - P.A @ c])
+    rr, cc = np.nonzero(D)
+    h = _highs(None, time_limit)
+    cost = np.zeros(n + 1)
+    cost[-1] = 1.0
+    _pass(h, cost, np.concatenate([box.lo, [-1e6]]), np.concatenate([box.hi, [1e6]]), rlo, rup, rr, cc, D[rr, cc], None)
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        return None
+    return np.asarray(h.getSolution().col_value, dtype=np.float64)[:n]
+
+
+def confirm(net: Network, query: Query, x: np.ndarray, k: int, *, time_limit: float | None = None):
+    """Replay ``x``; if it misses, replay the pattern-LP repair. ``(cex or None, reason)``."""
+    cex, why = replay(net, query, x)
+    if cex is not None:
+        return cex, ""
+    x2 = pattern_lp_witness(net, query, x, k, time_limit=time_limit)
+    if x2 is not None:
+        cex2, why2 = replay(net, query, x2)
+        if cex2 is not None:
+            return cex2, ""
+        why = f"{why}; after pattern-LP repair: {why2}"
+    return None, why
+
+
+def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bounds=None, disjuncts=None) -> tuple[Status, object, str, dict]:
+    """Core MILP decision on ``query.box``; ``(status, cex, reason, stats)`` (no Result wrapping)."""
+    from fearl.solvers import bounds as bd
+
+    lo, hi = query.box.lo, query.box.hi
+    if layer_bounds is None:
+        lb_fn = bd.crown_layer_bounds if cfg.bounds == "crown" else bd.interval_bounds
+        layer_bounds = [(p[0], q[0]) for p, q in lb_fn(net, lo[None], hi[None])]
+    if disjuncts is None:
+        A, b, sl = bd._rows(query.unsafe)
+        # rows of each disjunct proved by the output bounds need no MILP
+        yl, yu = layer_bounds[-1]
+        row = bd._interval_row_lb(A, yl[None], yu[None])[0] - b if A.shape[0] else np.zeros(0)
+        disjuncts = [k for k, s in enumerate(sl) if not (s.stop > s.start and row[s].max() > 0)]
+    bld, xc, last_cols, st = encode_network(net, lo, hi, layer_bounds)
+    args = bld.arrays()
+    stats = {"unstable": st["unstable"], "milps": 0, "milp_nodes": 0}
+    reasons = []
+    for k in disjuncts:
+        tl = None if deadline is None else deadline - time.perf_counter()
+        if tl is not None and tl <= 0:
+            return Status.TIMEOUT, None, "deadline reached in the MILP", stats
+        P = query.polytopes[k]
+        res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b, cfg, tl)
+        stats["milps"] += 1
+        stats["milp_nodes"] += nodes
+        if res == "infeasible":
+            continue
+        if res == "timeout":
+            return Status.TIMEOUT, None, "HiGHS time limit reached", stats
+        if res != "feasible":
+            reasons.append(f"disjunct {k}: {res}")
+            continue
+        cex, why = confirm(net, query, x, k)
+        if cex is not None:
+            return Status.VIOLATED, cex, "", stats
+        reasons.append(f"disjunct {k}: MILP point failed replay ({why})")
+    if reasons:
+        return Status.UNKNOWN, None, "; ".join(reasons), stats
+    return Status.HOLDS, None, "", stats
+
+
+def decide(net: Network, query: Query, *, config=None, deadline: float | None = None, seed: int = 0) -> Result:
+    """Backend ``"milp"``: exact decision of ``query`` by big-M MILP (HiGHS).
+
+    Args:
+        net: the network.
+        query: box + unsafe set.
+        config: :class:`fearl.solvers.configs.MilpConfig` or a mapping.
+        deadline: absolute ``time.perf_counter()`` limit; TIMEOUT when hit.
+        seed: unused (the MILP is deterministic); recorded in the result.
+
+    Returns:
+        HOLDS (EXACT) / VIOLATED (replayed witness) / UNKNOWN / TIMEOUT / ERROR.
+    """
+    from fearl.errors import FearlError
+    from fearl.solvers.configs import MilpConfig, resolve
+
+    cfg = resolve(MilpConfig, config, "milp")
+    t0 = time.perf_counter()
+    try:
+        if deadline is not None and t0 >= deadline:
+            return Result(Status.TIMEOUT, backend="milp", name=query.name, seed=seed, reason="deadline passed before start")
+        if query.box.is_empty:
+            return Result(Status.HOLDS, EXACT, backend="milp", name=query.name, seed=seed, reason="empty input box")
+        from fearl.solvers.bounds import single_blas
+
+        with single_blas():
+            status, cex, reason, stats = decide_box(net, query, cfg, deadline)
+    except FearlError:
+        raise
+    except Exception as exc:
+        return Result(Status.ERROR, backend="milp", name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=f"{type(exc).__name__}: {exc}")
+    return Result(
+        status, EXACT if status is Status.HOLDS else _none(), backend="milp", counterexample=cex,
+        name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=reason, stats=stats,
+    )
+
+
+def _none():
+    from fearl.result import NO_GUARANTEE
+
+    return NO_GUARANTEE

@@ -1,0 +1,99 @@
+"""FEARL property files: parse, validate, lower, print, export.
+
+Pipeline of pure stages, each raising :class:`fearl.errors.SpecError`
+(located ``file:line:col: message``; several at once as
+:class:`fearl.errors.ErrorList`)::
+
+    text --read/parse_spec--> SpecAST --validate--> [Diagnostic] --lower--> Spec
+
+Public API::
+
+    load_spec(path) -> Spec                 # .spec, .vnnlib, .vnnlib.gz
+    parse_spec(text, filename) -> SpecAST
+    validate(spec_ast) -> list[Diagnostic]
+    lower(spec_ast) -> Spec
+    format_spec(ast_or_spec) -> str         # canonical text
+    check_text(text, filename) -> (SpecAST, list[Diagnostic])   # all problems, never raises
+
+The language is documented in ``docs/spec-language.md``.  Nothing here imports
+torch or gymnasium.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fearl.errors import ErrorList, SpecError
+from fearl.spec.ast import SpecAST
+from fearl.spec.lower import lower
+from fearl.spec.parser import parse_partial, parse_spec
+from fearl.spec.printer import format_spec
+from fearl.spec.validate import Diagnostic, validate
+
+__all__ = [
+    "Diagnostic", "SpecAST", "check_text", "format_spec", "is_vnnlib", "load_spec", "lower",
+    "parse_spec", "read_text", "validate",
+]
+
+
+def is_vnnlib(path) -> bool:
+    """Whether ``path`` names a VNN-LIB file (``.vnnlib`` or ``.vnnlib.gz``)."""
+    name = str(path).lower()
+    return name.endswith(".vnnlib") or name.endswith(".vnnlib.gz")
+
+
+def read_text(path) -> str:
+    """Read a spec file as UTF-8; unreadable files are a :class:`SpecError`."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise SpecError(f"{p}: is a directory, not a spec file") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise SpecError(f"{p}: cannot read ({exc.strerror})") from None
+
+
+def check_text(text: str, filename: str = "<string>") -> tuple[SpecAST, list[Diagnostic]]:
+    """Parse and validate, collecting *every* problem (syntax and semantic) without raising.
+
+    When the text is not even well-bracketed only the syntax errors are returned
+    (a partial tree would give misleading follow-up errors).
+    """
+    ast, syntax = parse_partial(text, filename)
+    diags = [Diagnostic("error", e.location, e.message) for e in syntax]
+    unbalanced = any(e.message.startswith("unbalanced") for e in syntax)
+    if not unbalanced:
+        # semantic problems of the forms that did parse; skip those a dropped form explains
+        sem = validate(ast)
+        if syntax:
+            sem = [d for d in sem if not d.message.startswith(("undeclared", "no (actions"))]
+        diags += sem
+    diags.sort(key=lambda d: (d.location.line, d.location.col) if d.location else (0, 0))
+    return ast, diags
+
+
+def load_spec(path):
+    """Load a property file.
+
+    Args:
+        path: a ``.spec`` file, or ``.vnnlib`` / ``.vnnlib.gz`` (read by
+            :mod:`fearl.spec.vnnlib`).
+
+    Returns:
+        The lowered :class:`~fearl.spec.property.Spec`.
+
+    Raises:
+        SpecError / ErrorList: every error in the file (warnings do not raise).
+    """
+    if is_vnnlib(path):
+        from fearl.spec.vnnlib import read_vnnlib, vnnlib_to_spec
+
+        return vnnlib_to_spec(read_vnnlib(path), source=str(path))
+    text = read_text(path)
+    ast, diags = check_text(text, str(path))
+    ErrorList.raise_if_any([d.to_error() for d in diags if d.severity == "error"])
+    return lower(ast, source=str(path))

@@ -1,0 +1,579 @@
+"""Stage 3: semantic checks of a parsed spec; every problem at once.
+
+:func:`resolve` turns names into indices and preconditions into boxes,
+recording a :class:`Diagnostic` for each problem (undeclared/duplicate names,
+empty intervals, bounds outside the declared domain, bad action indices...).
+:func:`validate` adds the whole-spec checks: a property forbidding every
+action, and **conflicts**: overlapping properties whose forbidden sets
+together leave no allowed action (no policy can satisfy the spec there).
+Conflicts are errors unless the spec says ``(option conflicts warn)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fearl.box import Box
+from fearl.errors import SourceLocation, SpecError
+from fearl.spec import ast as A
+from fearl.spec.lower import DnfTooLarge, MAX_DISJUNCTS, Nonlinear, atom_violation, linearize, negate_dnf, pre_dnf
+
+OPTIONS = {"conflicts": ("error", "warn")}
+MAX_CONFLICT_NODES = 20000  # cap on the overlap enumeration (reported when hit)
+MAX_CONFLICTS_REPORTED = 50
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    """One finding of validation.
+
+    Attributes:
+        severity: ``"error"`` (the spec is rejected) or ``"warning"``.
+        location: where (``None`` for whole-file problems without a place).
+        message: text without the location prefix, with the offending values.
+    """
+
+    severity: str
+    location: SourceLocation | None
+    message: str
+
+    def __str__(self) -> str:
+        prefix = f"{self.location}: " if self.location else ""
+        return f"{prefix}{'warning: ' if self.severity == 'warning' else ''}{self.message}"
+
+    def to_error(self) -> SpecError:
+        return SpecError(self.message, self.location)
+
+
+def fmt_num(x: float) -> str:
+    """Shortest text that reads back as ``x`` (``1`` for ``1.0``)."""
+    if x != x:
+        return "nan"
+    r = repr(float(x))
+    if r.endswith(".0"):
+        r = r[:-2]
+    if r == "-0":
+        r = "0"
+    return r
+
+
+def interval_text(lo: float, hi: float) -> str:
+    return f"[{fmt_num(lo)}, {fmt_num(hi)}]"
+
+
+@dataclass
+class ResolvedProperty:
+    name: str
+    loc: SourceLocation | None
+    boxes: list[tuple[np.ndarray, np.ndarray, SourceLocation | None]]
+    z_lo: np.ndarray
+    z_hi: np.ndarray
+    forbidden: set[int] | None  # only-forbid properties on discrete actions
+    polytopes: list[tuple[np.ndarray, np.ndarray]]  # unsafe {A y <= b} (forbid ones excluded)
+    has_require: bool = False
+
+
+@dataclass
+class Resolved:
+    """Names -> indices, preconditions -> boxes (internal to validate/lower)."""
+
+    filename: str
+    sensor_names: list[str] = field(default_factory=list)
+    sensor_lo: list[float] = field(default_factory=list)
+    sensor_hi: list[float] = field(default_factory=list)
+    context_name: str = "z"
+    z_lo: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    z_hi: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    output_names: list[str] = field(default_factory=list)
+    discrete: bool = True
+    has_outputs: bool = False
+    bad_outputs: set[str] = field(default_factory=set)  # declared with an invalid index (already reported)
+    options: dict[str, str] = field(default_factory=dict)
+    properties: list[ResolvedProperty] = field(default_factory=list)
+    diagnostics: list[Diagnostic] = field(default_factory=list)
+
+    @property
+    def errors(self) -> list[Diagnostic]:
+        return [d for d in self.diagnostics if d.severity == "error"]
+
+    def error(self, loc, msg) -> None:
+        d = Diagnostic("error", loc, msg)
+        if d not in self.diagnostics:
+            self.diagnostics.append(d)
+
+    def warn(self, loc, msg) -> None:
+        d = Diagnostic("warning", loc, msg)
+        if d not in self.diagnostics:
+            self.diagnostics.append(d)
+
+    def prop(self, name: str) -> ResolvedProperty:
+        for p in self.properties:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    @property
+    def domain(self) -> Box:
+        return Box(self.sensor_lo, self.sensor_hi)
+
+    def to_spec(self, source: str | None):
+        from fearl.spec.property import Polytope, Property, Spec, UnsafeSet
+
+        n = len(self.output_names)
+        props = []
+        for p in self.properties:
+            if p.forbidden is not None and not p.polytopes:
+                unsafe = UnsafeSet.from_forbidden_actions(sorted(p.forbidden), n)
+            else:
+                polys = []
+                if p.forbidden:
+                    polys.extend(UnsafeSet.from_forbidden_actions(sorted(p.forbidden), n).polytopes)
+                polys.extend(Polytope(Am, b) for Am, b in p.polytopes)
+                unsafe = UnsafeSet(tuple(polys), n, None)
+            boxes = tuple(Box(lo, hi) for lo, hi, _ in p.boxes)
+            props.append(Property(p.name, boxes, Box(p.z_lo, p.z_hi), unsafe, p.loc))
+        return Spec(
+            sensor_names=tuple(self.sensor_names),
+            sensor_domain=Box(self.sensor_lo, self.sensor_hi),
+            z_box=Box(self.z_lo, self.z_hi),
+            output_names=tuple(self.output_names),
+            discrete_actions=self.discrete,
+            properties=tuple(props),
+            source=source,
+        )
+
+
+def _file_loc(ast: A.SpecAST) -> SourceLocation:
+    return SourceLocation(ast.filename, 1, 1)
+
+
+def resolve(ast: A.SpecAST) -> Resolved:
+    """Resolve names and build boxes / unsafe sets, recording every problem."""
+    r = Resolved(ast.filename)
+    kinds: dict[str, tuple[str, SourceLocation | None]] = {}  # name -> (kind, where declared)
+
+    def declare(name: str, kind: str, loc) -> bool:
+        if name in kinds:
+            k, where = kinds[name]
+            r.error(loc, f"duplicate name {name}: already declared as {k}" + (f" at {where}" if where else ""))
+            return False
+        kinds[name] = (kind, loc)
+        return True
+
+    def check_interval(name, lo, hi, loc) -> None:
+        if lo == lo and hi == hi and lo > hi:
+            r.error(loc, f"empty interval for {name}: {fmt_num(lo)} > {fmt_num(hi)}")
+
+    # --- declarations ------------------------------------------------------------
+    contexts = ast.decls(A.ContextDecl)
+    outputs = ast.decls(A.OutputsDecl)
+    for d in ast.decls():
+        if isinstance(d, A.SensorDecl):
+            check_interval(d.name, d.lo, d.hi, d.loc)
+            if declare(d.name, "a sensor", d.loc):
+                r.sensor_names.append(d.name)
+                r.sensor_lo.append(d.lo)
+                r.sensor_hi.append(d.hi)
+        elif isinstance(d, A.SensorVecDecl):
+            check_interval(f"{d.base}_1..{d.base}_{d.count}", d.lo, d.hi, d.loc)
+            for nm in d.names:
+                if declare(nm, "a sensor", d.loc):
+                    r.sensor_names.append(nm)
+                    r.sensor_lo.append(d.lo)
+                    r.sensor_hi.append(d.hi)
+        elif isinstance(d, A.OptionDecl):
+            if d.name not in OPTIONS:
+                r.error(d.loc, f"unknown option {d.name} (known: {', '.join(sorted(OPTIONS))})")
+            elif d.value not in OPTIONS[d.name]:
+                r.error(d.loc, f"option {d.name} must be one of {', '.join(OPTIONS[d.name])}, got {d.value}")
+            elif d.name in r.options:
+                r.error(d.loc, f"option {d.name} given twice")
+            else:
+                r.options[d.name] = d.value
+    if len(contexts) > 1:
+        for d in contexts[1:]:
+            r.error(d.loc, f"only one (context ...) is allowed; first one at {contexts[0].loc}")
+    if contexts:
+        c = contexts[0]
+        r.context_name = c.name
+        cb = c.coord_bounds()
+        if c.bounds and len(c.bounds) not in (1, c.dim):
+            r.error(c.loc, f"context {c.name} has dimension {c.dim} but {len(c.bounds)} (LO HI) pairs")
+            cb = [(-1.0, 1.0)] * c.dim
+        for i, (lo, hi) in enumerate(cb):
+            if lo == lo and hi == hi and lo > hi:
+                r.error(c.loc, f"empty interval for {c.name}_{i + 1}: {fmt_num(lo)} > {fmt_num(hi)}")
+                break
+        r.z_lo = np.array([b[0] for b in cb], dtype=np.float64)
+        r.z_hi = np.array([b[1] for b in cb], dtype=np.float64)
+        for nm in c.names:
+            declare(nm, "a context variable", c.loc)
+    if not outputs:
+        r.error(_file_loc(ast), "no (actions ...) or (outputs ...) declaration")
+    else:
+        for d in outputs[1:]:
+            r.error(d.loc, f"only one (actions ...) or (outputs ...) is allowed; first one at {outputs[0].loc}")
+        od = outputs[0]
+        r.has_outputs = True
+        r.discrete = od.discrete
+        kind = "an action" if od.discrete else "an output"
+        n = len(od.items)
+        names: list[str | None] = [None] * n
+        for it in od.items:
+            declare(it.name, kind, it.loc)
+            if it.index >= n:
+                r.error(it.loc, f"{kind[3:] if kind.startswith('an ') else kind} index {it.index} of {it.name} "
+                                f"out of range: {n} declared, indices must be 0..{n - 1}")
+            elif names[it.index] is not None:
+                r.error(it.loc, f"duplicate index {it.index}: {names[it.index]} and {it.name}")
+            else:
+                names[it.index] = it.name
+        r.output_names = [nm if nm is not None else f"_unused_{i}" for i, nm in enumerate(names)]
+        r.bad_outputs = {it.name for it in od.items if it.name not in names}
+    sensor_index = {nm: i for i, nm in enumerate(r.sensor_names)}
+    z_names = contexts[0].names if contexts else ()
+    z_index = {nm: i for i, nm in enumerate(z_names)}
+    out_index = {nm: i for i, nm in enumerate(r.output_names) if nm in kinds}
+    dom_lo, dom_hi = np.array(r.sensor_lo, dtype=np.float64), np.array(r.sensor_hi, dtype=np.float64)
+
+    def bound_interval(b: A.Bound, lo0: float, hi0: float) -> tuple[float, float]:
+        return (b.lo if b.lo is not None else lo0), (b.hi if b.hi is not None else hi0)
+
+    def check_bound(b: A.Bound, table: dict[str, int], los, his, what: str, other: dict[str, int], other_msg: str):
+        if b.var not in table:
+            if b.var in other:
+                r.error(b.loc, f"{b.var} is {other_msg}")
+            elif b.var in kinds:
+                r.error(b.loc, f"{b.var} is {kinds[b.var][0]}, not {what}")
+            else:
+                r.error(b.loc, f"undeclared {what} {b.var}")
+            return
+        i = table[b.var]
+        lo, hi = bound_interval(b, los[i], his[i])
+        if lo != lo or hi != hi:
+            return
+        if b.op == "in" and lo > hi:
+            r.error(b.loc, f"empty interval for {b.var}: {fmt_num(lo)} > {fmt_num(hi)}")
+        elif lo < los[i] or hi > his[i]:
+            r.error(b.loc, f"precondition {b.var} in {interval_text(lo, hi)} is outside its declared domain "
+                           f"{interval_text(los[i], his[i])}")
+
+    def walk_bounds(p):
+        if isinstance(p, A.Bound):
+            yield p
+        elif p is not None:
+            for it in p.items:
+                yield from walk_bounds(it)
+
+    # --- properties ------------------------------------------------------------------
+    seen_props: dict[str, SourceLocation | None] = {}
+    for d in ast.decls(A.PropertyDecl):
+        if d.name in seen_props:
+            where = seen_props[d.name]
+            r.error(d.loc, f"duplicate property name {d.name}" + (f" (first at {where})" if where else ""))
+        seen_props.setdefault(d.name, d.loc)
+        ok = True
+        for b in walk_bounds(d.pre):
+            check_bound(b, sensor_index, r.sensor_lo, r.sensor_hi, "sensor", z_index,
+                        f"a context variable: restrict it with (for-context ...), not in (when ...)")
+        for b in d.context:
+            check_bound(b, z_index, list(r.z_lo), list(r.z_hi), "context variable", sensor_index,
+                        "a sensor: bound it in (when ...), not in (for-context ...)")
+        # boxes
+        boxes = []
+        try:
+            dnf = pre_dnf(d.pre)
+        except DnfTooLarge:
+            r.error(d.pre.loc if d.pre is not None else d.loc,
+                    f"precondition of {d.name} has more than {MAX_DISJUNCTS} boxes after DNF normalisation")
+            dnf, ok = [], False
+        if isinstance(d.pre, A.PreOr) and not d.pre.items:
+            ok = False
+        for conj in dnf:
+            lo, hi = dom_lo.copy(), dom_hi.copy()
+            where = conj[0].loc if conj else (d.pre.loc if d.pre is not None else d.loc)
+            for b in conj:
+                if b.var not in sensor_index:
+                    ok = False
+                    continue
+                i = sensor_index[b.var]
+                blo, bhi = bound_interval(b, lo[i], hi[i])
+                if blo != blo or bhi != bhi:
+                    ok = False
+                    continue
+                was_empty = lo[i] > hi[i]
+                lo[i], hi[i] = max(lo[i], blo), min(hi[i], bhi)
+                if lo[i] > hi[i] and not was_empty and not (b.op == "in" and b.lo > b.hi):
+                    within = bound_interval(b, dom_lo[i], dom_hi[i])
+                    if within[0] <= within[1]:
+                        r.error(b.loc, f"empty interval for {b.var}: {fmt_num(lo[i])} > {fmt_num(hi[i])} "
+                                       f"(conjunction of bounds in {d.name})")
+            boxes.append((lo, hi, where))
+        z_lo, z_hi = r.z_lo.copy(), r.z_hi.copy()
+        for b in d.context:
+            if b.var in z_index:
+                i = z_index[b.var]
+                blo, bhi = bound_interval(b, z_lo[i], z_hi[i])
+                if blo == blo and bhi == bhi:
+                    z_lo[i], z_hi[i] = max(z_lo[i], blo), min(z_hi[i], bhi)
+                    if z_lo[i] > z_hi[i] and not (b.op == "in" and b.lo > b.hi):
+                        r.error(b.loc, f"empty interval for {b.var}: {fmt_num(z_lo[i])} > {fmt_num(z_hi[i])}")
+        # postconditions
+        forbidden: set[int] | None = None
+        polys: list[tuple[np.ndarray, np.ndarray]] = []
+        has_require = False
+        n_out = len(r.output_names)
+        for post in d.posts:
+            if isinstance(post, A.Forbid):
+                if r.has_outputs and not r.discrete:
+                    r.error(post.loc, "(forbid ...) needs discrete (actions ...); this spec declares continuous "
+                                      "(outputs ...): use (require ...)")
+                    continue
+                forbidden = set() if forbidden is None else forbidden
+                for v in post.actions:
+                    if v.name not in out_index:
+                        if v.name in r.bad_outputs:
+                            pass
+                        elif v.name in kinds:
+                            r.error(v.loc, f"{v.name} is {kinds[v.name][0]}, not an action")
+                        else:
+                            r.error(v.loc, f"undeclared action {v.name}")
+                        ok = False
+                    elif out_index[v.name] in forbidden:
+                        r.warn(v.loc, f"action {v.name} is forbidden twice in {d.name}")
+                    else:
+                        forbidden.add(out_index[v.name])
+            else:
+                has_require = True
+                atoms_ok = True
+                for atom in _atoms(post.formula):
+                    try:
+                        cl, _ = linearize(atom.lhs)
+                        cr, _ = linearize(atom.rhs)
+                    except Nonlinear as nl:
+                        r.error(nl.node.loc, "nonlinear term: a product may contain at most one output variable")
+                        atoms_ok = False
+                        continue
+                    used = set(cl) | set(cr)
+                    for v in _vars(atom):
+                        if v.name not in out_index:
+                            what = "action or output" if r.discrete else "output"
+                            if v.name in r.bad_outputs:
+                                pass
+                            elif v.name in kinds:
+                                r.error(v.loc, f"{v.name} is {kinds[v.name][0]}, not an {what}: (require ...) "
+                                               f"constrains the network outputs")
+                            else:
+                                r.error(v.loc, f"undeclared {what} {v.name}")
+                            atoms_ok = False
+                    if not used and atoms_ok:
+                        r.error(atom.loc, "constraint mentions no output variable")
+                        atoms_ok = False
+                if not atoms_ok:
+                    ok = False
+                    continue
+                try:
+                    neg = negate_dnf(post.formula)
+                except DnfTooLarge:
+                    r.error(post.loc, f"negation of this requirement has more than {MAX_DISJUNCTS} polytopes")
+                    ok = False
+                    continue
+                for conj in neg:
+                    rows = [atom_violation(a, out_index, n_out) for a in conj]
+                    Am = np.array([a for a, _ in rows], dtype=np.float64).reshape(len(rows), n_out)
+                    polys.append((Am, np.array([b for _, b in rows], dtype=np.float64)))
+        if ok:
+            r.properties.append(ResolvedProperty(d.name, d.loc, boxes, z_lo, z_hi, forbidden, polys, has_require))
+    if not ast.decls(A.PropertyDecl):
+        r.warn(_file_loc(ast), "spec declares no properties")
+    return r
+
+
+def _atoms(f: A.Formula):
+    if isinstance(f, A.Atom):
+        yield f
+    else:
+        for it in f.items:
+            yield from _atoms(it)
+
+
+def _vars(e):
+    if isinstance(e, A.Var):
+        yield e
+    elif isinstance(e, A.Num):
+        return
+    elif isinstance(e, A.Atom):
+        yield from _vars(e.lhs)
+        yield from _vars(e.rhs)
+    else:
+        for t in getattr(e, "terms", None) or getattr(e, "factors", ()):
+            yield from _vars(t)
+
+
+# --- whole-spec checks ----------------------------------------------------------------
+def _forbid_all(r: Resolved) -> None:
+    n = len(r.output_names)
+    for p in r.properties:
+        if p.forbidden is not None and n and len(p.forbidden) == n:
+            r.error(p.loc, f"property {p.name} forbids every action "
+                           f"({', '.join(r.output_names)}): no policy can satisfy it")
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """Properties whose preconditions overlap on ``box`` (sensor part; their z boxes
+    overlap too) and whose forbidden sets together cover every action."""
+
+    properties: tuple[str, ...]
+    box: Box
+    location: SourceLocation | None
+
+
+def find_conflicts(r: Resolved, max_nodes: int = MAX_CONFLICT_NODES,
+                   max_found: int = 1000) -> tuple[list[Conflict], bool]:
+    """Minimal sets of overlapping forbid-properties that leave no allowed action.
+
+    Items are (property, precondition box) pairs, boxes taken in ``(s, z)``.
+    Axis-aligned boxes that pairwise intersect have a common point (Helly
+    number 2), so a depth-first search over a pairwise-intersection matrix
+    enumerates every overlapping set; it takes at most one box per property,
+    skips items that add no new forbidden action, and prunes a branch when the
+    remaining candidates cannot complete the action set.  Closed boxes:
+    touching on a face counts as overlapping.
+
+    Returns:
+        ``(conflicts, complete)``; ``complete`` is False when ``max_nodes``
+        search steps or ``max_found`` conflicts were reached first.
+    """
+    n = len(r.output_names)
+    if not r.discrete or n == 0:
+        return [], True
+    pid, los, his, masks = [], [], [], []
+    for pi, p in enumerate(r.properties):
+        if not p.forbidden or p.polytopes or len(p.forbidden) >= n:
+            continue
+        m = sum(1 << a for a in p.forbidden)
+        for lo, hi, _ in p.boxes:
+            if np.all(lo <= hi) and np.all(p.z_lo <= p.z_hi):
+                pid.append(pi)
+                los.append(np.concatenate([lo, p.z_lo]))
+                his.append(np.concatenate([hi, p.z_hi]))
+                masks.append(m)
+    k_items = len(pid)
+    if k_items < 2:
+        return [], True
+    L, H = np.stack(los), np.stack(his)
+    inter = np.zeros((k_items, k_items), dtype=bool)
+    for a in range(0, k_items, 256):  # row blocks keep memory at 256 x k x d
+        blk = slice(a, min(a + 256, k_items))
+        inter[blk] = np.all(np.maximum(L[blk, None], L[None]) <= np.minimum(H[blk, None], H[None]), axis=2)
+    P = np.array(pid)
+    inter &= P[:, None] != P[None, :]
+    full = (1 << n) - 1
+    found: list[Conflict] = []
+    nodes = 0
+    complete = True
+    ds = len(r.sensor_names)
+
+    def report(sel: list[int]) -> None:
+        for x in sel:  # minimal: dropping any member leaves an allowed action
+            rest = 0
+            for c in sel:
+                if c != x:
+                    rest |= masks[c]
+            if rest == full:
+                return
+        lo, hi = L[sel].max(axis=0), H[sel].min(axis=0)
+        props = sorted(pid[c] for c in sel)
+        found.append(Conflict(tuple(r.properties[i].name for i in props), Box(lo[:ds], hi[:ds]),
+                              r.properties[props[-1]].loc))
+
+    def dfs(cands: np.ndarray, chosen: list[int], union: int) -> None:
+        nonlocal nodes, complete
+        reach = union
+        for c in cands:
+            reach |= masks[c]
+        if reach != full:
+            return
+        for idx, k in enumerate(cands):
+            nodes += 1
+            if nodes > max_nodes or len(found) >= max_found:
+                complete = False
+                return
+            new = union | masks[k]
+            if new == union:
+                continue  # adds nothing: not part of a minimal conflict
+            if new == full:
+                report(chosen + [int(k)])
+                continue
+            rest = cands[idx + 1:]
+            dfs(rest[inter[k, rest]], chosen + [int(k)], new)
+            if not complete:
+                return
+
+    dfs(np.arange(k_items), [], 0)
+    # same properties, box inside another reported box: nothing new to say
+    kept = [c for i, c in enumerate(found)
+            if not any(j != i and o.properties == c.properties and np.all(o.box.lo <= c.box.lo)
+                       and np.all(o.box.hi >= c.box.hi) and (j < i or o.box != c.box)
+                       for j, o in enumerate(found))]
+    return kept, complete
+
+
+def box_text(names, lo, hi, dom_lo=None, dom_hi=None) -> str:
+    """Compact text of a box: only coordinates narrower than the domain; runs of
+    a vector (``lidar_1..lidar_3``) with equal bounds are merged."""
+    parts: list[tuple[str, str, float, float]] = []  # (first name, last name, lo, hi)
+    for i, nm in enumerate(names):
+        if dom_lo is not None and lo[i] == dom_lo[i] and hi[i] == dom_hi[i]:
+            continue
+        if parts:
+            first, last, plo, phi = parts[-1]
+            base, _, idx = last.rpartition("_")
+            if (plo, phi) == (lo[i], hi[i]) and idx.isdigit() and nm == f"{base}_{int(idx) + 1}" \
+                    and i > 0 and names[i - 1] == last:
+                parts[-1] = (first, nm, plo, phi)
+                continue
+        parts.append((nm, nm, lo[i], hi[i]))
+    if not parts:
+        return "whole domain"
+    return ", ".join((f if f == l else f"{f}..{l}") + f" in {interval_text(a, b)}" for f, l, a, b in parts)
+
+
+def validate(spec_ast: A.SpecAST) -> list[Diagnostic]:
+    """Every semantic problem of a parsed spec.
+
+    Args:
+        spec_ast: from :func:`fearl.spec.parser.parse_spec` (or a partial tree).
+
+    Returns:
+        Diagnostics sorted by location; severity ``"error"`` ones make
+        :func:`fearl.spec.lower.lower` raise.
+    """
+    r = resolve(spec_ast)
+    _forbid_all(r)
+    conflicts, complete = find_conflicts(r)
+    sev = "warning" if r.options.get("conflicts") == "warn" else "error"
+    for c in conflicts[:MAX_CONFLICTS_REPORTED]:
+        forb = sorted(set().union(*(r.prop(n).forbidden for n in c.properties)))
+        text = (f"conflict: properties {', '.join(c.properties)} overlap on "
+                f"{box_text(r.sensor_names, c.box.lo, c.box.hi, r.sensor_lo, r.sensor_hi)} and together forbid "
+                f"every action ({', '.join(r.output_names[a] for a in forb)}): no policy can satisfy them there")
+        if sev == "error":
+            text += "; add (option conflicts warn) to accept this"
+        (r.error if sev == "error" else r.warn)(c.location, text)
+    if len(conflicts) > MAX_CONFLICTS_REPORTED:
+        (r.error if sev == "error" else r.warn)(
+            _file_loc(spec_ast), f"{len(conflicts) - MAX_CONFLICTS_REPORTED} more conflicts not shown")
+    if not complete:
+        r.warn(_file_loc(spec_ast), f"conflict search stopped after {MAX_CONFLICT_NODES} steps; "
+                                    "some conflicts may be unreported")
+    return sorted(r.diagnostics, key=_sort_key)
+
+
+def _sort_key(d: Diagnostic):
+    loc = d.location
+    return (loc.line, loc.col) if loc is not None else (0, 0)
+

@@ -1,0 +1,229 @@
+"""VNN-COMP style instances: ``fearl run-instance ONNX VNNLIB RESULT``.
+
+An instance is an ONNX network and a VNN-LIB property in the VNN-COMP normal
+form (:class:`fearl.spec.vnnlib.VnnlibInstance`): a list of (input box, unsafe
+output polytopes).  It is ``sat`` iff some box has an input whose output lies
+in one of its polytopes.  Each disjunct is one :class:`Query`, decided in file
+order with a fair share of the remaining time (``remaining / disjuncts_left``)
+until one is violated.
+
+A ``sat`` answer is reported only after the witness passed **two** replays:
+the float64 replay through our converted network (every backend does it), and
+onnxruntime on the original ONNX file with the VNN-COMP tolerance
+(:data:`VNNCOMP_ATOL`: the input within ``atol`` of the box, ``A y <= b + atol``
+for the onnxruntime outputs).  A witness failing either is ``unknown``.
+
+Result file (VNN-COMP 2022+ format)::
+
+    unsat                 | sat                   | timeout | unknown | error
+                          | ((X_0 0.25)
+                          |  (X_1 -0.5)
+                          |  (Y_0 1.0))
+"""
+
+from __future__ import annotations
+
+import gzip
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fearl.errors import NetworkError, VerificationError
+from fearl.result import Result, Status, combine
+from fearl.spec.property import UnsafeSet
+from fearl.solvers.query import Query
+
+#: VNN-COMP counterexample tolerance (absolute, inputs and output constraints).
+VNNCOMP_ATOL = 1e-4
+
+
+@dataclass(frozen=True, eq=False)
+class InstanceResult:
+    """Outcome of one VNN-COMP instance.
+
+    Attributes:
+        status: ``HOLDS`` (unsat), ``VIOLATED`` (sat), ``UNKNOWN``, ``TIMEOUT``, ``ERROR``.
+        x: witness input (``sat`` only), shape ``(n_inputs,)``, float64.
+        y: onnxruntime outputs at ``x`` (``sat`` only), shape ``(n_outputs,)``.
+        reason: why it is not decided, or which check failed.
+        seconds: wall-clock time including loading.
+        results: the backend result of each disjunct that was decided.
+    """
+
+    status: Status
+    x: np.ndarray | None = None
+    y: np.ndarray | None = None
+    reason: str = ""
+    seconds: float = 0.0
+    results: tuple[Result, ...] = field(default=())
+
+    @property
+    def word(self) -> str:
+        """``unsat`` / ``sat`` / ``unknown`` / ``timeout`` / ``error``."""
+        return self.status.vnncomp
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"result": self.word, "seconds": round(self.seconds, 6)}
+        if self.reason:
+            d["reason"] = self.reason
+        if self.x is not None:
+            d["x"] = self.x.tolist()
+            d["y"] = self.y.tolist()
+        d["disjuncts"] = [{"status": r.status.value, "seconds": round(r.seconds, 6), "reason": r.reason}
+                          for r in self.results]
+        return d
+
+
+# --- onnxruntime replay ---------------------------------------------------------------
+class OrtModel:
+    """The original ONNX file under onnxruntime, fed one flat input vector.
+
+    Symbolic (or 0) dimensions are set to 1; the declared element type is used
+    (float32 for almost every benchmark).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        import onnx
+        import onnxruntime as ort
+
+        path = Path(path)
+        try:
+            raw = path.read_bytes()
+            if raw[:2] == b"\x1f\x8b":
+                raw = gzip.decompress(raw)
+            model = onnx.load_from_string(raw)
+        except Exception as exc:  # noqa: BLE001
+            raise NetworkError(f"{path}: cannot read ONNX model: {exc}") from None
+        inits = {t.name for t in model.graph.initializer}
+        inputs = [i for i in model.graph.input if i.name not in inits]
+        if len(inputs) != 1:
+            raise NetworkError(f"{path}: expected one network input, found {len(inputs)}")
+        tt = inputs[0].type.tensor_type
+        self.input_name = inputs[0].name
+        self.shape = tuple(int(d.dim_value) if d.HasField("dim_value") and d.dim_value > 0 else 1
+                           for d in tt.shape.dim)
+        self.dtype = {1: np.float32, 10: np.float16, 11: np.float64}.get(tt.elem_type, np.float32)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        so.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(raw, so, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # noqa: BLE001
+            raise NetworkError(f"{path}: onnxruntime cannot load the model: {exc}") from None
+        self.output_name = self.session.get_outputs()[0].name
+
+    def __call__(self, x) -> np.ndarray:
+        """Outputs (flattened, float64) for one flat input ``x``."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        feed = x.astype(self.dtype).reshape(self.shape if self.shape else x.shape)
+        out = self.session.run([self.output_name], {self.input_name: feed})[0]
+        return np.asarray(out, dtype=np.float64).reshape(-1)
+
+
+def ort_check(ort_model: OrtModel, query: Query, x, *, atol: float = VNNCOMP_ATOL) -> tuple[np.ndarray | None, str]:
+    """Replay witness ``x`` through onnxruntime with the VNN-COMP tolerance.
+
+    Returns:
+        ``(y_ort, "")`` if ``x`` is within ``atol`` of the box and ``y_ort`` is in
+        some unsafe polytope up to ``atol``; else ``(None, reason)``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if not query.box.contains(x, atol):
+        return None, "witness outside the input box by more than the VNN-COMP tolerance"
+    try:
+        y = ort_model(x)
+    except Exception as exc:  # noqa: BLE001
+        return None, f"onnxruntime failed on the witness: {exc}"
+    if y.shape != (query.unsafe.n_outputs,):
+        return None, f"onnxruntime gives {y.size} outputs, the property has {query.unsafe.n_outputs}"
+    if not query.unsafe.contains(y, atol):
+        worst = min(float(p.margin(y)) for p in query.polytopes)
+        return None, f"onnxruntime outputs miss every unsafe polytope (best margin {worst:.3g} > {atol:g})"
+    return y, ""
+
+
+# --- solving --------------------------------------------------------------------------
+def solve_instance(onnx_path, vnnlib_path, *, backend: str = "exact", timeout: float | None = None,
+                   config=None, seed: int = 0) -> InstanceResult:
+    """Decide one VNN-COMP instance (no file written).
+
+    Args:
+        onnx_path: the network (``.onnx`` or gzipped).
+        vnnlib_path: the property (``.vnnlib`` or gzipped).
+        backend: a query backend name (see :mod:`fearl.solvers.registry`).
+        timeout: wall-clock seconds for the whole instance, loading included.
+        config: the backend's config (dataclass or mapping).
+        seed: passed to the backend.
+
+    Raises:
+        NetworkError / VnnlibError / VerificationError / ConfigError: bad inputs.
+    """
+    from fearl.api import safe_decide
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.solvers import registry
+    from fearl.spec.vnnlib import read_vnnlib
+
+    t0 = time.perf_counter()
+    deadline_all = None if timeout is None else t0 + float(timeout)
+    decide = registry.get_backend(backend)
+    cfg = registry.resolve_config(backend, config)
+    net = load_onnx(onnx_path)
+    inst = read_vnnlib(vnnlib_path)
+    if (inst.n_inputs, inst.n_outputs) != (net.input_dim, net.output_dim):
+        raise VerificationError(f"{vnnlib_path}: property has {inst.n_inputs} inputs / {inst.n_outputs} outputs, "
+                                f"network {onnx_path} has {net.input_dim} / {net.output_dim}")
+    ort_model = OrtModel(onnx_path)
+    results: list[Result] = []
+    n = len(inst.disjuncts)
+    for i, (box, polys) in enumerate(inst.disjuncts):
+        now = time.perf_counter()
+        if deadline_all is not None and now >= deadline_all:
+            return InstanceResult(Status.TIMEOUT, reason=f"timeout before disjunct {i} of {n}",
+                                  seconds=now - t0, results=tuple(results))
+        deadline = None if deadline_all is None else now + (deadline_all - now) / (n - i)
+        q = Query(box, UnsafeSet(tuple(polys), inst.n_outputs), name=f"disjunct {i}")
+        r = safe_decide(decide, backend, net, q, config=cfg, deadline=deadline, seed=seed)
+        if r.status is Status.VIOLATED:
+            y, why = ort_check(ort_model, q, r.counterexample.x)
+            if y is None:
+                r = Result(Status.UNKNOWN, backend=r.backend, name=q.name, seconds=r.seconds, seed=seed,
+                           stats=r.stats, reason=f"witness failed the onnxruntime replay: {why}")
+            else:
+                results.append(r)
+                return InstanceResult(Status.VIOLATED, x=r.counterexample.x, y=y,
+                                      seconds=time.perf_counter() - t0, results=tuple(results))
+        results.append(r)
+    status = combine(r.status for r in results)
+    reason = next((r.reason for r in results if r.status is status and r.reason), "")
+    return InstanceResult(status, reason=reason, seconds=time.perf_counter() - t0, results=tuple(results))
+
+
+def format_result(res: InstanceResult) -> str:
+    """The VNN-COMP result file text for ``res``."""
+    if res.status is not Status.VIOLATED:
+        return res.word + "\n"
+    pairs = [f"(X_{i} {float(v)!r})" for i, v in enumerate(res.x)]
+    pairs += [f"(Y_{j} {float(v)!r})" for j, v in enumerate(res.y)]
+    return "sat\n(" + "\n ".join(pairs) + ")\n"
+
+
+def write_result(path, res: InstanceResult) -> Path:
+    """Write the result file (parent folders are created)."""
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(format_result(res))
+    return p
+
+
+def run_instance(onnx_path, vnnlib_path, result_path, *, backend: str = "exact", timeout: float | None = None,
+                 config=None, seed: int = 0) -> InstanceResult:
+    """Solve one instance and write its result file; never raises for backend failures."""
+    res = solve_instance(onnx_path, vnnlib_path, backend=backend, timeout=timeout, config=config, seed=seed)
+    write_result(result_path, res)
+    return res

@@ -1,0 +1,132 @@
+"""Branch and bound "exact" backend (fearl.solvers.bab)."""
+
+import time
+
+import numpy as np
+import pytest
+
+from fearl.box import Box
+from fearl.errors import ConfigError
+from fearl.nn.network import Network
+from fearl.result import GuaranteeKind, Status
+from fearl.solvers import bab, milp
+from fearl.solvers.configs import BabConfig
+from fearl.solvers.query import Query
+from fearl.spec.property import UnsafeSet
+
+FORB0 = UnsafeSet.from_forbidden_actions([0], 2)
+
+
+def identity_vs_zero():
+    """y = [x, 0] through a hidden ReLU layer."""
+    return Network.from_layers([(np.array([[1.0], [-1.0]]), np.zeros(2)), (np.array([[1.0, -1.0], [0.0, 0.0]]), np.zeros(2))])
+
+
+def z_dependent():
+    """Inputs (s, z): y0 = 4 relu(z - 0.5) - s, y1 = 0; unsafe iff z >= 0.5 + s/4."""
+    return Network.from_layers([
+        (np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([-0.5, 0.0])),
+        (np.array([[4.0, -1.0], [0.0, 0.0]]), np.zeros(2)),
+    ])
+
+
+def test_hand_checked():
+    net = identity_vs_zero()
+    r = bab.decide(net, Query(Box([-1.0], [-0.25]), FORB0))
+    assert r.status is Status.HOLDS and r.guarantee.kind is GuaranteeKind.EXACT
+    r = bab.decide(net, Query(Box([-1.0], [0.0]), FORB0))  # tie at x = 0 is unsafe
+    assert r.status is Status.VIOLATED and r.counterexample.x[0] == pytest.approx(0.0)
+
+
+def test_z_dependent_and_degenerate():
+    net = z_dependent()
+    assert bab.decide(net, Query(Box([0.1, -1.0], [0.2, 0.5]), FORB0, d_s=1)).status is Status.HOLDS
+    r = bab.decide(net, Query(Box([0.1, -1.0], [0.2, 1.0]), FORB0, d_s=1))
+    assert r.status is Status.VIOLATED and r.counterexample.z[0] >= 0.5 + r.counterexample.s[0] / 4 - 1e-12
+    # a violation reachable only at the very edge z = 0.55 of a degenerate sensor box (a tie)
+    r = bab.decide(net, Query(Box([0.2, 0.0], [0.2, 0.55]), FORB0, d_s=1))
+    assert r.status is Status.VIOLATED and r.counterexample.z[0] == pytest.approx(0.55)
+    assert bab.decide(net, Query(Box([0.2, 0.0], [0.2, 0.549]), FORB0, d_s=1)).status is Status.HOLDS
+
+
+def _instances(n, seed0=0):
+    rng = np.random.default_rng(seed0)
+    for i in range(n):
+        n_in = int(rng.integers(1, 4))
+        net = Network.random([n_in, int(rng.integers(3, 8)), int(rng.integers(3, 8)), 3], seed0 * 1000 + i)
+        c = rng.uniform(-1, 1, n_in)
+        r = rng.uniform(0.0, 0.7, n_in)
+        r[rng.random(n_in) < 0.15] = 0.0  # some degenerate sides
+        forb = list(rng.choice(3, size=int(rng.integers(1, 3)), replace=False))
+        yield i, net, Query(Box(c - r, c + r), UnsafeSet.from_forbidden_actions(forb, 3))
+
+
+def _agree(n, seed0):
+    counts = {}
+    for i, net, q in _instances(n, seed0):
+        a = bab.decide(net, q, seed=i)
+        b = milp.decide(net, q)
+        assert a.status in (Status.HOLDS, Status.VIOLATED), (i, a.reason)
+        assert a.status is b.status, (i, a.status, b.status, a.reason, b.reason)
+        if a.status is Status.VIOLATED:
+            x = a.counterexample.x
+            assert q.box.contains(x) and q.unsafe.contains(net.forward(x))
+        counts[a.status] = counts.get(a.status, 0) + 1
+    return counts
+
+
+def test_agrees_with_milp_on_random_small_instances():
+    counts = _agree(150, 0)
+    assert counts.get(Status.HOLDS, 0) >= 20 and counts.get(Status.VIOLATED, 0) >= 20
+
+
+@pytest.mark.slow
+def test_agrees_with_milp_many():
+    _agree(600, 1)
+
+
+def test_leaves_go_to_milp_and_widest_split_is_also_exact():
+    net = Network.random([3, 10, 10, 3], 7)
+    rng = np.random.default_rng(3)
+    qs = []
+    for i in range(20):
+        c, r = rng.uniform(-1, 1, 3), rng.uniform(0, 0.5, 3)
+        qs.append(Query(Box(c - r, c + r), UnsafeSet.from_forbidden_actions([i % 3], 3)))
+    for q in qs:
+        m = milp.decide(net, q).status
+        for cfg in (BabConfig(milp_unstable=64), BabConfig(split="widest", milp_unstable=0), {"max_depth": 2}):
+            r = bab.decide(net, q, config=cfg)
+            assert r.status is m, (cfg, r.reason)
+    r = bab.decide(net, qs[0], config=BabConfig(milp_unstable=64, falsify_every=0, pgd_steps=0))
+    assert r.stats["nodes"] <= 1 and r.stats["milp_calls"] <= 1
+
+
+def test_deterministic_for_seed_and_stats():
+    net = Network.random([4, 12, 12, 3], 11)
+    q = Query(Box(-0.6 * np.ones(4), 0.6 * np.ones(4)), UnsafeSet.from_forbidden_actions([1], 3))
+    a = bab.decide(net, q, seed=5)
+    b = bab.decide(net, q, seed=5)
+    assert a.status is b.status
+    for k in ("nodes", "proved", "max_depth", "milp_calls", "levels"):
+        assert a.stats[k] == b.stats[k]
+    if a.counterexample is not None:
+        assert a.counterexample.x.tobytes() == b.counterexample.x.tobytes()
+    for k in ("nodes", "max_depth", "milp_calls", "t_bounds", "t_falsify", "t_milp", "seconds"):
+        assert k in a.stats
+
+
+def test_timeout_and_errors():
+    net = Network.random([27, 32, 32, 3], 0)
+    lo = np.concatenate([np.zeros(11), -np.ones(16)])
+    q = Query(Box(lo, lo + np.concatenate([np.full(11, 3 / 64), 2 * np.ones(16)])), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    assert bab.decide(net, q, deadline=time.perf_counter() - 1).status is Status.TIMEOUT
+    t0 = time.perf_counter()
+    r = bab.decide(net, q, deadline=time.perf_counter() + 0.3)
+    assert r.status in (Status.TIMEOUT, Status.VIOLATED)
+    assert time.perf_counter() - t0 < 3.0
+    with pytest.raises(ConfigError):
+        bab.decide(net, q, config={"splitt": "smart"})
+    with pytest.raises(ConfigError):
+        bab.decide(net, q, config={"split": "random"})
+    r = bab.decide(identity_vs_zero(), Query(Box([0.0, 0.0], [1.0, 1.0]), FORB0))
+    assert r.status is Status.ERROR and "inputs" in r.reason

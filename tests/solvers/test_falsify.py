@@ -1,0 +1,73 @@
+"""The falsifier (fearl.solvers.falsify)."""
+
+import numpy as np
+
+from fearl.box import Box
+from fearl.nn.network import Network
+from fearl.solvers import milp
+from fearl.solvers.falsify import falsify, gradients
+from fearl.solvers.query import Query
+from fearl.result import Status
+from fearl.spec.property import UnsafeSet
+
+FORB0 = UnsafeSet.from_forbidden_actions([0], 2)
+
+
+def needle(d=4, c=0.3, r=0.05):
+    """y0 = r - sum_i |x_i - c|, y1 = 0: action 0 wins only in a tiny L1 ball around (c, ..., c)."""
+    I = np.eye(d)
+    W0 = np.vstack([I, -I])
+    b0 = np.concatenate([-c * np.ones(d), c * np.ones(d)])
+    W1 = np.vstack([-np.ones(2 * d), np.zeros(2 * d)])
+    return Network.from_layers([(W0, b0), (W1, np.array([r, 0.0]))])
+
+
+def test_finds_replayed_witness_on_easy_case():
+    net = Network.random([3, 8, 8, 3], 2)
+    q = Query(Box(-np.ones(3), np.ones(3)), UnsafeSet.from_forbidden_actions([0, 1, 2], 3))
+    cex = falsify(net, q, rng=np.random.default_rng(0))
+    assert cex is not None and q.box.contains(cex.x) and q.unsafe.contains(net.forward(cex.x))
+
+
+def test_pgd_finds_needle_sampling_misses():
+    net = needle()
+    q = Query(Box(np.zeros(4), np.ones(4)), FORB0)
+    assert falsify(net, q, rng=np.random.default_rng(0), n_samples=64, pgd_steps=0) is None
+    cex = falsify(net, q, rng=np.random.default_rng(0), n_samples=64, pgd_steps=40)
+    assert cex is not None
+    assert np.abs(cex.x - 0.3).sum() <= 0.05 + 1e-12
+
+
+def test_none_on_safe_query_and_deterministic():
+    net = Network.random([3, 8, 8, 3], 4)
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        lo = rng.uniform(-1, 0.8, 3)
+        q = Query(Box(lo, lo + 0.2), UnsafeSet.from_forbidden_actions([seed % 3], 3))
+        a = falsify(net, q, rng=np.random.default_rng(seed), n_samples=128)
+        b = falsify(net, q, rng=np.random.default_rng(seed), n_samples=128)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.x.tobytes() == b.x.tobytes()
+            assert milp.decide(net, q).status is Status.VIOLATED
+        elif milp.decide(net, q).status is Status.HOLDS:
+            assert a is None
+
+
+def test_gradients_match_finite_differences():
+    rng = np.random.default_rng(1)
+    net = Network.random([5, 7, 7, 3], 1)
+    X = rng.uniform(-1, 1, (10, 5))
+    C = rng.normal(size=(10, 3))
+    g = gradients(net, X, C)
+    h = 1e-6
+    for i in range(5):
+        e = np.zeros(5)
+        e[i] = h
+        fd = ((net.forward(X + e) - net.forward(X - e)) * C).sum(1) / (2 * h)
+        np.testing.assert_allclose(g[:, i], fd, atol=1e-5)
+
+
+def test_empty_box_gives_none():
+    net = needle()
+    assert falsify(net, Query(Box(np.ones(4), np.zeros(4)), FORB0), rng=np.random.default_rng(0)) is None

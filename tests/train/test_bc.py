@@ -1,0 +1,219 @@
+"""Behaviour cloning of Module S (fearl.train.bc) and its sampled spec checks (fearl.train.spec_check)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fearl.config import from_mapping
+from fearl.errors import ConfigError
+from fearl.nn.network import Network
+from fearl.spec import load_spec, parse_spec, lower
+from fearl.train.bc import BCConfig
+from fearl.train.spec_check import conflict_mask, forall_z_check, joint_forbidden, pad_context, sample_precondition
+
+ROOT = Path(__file__).resolve().parents[2]
+PLAYGROUND = ROOT / "specs" / "playground.spec"
+INDOOR = ROOT / "specs" / "indoor_nav.spec"
+
+# a small playground-like spec with a 3-D context (fast to train against)
+SMALL = """
+(sensor s_x 0 1) (sensor s_y 0 1)
+(context z 3)
+(actions (Right 0) (Left 1) (Up 2) (Down 3))
+(property p1_right (when (in s_x 0.9 1)) (forbid Right))
+"""
+
+
+def _small_spec():
+    return lower(parse_spec(SMALL, "small.spec"))
+
+
+def _tiny_cfg(**kw) -> BCConfig:
+    base = dict(epochs=30, batch_size=128, lr=1e-2, spec_weight=0.0, spec_samples=128, spec_pgd_steps=2, seed=0)
+    base.update(kw)
+    return BCConfig(**base)
+
+
+def _synthetic(n=2000, seed=0):
+    """x = [s (2); z (3)], label = argmax of a fixed linear map (learnable by a 2x32 MLP)."""
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.random((n, 2)), rng.uniform(-1, 1, (n, 3))], axis=1)
+    W = np.array([[2.0, -1, 0.5, 0, 1], [-2, 1, 0, 0.5, -1], [0, 2, -1, 1, 0], [1, -2, 1, -1, 0.5]])
+    return x, np.argmax(x @ W.T, axis=1).astype(np.int64)
+
+
+# ------------------------------------------------------------------ config
+def test_config_rejects_unknown_and_invalid_values():
+    with pytest.raises(ConfigError, match="unknown key 'epoch'"):
+        from_mapping(BCConfig, {"epoch": 3})
+    with pytest.raises(ValueError, match="episodes"):
+        BCConfig(episodes=0)
+    with pytest.raises(ValueError, match="beta"):
+        BCConfig(beta=1.5)
+
+
+@pytest.mark.parametrize("env", ["playground", "indoor", "outdoor"])
+def test_shipped_train_configs_parse(env):
+    path = ROOT / "models" / env / "train_config.toml"
+    if not path.exists():
+        pytest.skip(f"{path} not written yet")
+    cfg = from_mapping(BCConfig, tomllib.loads(path.read_text()), where=str(path))
+    assert cfg.hidden == (32, 32)  # the paper's Module S
+    assert cfg.eval_episodes == 100
+
+
+# ------------------------------------------------------------------ spec_check helpers
+def test_sample_precondition_stays_inside():
+    spec = load_spec(PLAYGROUND)
+    rng = np.random.default_rng(0)
+    for p in spec.properties:
+        s = sample_precondition(p, 500, rng)
+        b = p.sensor_boxes[0]
+        assert np.all((s >= b.lo) & (s <= b.hi))
+
+
+def test_joint_forbidden_and_conflicts_indoor():
+    spec = load_spec(INDOOR)
+    s = np.full((3, 11), 2.0)
+    s[0, 0:3] = 0.1                      # left close only: TurnLeft, Forward forbidden
+    s[1, 0:3] = 0.1
+    s[1, 8:11] = 0.1                     # both sides close: everything forbidden
+    forb = joint_forbidden(spec, s)
+    assert forb[0].tolist() == [True, False, True]
+    assert forb[1].all()
+    assert not forb[2].any()
+    assert conflict_mask(spec, s).tolist() == [False, True, False]
+
+
+def _const_net(d_in: int, scores) -> Network:
+    """A network whose output is the constant ``scores`` (zero weights, bias in the last layer)."""
+    k = len(scores)
+    return Network((np.zeros((4, d_in)), np.zeros((k, 4))), (np.zeros(4), np.asarray(scores, float)))
+
+
+def test_forall_z_check_detects_and_clears():
+    spec = _small_spec()
+    always_right = _const_net(spec.n_inputs, [1.0, 0.0, 0.0, 0.0])
+    never_right = _const_net(spec.n_inputs, [-1.0, 0.0, 0.5, 0.0])
+    bad = forall_z_check(always_right, spec, n=500, n_points=50, seed=0)["properties"]["p1_right"]
+    good = forall_z_check(never_right, spec, n=500, n_points=50, seed=0)["properties"]["p1_right"]
+    assert bad["joint_violation_share"] == 1.0 and bad["falsified_share"] == 1.0 and bad["proved_share"] == 0.0
+    assert good["joint_violation_share"] == 0.0 and good["falsified_share"] == 0.0 and good["proved_share"] == 1.0
+
+
+def test_pad_context_ignores_extra_inputs():
+    rng = np.random.default_rng(0)
+    net = Network((rng.normal(size=(8, 5)), rng.normal(size=(4, 8))), (rng.normal(size=8), rng.normal(size=4)))
+    big = pad_context(net, 9)
+    assert big.input_dim == 9
+    x = rng.normal(size=(20, 5))
+    np.testing.assert_array_equal(big.forward(np.concatenate([x, rng.normal(size=(20, 4))], axis=1)), net.forward(x))
+    with pytest.raises(ValueError):
+        pad_context(net, 3)
+
+
+# ------------------------------------------------------------------ training
+@pytest.mark.torch
+def test_training_improves_accuracy():
+    pytest.importorskip("torch")
+    from fearl.train.bc import train_module_s
+
+    x, y = _synthetic()
+    net, hist = train_module_s(x, y, n_actions=4, cfg=_tiny_cfg())
+    assert hist[-1]["train_acc"] > 0.9
+    assert hist[-1]["train_acc"] > hist[0]["train_acc"] + 0.1
+    acc = np.mean(np.argmax(net.forward(x), axis=1) == y)  # the exported float64 network agrees with torch
+    assert acc == pytest.approx(hist[-1]["train_acc"], abs=1e-9)
+    assert net.hidden_sizes == (32, 32)
+
+
+@pytest.mark.torch
+def test_spec_hinge_suppresses_forbidden_action_in_precondition():
+    """Labels say Right everywhere; only the hinge keeps Right from being the argmax where s_x >= 0.9."""
+    pytest.importorskip("torch")
+    from fearl.train.bc import train_module_s
+
+    spec = _small_spec()
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.random((1500, 2)), rng.uniform(-1, 1, (1500, 3))], axis=1)
+    y = np.zeros(len(x), dtype=np.int64)  # always Right
+    shares = {}
+    for w in (0.0, 1.0):
+        net, _ = train_module_s(x, y, n_actions=4, cfg=_tiny_cfg(epochs=15, spec_weight=w), spec=spec)
+        chk = forall_z_check(net, spec, n=2000, n_points=100, seed=1, prove=False)["properties"]["p1_right"]
+        shares[w] = chk
+        outside = np.concatenate([rng.uniform(0, 0.8, (500, 1)), rng.random((500, 1)), rng.uniform(-1, 1, (500, 3))], 1)
+        assert np.mean(np.argmax(net.forward(outside), axis=1) == 0) > 0.95  # still imitates outside the band
+    assert shares[0.0]["joint_violation_share"] > 0.9
+    assert shares[1.0]["joint_violation_share"] < 0.01
+    assert shares[1.0]["falsified_share"] < 0.05  # also against the verifiers' z-falsifier
+
+
+@pytest.mark.torch
+def test_training_is_deterministic_per_seed():
+    pytest.importorskip("torch")
+    from fearl.train.bc import train_module_s
+
+    x, y = _synthetic(600)
+    spec = _small_spec()
+    a, _ = train_module_s(x, y, n_actions=4, cfg=_tiny_cfg(epochs=3, spec_weight=1.0), spec=spec)
+    b, _ = train_module_s(x, y, n_actions=4, cfg=_tiny_cfg(epochs=3, spec_weight=1.0), spec=spec)
+    c, _ = train_module_s(x, y, n_actions=4, cfg=_tiny_cfg(epochs=3, spec_weight=1.0, seed=1), spec=spec)
+    assert a.digest == b.digest
+    assert a.digest != c.digest
+
+
+@pytest.mark.torch
+def test_exported_onnx_reloads_and_matches(tmp_path):
+    pytest.importorskip("torch")
+    import onnxruntime as ort
+
+    from fearl.nn.onnx_io import load_onnx, save_onnx
+    from fearl.train.bc import train_module_s
+
+    x, y = _synthetic(600)
+    net, _ = train_module_s(x, y, n_actions=4, cfg=_tiny_cfg(epochs=3))
+    net = pad_context(net, 9)
+    path = save_onnx(net, tmp_path / "m.onnx")
+    back = load_onnx(path)
+    xs = np.random.default_rng(0).uniform(-1, 1, (100, 9))
+    np.testing.assert_allclose(back.forward(xs), net.forward(xs), rtol=1e-5, atol=1e-5)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    name = sess.get_inputs()[0].name
+    y_rt = sess.run(None, {name: xs.astype(np.float32)})[0]
+    np.testing.assert_allclose(y_rt, back.forward(xs), rtol=1e-4, atol=1e-4)
+    assert np.all(np.asarray(back.weights[0])[:, 5:] == 0.0)  # padding survives the round trip
+
+
+@pytest.mark.torch
+def test_train_bc_end_to_end_playground(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("gymnasium")
+    from fearl.cli.train_cmd import _expert_factory
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.train.bc import train_bc
+
+    cfg = BCConfig(episodes=3, dagger_rounds=1, dagger_episodes=1, epochs=2, spec_samples=32, spec_pgd_steps=1,
+                   eval_episodes=2, check_samples=200, check_points=10, seed=0)
+    card = train_bc("fearl/Playground-v0", _expert_factory, tmp_path, cfg=cfg, spec_path=PLAYGROUND, log=lambda m: None)
+    for f in ("module_s.onnx", "model_card.md", "model_card.json", "training_history.json", "training_curve.png"):
+        assert (tmp_path / f).is_file(), f
+    spec = load_spec(PLAYGROUND)
+    net = load_onnx(tmp_path / "module_s.onnx")
+    assert net.input_dim == spec.n_inputs == 2 + 64  # padded to the spec's context size
+    assert card["d_c"] == 64 and card["d_c_used"] == 23
+    assert np.all(np.asarray(net.weights[0])[:, 2 + 23:] == 0.0)
+    assert card["digest"] == net.digest
+    assert card["evaluation"]["expert"]["success_rate"] == 1.0
+    assert set(card["forall_z_check"]["properties"]) == {p.name for p in spec.properties}
+    assert json.loads((tmp_path / "model_card.json").read_text())["digest"] == net.digest
+    assert "Measured over 2 seeded episodes" in (tmp_path / "model_card.md").read_text()
+    hist = json.loads((tmp_path / "training_history.json").read_text())
+    assert len(hist) == 2 * cfg.epochs and {h["round"] for h in hist} == {0, 1}
+    assert replace(cfg, seed=0) == cfg
