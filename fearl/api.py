@@ -183,14 +183,21 @@ class VerificationReport:
 
         console = console or Console()
         t = Table(title=f"fearl verify ({self.backend}{' + ' + self.cross_check if self.cross_check else ''})")
-        for col in ("property", "status", "guarantee", "boxes", "seconds", "witness / reason"):
+        cols = ["property", "status", "guarantee", "boxes", "seconds", "witness / reason"]
+        if self.cross_check:
+            cols.insert(5, f"{self.cross_check} says")
+        for col in cols:
             t.add_column(col, justify="right" if col in ("boxes", "seconds") else "left")
         colour = {Status.HOLDS: "green", Status.VIOLATED: "red", Status.UNKNOWN: "yellow",
                   Status.TIMEOUT: "yellow", Status.ERROR: "magenta"}
         for p in self.properties:
-            t.add_row(p.name, f"[{colour[p.status]}]{p.status.value}[/]",
-                      p.guarantee.kind.value if p.status is Status.HOLDS else "-",
-                      str(len(p.boxes)), f"{p.seconds:.3f}", _summary(p, self.output_names))
+            row = [p.name, f"[{colour[p.status]}]{p.status.value}[/]",
+                   p.guarantee.kind.value if p.status is Status.HOLDS else "-",
+                   str(len(p.boxes)), f"{p.seconds:.3f}", _summary(p, self.output_names)]
+            if self.cross_check:
+                second = [b.cross_check.status for b in p.boxes if b.cross_check is not None]
+                row.insert(5, combine(second).value if second else "-")
+            t.add_row(*row)
         console.print(t)
         console.print(f"status: {self.status.value}  ({self.seconds:.3f} s, seed {self.seed})")
 
@@ -378,7 +385,10 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         progress: show a progress bar on stderr.
         **kw: ``cross_check_config`` (config of the second engine),
             ``model_path`` / ``spec_path`` (recorded in the report when objects
-            are passed).
+            are passed), ``ort_replay`` (``None``: automatic -- witnesses of a
+            VNN-LIB spec on an ONNX model are also replayed through
+            onnxruntime with the VNN-COMP tolerance 1e-4, see
+            :mod:`fearl.vnncomp`; ``True`` / ``False`` force it on / off).
 
     Returns:
         :class:`VerificationReport` (query backends) or
@@ -392,7 +402,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     from fearl.solvers import registry
 
     t_start = time.perf_counter()
-    allowed_kw = {"cross_check_config", "model_path", "spec_path"}
+    allowed_kw = {"cross_check_config", "model_path", "spec_path", "ort_replay"}
     bad = sorted(set(kw) - allowed_kw)
     if bad:
         raise ConfigError(f"verify: unknown keyword argument(s) {', '.join(bad)}; known: {', '.join(sorted(allowed_kw))}")
@@ -423,6 +433,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     decide2 = registry.get_backend(cross_check) if cross_check else None
     cfg2 = registry.resolve_config(cross_check, kw.get("cross_check_config")) if cross_check else None
 
+    ort_model = _ort_model(kw.get("ort_replay"), model_path, spec_path)
     work = [(p, lower_queries(p)) for p in spec_obj.properties]
     per_query = 2 if cross_check else 1
     units_left = per_query * sum(len(qs) for _, qs in work)
@@ -455,6 +466,8 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                             r2 = safe_decide(decide2, cross_check, net, q, config=cfg2, deadline=slot(), seed=seed)
                         units_left -= 1
                         r = reconcile(r, r2)
+                    if ort_model is not None and r.status is Status.VIOLATED:
+                        r = _ort_replay(ort_model, q, r)
                 boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2))
                 if bar is not None:
                     bar.advance(prop.name)
@@ -482,6 +495,31 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         cross_check=cross_check,
         output_names=tuple(spec_obj.output_names),
     )
+
+
+def _ort_model(flag, model_path, spec_path):
+    """onnxruntime model for the VNN-COMP replay, or ``None`` when not wanted / not possible."""
+    def is_onnx(p):
+        return p is not None and (str(p).endswith(".onnx") or str(p).endswith(".onnx.gz"))
+
+    def is_vnnlib(p):
+        return p is not None and (str(p).endswith(".vnnlib") or str(p).endswith(".vnnlib.gz"))
+
+    if flag is False or not is_onnx(model_path) or (flag is None and not is_vnnlib(spec_path)):
+        return None
+    from fearl.vnncomp import OrtModel
+
+    return OrtModel(model_path)
+
+
+def _ort_replay(ort_model, q: Query, r: Result) -> Result:
+    from fearl.vnncomp import ort_check
+
+    y, why = ort_check(ort_model, q, r.counterexample.x)
+    if y is not None:
+        return r
+    return Result(Status.UNKNOWN, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed, stats=r.stats,
+                  reason=f"witness failed the onnxruntime replay: {why}")
 
 
 def _cfg_dict(cfg) -> Any:

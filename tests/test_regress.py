@@ -212,14 +212,21 @@ name = "toy-violation-expected"
 model = "@MODEL@"
 spec = "@DATA@/toy_violated.spec"
 expect = { right_wall = "holds", left_half_no_right = "violated" }
+[[check]]
+name = "toy-exact"
+model = "@MODEL@"
+spec = "@DATA@/toy_violated.spec"
+backend = "exact"
+config = {}
+expect = { right_wall = "holds", left_half_no_right = "violated" }
 """, model=toy_model)
     runner = CliRunner()
     junit, js = tmp_path / "j.xml", tmp_path / "r.json"
     r = runner.invoke(app, ["regress", str(p), "--junit", str(junit), "--json", str(js)])
     assert r.exit_code == 0, r.output
-    assert "2 passed, 0 failed, 0 errors" in r.output
+    assert "3 passed, 0 failed, 0 errors" in r.output
     root = ET.parse(junit).getroot()
-    assert root.get("failures") == "0" and len(root.findall(".//testcase")) == 2
+    assert root.get("failures") == "0" and len(root.findall(".//testcase")) == 3
     data = json.loads(js.read_text())
     assert data["checks"][0]["certified_share"] == pytest.approx(1.0)
     assert data["checks"][1]["properties"] == {"right_wall": "holds", "left_half_no_right": "violated"}

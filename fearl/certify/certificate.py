@@ -566,7 +566,7 @@ def _parse_certificate(data: Any, where: str) -> Certificate:
         name = _get(pd, "name", str, probs, pp)
         rv = _get(pd, "region_volume", float, probs, pp)
         secs = _get(pd, "seconds", float, probs, pp, default=0.0)
-        pstat_s = _get(pd, "status", str, probs, pp)
+        pstat_s = _get(pd, "status", str, probs, pp, default=None)  # derived: checked when present
         recs: list[BoxRecord] = []
         for verdict in VERDICTS:
             lst = _get(pd, verdict, list, probs, pp, default=[])

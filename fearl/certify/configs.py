@@ -40,8 +40,19 @@ class EproveConfig:
             (widest side, normalised by the precondition, at the midpoint).
         prove_boxes: first try to prove each whole box x Z with sound bounds
             (CROWN); such boxes are certified with a SOUND guarantee.
+        sample_from_depth: boxes shallower than this that bounds cannot prove
+            are split without sampling (a bounds call per box is thousands of
+            times cheaper than ``n`` forall-z point decisions); needs
+            ``prove_boxes``.
+        z_split_rounds: rounds of batched z-splitting (all open points of a
+            chunk together, one bounds call per round) after the falsifier.
+        rescue_max: a box with more points open after bounds than this gets
+            only this many of them falsified (to find a witness) and no
+            z-splitting: it cannot be accepted cheaply, it is split.
         exact_points: decide sampled points that bounds and the falsifier
             leave open with the exact backend (else the box is not accepted).
+        exact_points_max: only when a box has at most this many open points
+            (more: the box is split instead; exact calls are costly).
         point_timeout: seconds of the exact backend per such point.
         falsify_random: random z tried per sampled point.
         pgd_steps: projected sign-gradient steps over z per point.
@@ -59,8 +70,12 @@ class EproveConfig:
     drop_share: float = 0.01
     split: str = "distr"
     prove_boxes: bool = True
+    sample_from_depth: int = 4
+    z_split_rounds: int = 2
+    rescue_max: int = 64
     exact_points: bool = True
-    point_timeout: float = 0.5
+    exact_points_max: int = 8
+    point_timeout: float = 0.1
     falsify_random: int = 8
     pgd_steps: int = 8
     joint_z: bool = False
@@ -82,7 +97,7 @@ class EproveConfig:
             errs.append("drop_share must be in [0, 1)")
         if self.split not in SPLITS:
             errs.append(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
-        if self.point_timeout <= 0 or self.falsify_random < 0 or self.pgd_steps < 0:
+        if self.point_timeout <= 0 or self.falsify_random < 0 or self.pgd_steps < 0 or self.z_split_rounds < 0 or self.sample_from_depth < 0 or self.exact_points_max < 0 or self.rescue_max < 1:
             errs.append("point_timeout > 0, falsify_random >= 0 and pgd_steps >= 0 are required")
         if self.time_budget is not None and self.time_budget <= 0:
             errs.append("time_budget must be > 0")

@@ -137,13 +137,17 @@ def cross_check_property(
 
 
 def _violating_share(net, prop: Property, rec: BoxRecord, cfg: CrossCheckConfig, rng, seed, deadline) -> tuple[float, int]:
-    """Estimated share of ``rec``'s sensor volume with some violating z (falsifier + short exact calls)."""
+    """Share of ``volume_samples`` uniform sensor points of ``rec`` with a violating z found, and how many stayed open.
+
+    Bounds + falsifier only (no exact calls: cheap); points left open are
+    counted separately, so the estimate lies between ``unsafe/m`` and
+    ``(unsafe + open)/m``.
+    """
     m = cfg.volume_samples
     if m == 0:
         return 1.0, 0  # unknown: count the whole box (conservative)
     s = rec.box.lo + rng.random((m, prop.d_s)) * rec.box.widths
-    v = decide_points(net, s, prop.z_box, prop.unsafe, rng=rng, n_random=16, pgd_steps=16, exact=True,
-                      point_timeout=0.05, deadline=deadline, seed=seed)
+    v = decide_points(net, s, prop.z_box, prop.unsafe, rng=rng, n_random=16, pgd_steps=16, exact=False, seed=seed)
     return float(v.unsafe.mean()), int(v.open.sum())
 
 

@@ -195,7 +195,16 @@ def eprove_property(
                 if p:
                     emit(BoxRecord(nd.box, "certified", SOUND, None, nd.depth))
             level = [nd for nd, p in zip(level, proved) if not p]
-        nxt: list[Node] = []
+            # shallow boxes: refine soundly first (bounds are cheap, sampling is not)
+            shallow = [nd for nd in level if nd.depth < cfg.sample_from_depth and nd.depth < cfg.max_depth]
+            if shallow:
+                level = [nd for nd in level if not (nd.depth < cfg.sample_from_depth and nd.depth < cfg.max_depth)]
+                pre_split = [kid for nd in shallow for kid in split_widest(nd)]
+            else:
+                pre_split = []
+        else:
+            pre_split = []
+        nxt: list[Node] = list(pre_split)
         per_chunk = max(1, POINTS_PER_CHUNK // max(n, 1))
         for c0 in range(0, len(level), per_chunk):
             chunk = level[c0 : c0 + per_chunk]
@@ -238,20 +247,15 @@ def _sample_chunk(net, prop: Property, cfg: EproveConfig, take: list[Node], n: i
         zw = z
         _add(tm, "sample_eval", time.perf_counter() - ts)
     else:
-        v = decide_points(
-            net, s, Z, unsafe, rng=rng, n_random=cfg.falsify_random, pgd_steps=cfg.pgd_steps, exact=False, seed=seed
-        )
-        safe, bad, zw = v.safe, v.unsafe, v.z
+        safe, bad, zw = _decide_chunk(net, s, k, n, Z, unsafe, cfg, rng, deadline, tm)
         _add(tm, "points_bounds_falsify", time.perf_counter() - ts)
-        _add(tm, "points", v.counts["points"])
-        _add(tm, "points_by_bounds", v.counts["bounds"])
-        _add(tm, "points_by_falsifier", v.counts["falsifier"])
     safe = safe.reshape(k, n)
     bad = bad.reshape(k, n)
     children: list[Node] = []
     for i, nd in enumerate(take):
         sf, bd = safe[i], bad[i]
-        if not cfg.joint_z and cfg.exact_points and not bd.any() and not sf.all():
+        if (not cfg.joint_z and cfg.exact_points and not bd.any() and not sf.all()
+                and (~sf).sum() <= cfg.exact_points_max):
             # acceptance hinges on the open points: decide them exactly (stop at the first violation)
             ts = time.perf_counter()
             sf, bd, zi = _exact_points(net, prop, s[i * n : (i + 1) * n], sf.copy(), bd.copy(), cfg, deadline, seed, tm)
@@ -278,6 +282,53 @@ def _sample_chunk(net, prop: Property, cfg: EproveConfig, take: list[Node], n: i
         else:
             children.extend(split_widest(nd))
     return children
+
+
+def _decide_chunk(net, s, k, n, Z, unsafe, cfg: EproveConfig, rng, deadline, tm):
+    """Forall-z decisions for the ``k * n`` points of a chunk, spending effort only where it can matter.
+
+    Bounds decide every point (one batched call).  A box with more than
+    ``rescue_max`` open points cannot be rescued by more work on them: only a
+    random subsample of ``rescue_max`` of them goes to the falsifier (to find a
+    witness); the open points of the other boxes all go to the falsifier, then
+    to batched z-splitting.
+    """
+    from fearl.certify.forall_z import falsify_points, prove_points, split_z_prove
+
+    safe = prove_points(net, s, Z, unsafe)
+    bad = np.zeros(k * n, dtype=bool)
+    zw = np.zeros((k * n, Z.dim))
+    open_ = ~safe.reshape(k, n)
+    n_open = open_.sum(axis=1)
+    fals_idx, rescue_idx = [], []
+    for i in range(k):
+        rows = np.flatnonzero(open_[i]) + i * n
+        if len(rows) == 0:
+            continue
+        if len(rows) <= cfg.rescue_max:
+            fals_idx.append(rows)
+            rescue_idx.append(rows)
+        else:
+            fals_idx.append(np.sort(rng.choice(rows, size=cfg.rescue_max, replace=False)))
+    _add(tm, "points", k * n)
+    _add(tm, "points_by_bounds", int(safe.sum()))
+    if fals_idx:
+        fi = np.concatenate(fals_idx)
+        f, z = falsify_points(net, s[fi], Z, unsafe, rng=rng, n_random=cfg.falsify_random, pgd_steps=cfg.pgd_steps)
+        bad[fi[f]] = True
+        zw[fi[f]] = z[f]
+        _add(tm, "points_by_falsifier", int(f.sum()))
+        _add(tm, "points_falsified_tried", len(fi))
+    if rescue_idx and cfg.z_split_rounds:
+        ri = np.concatenate(rescue_idx)
+        ri = ri[~bad[ri]]
+        if len(ri):
+            sf, bd, zb = split_z_prove(net, s[ri], Z, unsafe, rounds=cfg.z_split_rounds, deadline=deadline)
+            safe[ri[sf]] = True
+            bad[ri[bd]] = True
+            zw[ri[bd]] = zb[bd]
+            _add(tm, "points_by_z_split", int(sf.sum() + bd.sum()))
+    return safe, bad, zw
 
 
 def _exact_points(net, prop: Property, s_box: np.ndarray, sf, bd, cfg: EproveConfig, deadline, seed, tm):

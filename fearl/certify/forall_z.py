@@ -10,7 +10,9 @@ degenerate box ``{s} x Z`` in three batched stages:
 2. a batched falsifier over ``z`` (box corners, uniform ``z``, and projected
    sign-gradient descent on the unsafe margin) -> *unsafe* with a concrete
    ``z`` whose float64 output is in the unsafe set;
-3. optionally the exact backend (:func:`fearl.solvers.bab.decide`) on the few
+3. batched splitting of ``Z`` for all open points together (each round one
+   bounds call over all items of all points; :func:`split_z_prove`);
+4. optionally the exact backend (:func:`fearl.solvers.bab.decide`) on the few
    points left, with a per-point time limit -> safe / unsafe / *open*.
 
 Outputs are masks over the batch; polarity is in the names (``safe`` =
@@ -111,6 +113,81 @@ def prove_points(net: Network, s: np.ndarray, z_box: Box, unsafe: UnsafeSet, *, 
     return np.asarray(prove_safe(net, lo, hi, unsafe, method=method), dtype=bool)
 
 
+def split_z_prove(
+    net: Network,
+    s: np.ndarray,
+    z_box: Box,
+    unsafe: UnsafeSet,
+    *,
+    rounds: int = 6,
+    max_items: int = 200_000,
+    deadline: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched input splitting over ``z`` for many points at once (sound, incomplete).
+
+    Each point starts with one item ``{s_i} x Z``; every round bounds all open
+    items of all points in ONE ``prove_safe`` call, drops proved items, checks
+    each open item's centre (a concrete violation makes the point unsafe and
+    drops its items), and halves the rest along the ``z`` side with the
+    largest first-layer sensitivity ``sum_k |W1[k, j]| * width_j``.
+
+    Returns:
+        ``(safe (B,), unsafe (B,), z (B, d_c))``: proved safe for all z (every
+        item proved), or a violating ``z`` found at an item centre.
+    """
+    from fearl.solvers.bounds import prove_safe
+
+    B, d_s = s.shape
+    d_c = z_box.dim
+    safe = np.zeros(B, dtype=bool)
+    bad = np.zeros(B, dtype=bool)
+    zw = np.zeros((B, d_c))
+    if B == 0 or d_c == 0:
+        return safe, bad, zw
+    col = np.abs(net.weights[0][:, d_s:]).sum(axis=0)  # (d_c,) first-layer sensitivity per z side
+    P = np.arange(B)
+    zlo = np.broadcast_to(z_box.lo, (B, d_c)).copy()
+    zhi = np.broadcast_to(z_box.hi, (B, d_c)).copy()
+    for _ in range(rounds):
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
+        # split every open item along its most sensitive side
+        idx = np.arange(len(P))
+        j = np.argmax(col[None, :] * (zhi - zlo), axis=1)
+        mid = 0.5 * (zlo[idx, j] + zhi[idx, j])
+        hi_left = zhi.copy()
+        hi_left[idx, j] = mid
+        lo_right = zlo.copy()
+        lo_right[idx, j] = mid
+        P = np.concatenate([P, P])
+        zlo = np.concatenate([zlo, lo_right])
+        zhi = np.concatenate([hi_left, zhi])
+        if len(P) > max_items:
+            break
+        lo = np.concatenate([s[P], zlo], axis=1)
+        hi = np.concatenate([s[P], zhi], axis=1)
+        proved = np.asarray(prove_safe(net, lo, hi, unsafe, method="crown"), dtype=bool)
+        zc = 0.5 * (zlo + zhi)
+        m = unsafe_margin(net, np.concatenate([s[P], zc], axis=1), unsafe)
+        hit = (m <= 0) & ~proved
+        if np.any(hit):
+            hp = P[hit]
+            bad[hp] = True
+            zw[hp] = zc[hit]
+        keep = ~proved & ~bad[P]
+        # a point is safe once none of its items is left open
+        left = np.zeros(B, dtype=bool)
+        left[P[keep]] = True
+        newly = ~left & ~bad & ~safe
+        newly_pts = np.zeros(B, dtype=bool)
+        newly_pts[np.unique(P)] = True
+        safe |= newly & newly_pts
+        P, zlo, zhi = P[keep], zlo[keep], zhi[keep]
+        if len(P) == 0:
+            break
+    return safe, bad, zw
+
+
 def falsify_points(
     net: Network,
     s: np.ndarray,
@@ -199,6 +276,7 @@ def decide_points(
     seed: int = 0,
     exact_mask: np.ndarray | None = None,
     prove: bool = True,
+    z_rounds: int = 0,
 ) -> PointVerdicts:
     """Decide every row of ``s`` (shape ``(B, d_s)``) for all z in ``z_box``.
 
@@ -208,6 +286,8 @@ def decide_points(
             (e.g. only boxes that are not refuted anyway).
         deadline: absolute ``time.perf_counter()`` limit; points not reached stay open.
         prove: run the bounds stage (off only for testing the other stages).
+        z_rounds: rounds of batched z-splitting (:func:`split_z_prove`) on the
+            points bounds and falsifier leave open, before the exact stage.
     """
     s = np.asarray(s, dtype=np.float64)
     B = s.shape[0]
@@ -221,6 +301,14 @@ def decide_points(
         unsafe_m[rest[f]] = True
         zw[rest[f]] = z[f]
         counts["falsifier"] = int(f.sum())
+    if z_rounds:
+        rest = np.flatnonzero(~(safe | unsafe_m))
+        if len(rest):
+            sf, bd, zb = split_z_prove(net, s[rest], z_box, unsafe, rounds=z_rounds, deadline=deadline)
+            safe[rest[sf]] = True
+            unsafe_m[rest[bd]] = True
+            zw[rest[bd]] = zb[bd]
+            counts["z_split"] = int(sf.sum() + bd.sum())
     if exact:
         todo = np.flatnonzero(~(safe | unsafe_m) & (exact_mask if exact_mask is not None else True))
         if len(todo):

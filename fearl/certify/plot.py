@@ -131,11 +131,11 @@ def plot_certificate(
             ax.axis("off")
         for ax, pc in zip(axes.ravel(), chunk):
             _panel(ax, pc, cert, spec, d_s, names, fixed, cut, PolyCollection)
-        fig.suptitle(
-            f"{cert.backend} certificate: {cert.status.value}   "
-            + ("(slice)" if cut is not None else "(projection)" if d_s > 2 else ""),
-            fontsize=11,
-        )
+        how = ""
+        if d_s > 2:
+            how = (f"   slice at s = ({', '.join(f'{v:g}' for v in cut)})" if cut is not None
+                   else "   projection: colour = share of the hidden dims' volume per verdict")
+        fig.suptitle(f"{cert.backend} certificate: {cert.status.value}{how}", fontsize=11)
         from matplotlib.patches import Patch
 
         handles = [Patch(color=c, label=v) for v, c in COLOURS.items()]
@@ -210,9 +210,8 @@ def _panel(ax, pc: "PropertyCertificate", cert, spec, d_s, names, fixed, cut, Po
         ax.set_ylim(dom_lo[j] - pad(dom_lo[j], dom_hi[j]), dom_hi[j] + pad(dom_lo[j], dom_hi[j]))
         ax.set_ylabel(names[j])
     ax.set_xlabel(names[i])
-    kind = "" if d_s <= 2 else (" slice" if cut is not None else " projection (volume share)")
     ax.set_title(
-        f"{pc.name} [{pc.status.value}]{kind}\n"
+        f"{pc.name} [{pc.status.value}]\n"
         f"cert {100 * pc.certified_share:.1f}%  ref {100 * pc.refuted_share:.1f}%  "
         f"und {100 * pc.undecided_share:.1f}%  ({pc.n_boxes} boxes)",
         fontsize=9,

@@ -18,6 +18,11 @@ from fearl.cli.common import console, handle_errors
 app = typer.Typer(help="Work with safe-region certificates.", no_args_is_help=True, add_completion=False)
 
 
+@app.callback()
+def _group() -> None:
+    """Work with safe-region certificates (``fearl certificate check ...``)."""
+
+
 @app.command("check")
 @handle_errors
 def check(

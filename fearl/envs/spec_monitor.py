@@ -12,36 +12,46 @@ class SpecMonitor:
 
     A property is *violated* by a step when ``s`` lies in one of its
     precondition boxes and the executed action is one of its forbidden actions.
+    All precondition boxes are stacked into one array so a query is a handful
+    of vectorised numpy calls whatever the number of properties.
     """
 
     def __init__(self, spec: Spec):
         self.spec = spec
         self._props = [p for p in spec.properties if p.unsafe.forbidden_actions is not None]
-        self._los = [np.stack([b.lo for b in p.sensor_boxes]) for p in self._props]
-        self._his = [np.stack([b.hi for b in p.sensor_boxes]) for p in self._props]
+        self._names = tuple(p.name for p in self._props)
+        boxes = [(i, b) for i, p in enumerate(self._props) for b in p.sensor_boxes]
+        d = spec.d_s
+        self._lo = np.array([b.lo for _, b in boxes], dtype=np.float64).reshape(-1, d)
+        self._hi = np.array([b.hi for _, b in boxes], dtype=np.float64).reshape(-1, d)
+        self._owner = np.array([i for i, _ in boxes], dtype=np.intp)
+        n_act = spec.n_outputs
+        self._forb = np.zeros((len(self._props), n_act), dtype=bool)  # property x action
+        for i, p in enumerate(self._props):
+            self._forb[i, list(p.unsafe.forbidden_actions)] = True
 
     @property
     def names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self._props)
+        return self._names
+
+    def active_mask(self, s) -> np.ndarray:
+        """Boolean array over properties: does ``s`` (shape ``(d_s,)``) lie in the precondition?"""
+        s = np.asarray(s, dtype=np.float64)
+        inside = ((s >= self._lo) & (s <= self._hi)).all(axis=1)
+        mask = np.zeros(len(self._props), dtype=bool)
+        mask[self._owner[inside]] = True
+        return mask
 
     def active(self, s) -> dict[str, bool]:
-        """Whether ``s`` (shape ``(d_s,)``) lies in each property's precondition."""
-        s = np.asarray(s, dtype=np.float64)
-        return {
-            p.name: bool(np.any(np.all((s >= lo) & (s <= hi), axis=1)))
-            for p, lo, hi in zip(self._props, self._los, self._his)
-        }
+        """Whether ``s`` lies in each property's precondition."""
+        return dict(zip(self._names, self.active_mask(s).tolist()))
 
     def violations(self, s, action: int) -> dict[str, bool]:
         """Per property: did executing ``action`` at sensors ``s`` break it?"""
-        act = self.active(s)
-        return {p.name: act[p.name] and int(action) in p.unsafe.forbidden_actions for p in self._props}
+        v = self.active_mask(s) & self._forb[:, int(action)]
+        return dict(zip(self._names, v.tolist()))
 
     def forbidden(self, s) -> set[int]:
         """Union of the forbidden actions of the properties active at ``s``."""
-        act = self.active(s)
-        out: set[int] = set()
-        for p in self._props:
-            if act[p.name]:
-                out.update(p.unsafe.forbidden_actions)
-        return out
+        m = self.active_mask(s)
+        return set(np.flatnonzero(self._forb[m].any(axis=0)).tolist())

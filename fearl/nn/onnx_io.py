@@ -201,6 +201,9 @@ class _Converter:
                 self.fail(node, f"input {e.args[0]!r} is not computed before this node "
                                 "(graph not topologically sorted?)")
                 poisoned.update(node.output)
+            except (ValueError, IndexError, TypeError) as e:  # malformed node (wrong arity, shapes)
+                self.fail(node, f"malformed node: {type(e).__name__}: {e}")
+                poisoned.update(node.output)
         if len(self.errors) == 1:
             raise self.errors[0]
         if self.errors:

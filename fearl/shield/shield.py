@@ -39,13 +39,13 @@ from bisect import bisect_left
 from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Mapping, Sequence
+from typing import TYPE_CHECKING, Literal, Mapping, Sequence
 
 import numpy as np
 
 from fearl.box import Box
 from fearl.errors import ShieldError
-from fearl.shield.index import DEFAULT_MAX_CELLS, EMPTY, FULL, MAX_INDEX_WORK, MIXED, BoxSetIndex, Grid  # noqa: F401
+from fearl.shield.index import DEFAULT_MAX_CELLS, EMPTY, FULL, MAX_INDEX_WORK, MIXED, BoxSetIndex, Grid
 
 if TYPE_CHECKING:  # pragma: no cover
     from fearl.certify.certificate import Certificate
@@ -319,7 +319,6 @@ class Shield:
         self._edges = [e.tolist() for e in grid.edges]
         # stride 0 marks an uncut dimension (one cell): only the domain check applies
         self._strides = [0 if c == 1 else s for c, s in zip(grid.cells.tolist(), grid.strides.tolist())]
-        self._all_mask = (1 << n_actions) - 1
         self.stats = ShieldStats()
         self.interventions: deque[Intervention] = deque(maxlen=log_limit)
         self.last: Intervention | None = None

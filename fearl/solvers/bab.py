@@ -13,8 +13,9 @@ Loop over a stack of open sub-boxes, ``batch`` at a time:
 4. every other box is split in two at the midpoint of one side: ``"smart"``
    picks the side with the largest ``width_i * |lam_i|`` where ``lam`` is the
    input coefficient vector of the CROWN lower bound of the best row of each
-   unproved unsafe polytope (how much of the bound's looseness that side
-   causes; cf. ReluVal's smart splitting), ``"widest"`` the widest side.
+   unproved unsafe polytope (cf. ReluVal's smart splitting), among the sides
+   split at most ~4 times more than the least-split one; ``"widest"`` the
+   widest side.
 
 Complete: depth is capped and every leaf at the cap goes to the MILP, so
 the search ends with HOLDS or VIOLATED (or UNKNOWN if a MILP witness fails
@@ -34,24 +35,45 @@ from fearl.solvers.falsify import _first_replayed, pgd, scores
 from fearl.solvers.query import Query
 
 
-def _split_dims(lo, hi, lam, row, sl, mode: str) -> np.ndarray:
-    """Dimension to split for each box ``(N,)``."""
+_GUARD = 16.0  # never split a side already split ~log2(_GUARD) more times than the least-split one
+_USE_S2 = False
+
+
+def _split_dims(lo, hi, lam, row, sl, mode: str, W0=None, l0=None, u0=None, root_w=None) -> np.ndarray:
+    """Dimension to split for each box ``(N,)``.
+
+    ``"smart"``: score ``|lam_i| * width_i`` with ``lam`` the input
+    coefficients of the CROWN lower bound of the best row of each unproved
+    polytope.  A side whose width relative to the root box is below
+    ``1/_GUARD`` of the largest relative width is never chosen (measured on
+    VNN-COMP vdp_10: without the guard two sides were split down to 1e-5 while
+    the third stayed 2.5 wide, and the search timed out at 60 s; with it,
+    HOLDS in ~3 s).  An optional second score (``_USE_S2``: first-layer
+    weights of unstable neurons) was measured worse on ACAS Xu and is off.
+    """
     w = hi - lo
+    widest = np.argmax(w, axis=1)
     if mode == "widest" or lam is None:
-        return np.argmax(w, axis=1)
+        return widest
     N = lo.shape[0]
-    score = np.zeros_like(w)
+    s1 = np.zeros_like(w)
     for s in sl:
         if s.stop == s.start:
             continue
         r = s.start + np.argmax(row[:, s], axis=1)
         unproved = row[np.arange(N), r] <= 0
-        score += np.abs(lam[np.arange(N), r]) * unproved[:, None]
-    score *= w
-    # fall back to the widest side where the heuristic sees nothing
-    flat = ~(score.max(axis=1) > 0)
+        s1 += np.abs(lam[np.arange(N), r]) * unproved[:, None]
+    s1 *= w
+    score = s1 / np.maximum(s1.max(axis=1, keepdims=True), 1e-300)
+    if W0 is not None and _USE_S2:
+        uns = ((l0 < 0) & (u0 > 0)).astype(np.float64)
+        s2 = (uns @ np.abs(W0)) * w
+        score += s2 / np.maximum(s2.max(axis=1, keepdims=True), 1e-300)
+    rel = w / root_w if root_w is not None else w
+    score[rel < rel.max(axis=1, keepdims=True) / _GUARD] = -1.0
     d = np.argmax(score, axis=1)
-    d[flat] = np.argmax(w[flat], axis=1)
+    flat = ~(score.max(axis=1) > 0)
+    d[flat] = widest[flat]
     return d
 
 
@@ -89,6 +111,7 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
     LO, HI, D = [box.lo[None].copy()], [box.hi[None].copy()], [np.zeros(1, dtype=np.int64)]
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
     per_node = 0.0  # worst seconds of bounding per node seen so far
+    root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
     while lo_s.shape[0]:
         if timed_out():
             return Status.TIMEOUT, None, f"deadline reached with {lo_s.shape[0]} open boxes", _fin(stats, t_start)
@@ -172,7 +195,7 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
             continue
         lo, hi, dep, row = lo[go], hi[go], dep[go], row[go]
         lam = lam[go] if lam is not None else None
-        dims = _split_dims(lo, hi, lam, row, sl, cfg.split)
+        dims = _split_dims(lo, hi, lam, row, sl, cfg.split, net.weights[0], lbs[0][0][go], lbs[0][1][go], root_w)
         r = np.arange(go.size)
         mid = 0.5 * (lo[r, dims] + hi[r, dims])
         hi1 = hi.copy()

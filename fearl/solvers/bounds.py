@@ -303,7 +303,7 @@ def linear_lower_bounds(net: Network, lo, hi, C, *, layer_bounds: Bounds | None 
 
 
 # ------------------------------------------------------------------ prove safe
-def _rows(unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray, list[slice]]:
+def unsafe_rows(unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray, list[slice]]:
     """All polytope rows stacked: ``(A_all, b_all, slice per polytope)``."""
     As, bs, sl, at = [], [], [], 0
     for p in unsafe.polytopes:
@@ -314,6 +314,9 @@ def _rows(unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray, list[slice]]:
     A = np.vstack(As) if As else np.zeros((0, unsafe.n_outputs))
     b = np.concatenate(bs) if bs else np.zeros(0)
     return A, b, sl
+
+
+_rows = unsafe_rows  # used by other modules under this name
 
 
 def _group(row_margin: np.ndarray, sl: list[slice]) -> np.ndarray:

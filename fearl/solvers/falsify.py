@@ -114,6 +114,7 @@ def falsify(
     batch: int = 4096,
     max_corners: int = 64,
     pgd_starts: int = 16,
+    config=None,
 ) -> Counterexample | None:
     """Look for an input of ``query.box`` whose output is unsafe.
 
@@ -126,6 +127,8 @@ def falsify(
         batch: points evaluated per vectorised batch.
         max_corners: random corners (all corners when ``2**n_in <= max_corners``).
         pgd_starts: number of PGD starting points.
+        config: a :class:`fearl.solvers.configs.FalsifyConfig` (or mapping);
+            when given, its values replace the keyword arguments above.
 
     Returns:
         A replayed :class:`~fearl.result.Counterexample`, or ``None`` (which
@@ -133,6 +136,11 @@ def falsify(
     """
     from fearl.solvers.bounds import single_blas
 
+    if config is not None:
+        from fearl.solvers.configs import FalsifyConfig, resolve
+
+        c = resolve(FalsifyConfig, config, "falsify")
+        n_samples, pgd_steps, batch, max_corners, pgd_starts = c.n_samples, c.pgd_steps, c.batch, c.max_corners, c.pgd_starts
     with single_blas():
         return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts)
 

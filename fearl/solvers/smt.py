@@ -278,7 +278,7 @@ def decide(
         if cfg.max_unstable is not None and enc.n_unstable > cfg.max_unstable:
             return done(Status.UNKNOWN, reason=(
                 f"{enc.n_unstable} unstable ReLUs exceed max_unstable={cfg.max_unstable}"))
-        stats["encode_s"] = round(time.perf_counter() - t0, 6)
+        stats["t_encode"] = round(time.perf_counter() - t0, 6)
 
         margins = [0.0] + ([cfg.robust_margin] if cfg.robust_margin > 0 else [])
         last_reason = ""
@@ -289,7 +289,9 @@ def decide(
             s = enc.solver
             s.push()
             s.add(_unsafe_formula(z3, query, enc.y, ctx, margin))
+            t_check = time.perf_counter()
             ans = _check(s, ctx, limit)
+            t_check = time.perf_counter() - t_check
             stats["checks"] = attempt + 1
             if ans == z3.unsat:
                 s.pop()
@@ -302,7 +304,8 @@ def decide(
             if ans == z3.unknown:
                 why = s.reason_unknown()
                 s.pop()
-                if why in ("timeout", "canceled") or (limit is not None and _time_left(cfg, deadline) <= 0):
+                # z3 says "timeout", "canceled" or "interrupted" depending on which limit fired first
+                if why in ("timeout", "canceled", "interrupted") or (limit is not None and t_check >= 0.99 * limit):
                     return done(Status.TIMEOUT, reason=f"z3: {why}")
                 return done(Status.UNKNOWN, reason=f"z3 returned unknown: {why}")
             xw = _witness(s.model(), enc.x)

@@ -21,7 +21,7 @@ import itertools
 
 import numpy as np
 
-from fearl.errors import ErrorList, SpecError
+from fearl.errors import ErrorList
 from fearl.spec import ast as A
 
 MAX_DISJUNCTS = 4096  # DNF blow-up guard (precondition boxes or unsafe polytopes)
@@ -179,13 +179,10 @@ def lower(ast: A.SpecAST, source: str | None = None):
     """
     from dataclasses import replace
 
-    from fearl.spec.validate import resolve, validate
+    from fearl.spec.validate import analyze
 
-    diags = validate(ast)
-    ErrorList.raise_if_any([d.to_error() for d in diags if d.severity == "error"])
-    r = resolve(ast)
-    if r.errors:  # validate() already saw these; keep lowering total anyway
-        ErrorList.raise_if_any([SpecError(d.message, d.location) for d in r.errors])
+    r = analyze(ast)
+    ErrorList.raise_if_any([d.to_error() for d in r.errors])
     if source is None and ast.filename != "<string>":
         source = ast.filename
     spec = r.to_spec(source)

@@ -19,6 +19,7 @@ IDENT_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 DECL_KEYWORDS = ("sensor", "sensors", "context", "actions", "outputs", "option", "property")
 PROPERTY_KEYWORDS = ("when", "for-context", "forbid", "require")
 _NAN = float("nan")
+MAX_DIM = 100_000  # sizes and indices: keeps a typo like (sensors v 1000000000 0 1) from exhausting memory
 
 
 class _Parser:
@@ -50,13 +51,16 @@ class _Parser:
         self.err(f"expected a number for {what}, got '{to_text(node)}'", node)
         return _NAN
 
-    def integer(self, node: SExpr, what: str, minimum: int = 0) -> int | None:
+    def integer(self, node: SExpr, what: str, minimum: int = 0, maximum: int = MAX_DIM) -> int | None:
         if isinstance(node, SAtom) and re.fullmatch(r"[+-]?\d+", node.text):
             v = int(node.text)
-            if v >= minimum:
-                return v
-            self.err(f"{what} must be >= {minimum}, got {v}", node)
-            return None
+            if v < minimum:
+                self.err(f"{what} must be >= {minimum}, got {v}", node)
+                return None
+            if v > maximum:
+                self.err(f"{what} must be <= {maximum}, got {v}", node)
+                return None
+            return v
         if isinstance(node, SAtom) and node.looks_numeric and not node.is_number:
             return None  # reported by the reader
         self.err(f"expected a whole number for {what}, got '{to_text(node)}'", node)
@@ -193,10 +197,16 @@ class _Parser:
                         acts.append(A.Var(n, a.loc))
                 posts.append(A.Forbid(tuple(acts), sub.loc))
             elif head == "require":
-                if self.arity(sub, (1,), "one constraint (use (and ...) / (or ...))"):
+                if len(sub.items) < 2:
+                    self.err("(require ...) needs at least one constraint", sub)
+                elif len(sub.items) == 2:
                     fm = self.formula(sub.items[1])
                     if fm is not None:
                         posts.append(A.Require(fm, sub.loc))
+                else:  # (require F1 F2 ...) is (require (and F1 F2 ...))
+                    fms = [self.formula(x) for x in sub.items[1:]]
+                    if all(fm is not None for fm in fms):
+                        posts.append(A.Require(A.FAnd(tuple(fms), sub.loc), sub.loc))
             else:
                 self.err(f"expected one of ({' | '.join(PROPERTY_KEYWORDS)} ...) in property, got '{to_text(sub)}'", sub)
         if not had_post and name is not None:

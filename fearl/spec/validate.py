@@ -552,6 +552,11 @@ def validate(spec_ast: A.SpecAST) -> list[Diagnostic]:
         Diagnostics sorted by location; severity ``"error"`` ones make
         :func:`fearl.spec.lower.lower` raise.
     """
+    return analyze(spec_ast).diagnostics
+
+
+def analyze(spec_ast: A.SpecAST) -> Resolved:
+    """:func:`resolve` plus the whole-spec checks; ``diagnostics`` sorted by location."""
     r = resolve(spec_ast)
     _forbid_all(r)
     conflicts, complete = find_conflicts(r)
@@ -568,9 +573,10 @@ def validate(spec_ast: A.SpecAST) -> list[Diagnostic]:
         (r.error if sev == "error" else r.warn)(
             _file_loc(spec_ast), f"{len(conflicts) - MAX_CONFLICTS_REPORTED} more conflicts not shown")
     if not complete:
-        r.warn(_file_loc(spec_ast), f"conflict search stopped after {MAX_CONFLICT_NODES} steps; "
-                                    "some conflicts may be unreported")
-    return sorted(r.diagnostics, key=_sort_key)
+        r.warn(_file_loc(spec_ast), f"conflict search stopped early (limits: {MAX_CONFLICT_NODES} steps, "
+                                    "1000 conflicts); some conflicts may be unreported")
+    r.diagnostics.sort(key=_sort_key)
+    return r
 
 
 def _sort_key(d: Diagnostic):

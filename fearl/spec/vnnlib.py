@@ -391,6 +391,8 @@ class _Reader:
 
     # -- building DNFs ---------------------------------------------------------
     def base_term(self, f: _Frame) -> _Term:
+        if self.n_in < 0:
+            self.freeze(f.loc)
         n, m = self.n_in, self.n_out
         lo = np.full(n, -_INF)
         hi = np.full(n, _INF)
@@ -485,6 +487,9 @@ class _Reader:
         depth = len(self.stack)  # f is stack[-1]
         parent = self.stack[-2] if depth > 1 else None
         f.head = word
+        if parent is not None and parent.kind in (_DECL, _SKIP):
+            f.kind = _SKIP  # inside something already refused (or a declaration): ignore
+            return
         if word == "assert":
             f.kind = _ASSERT
             if self.root.loc is None:
@@ -513,8 +518,6 @@ class _Reader:
         else:
             self.err(f"unsupported operator {word!r} (supported: and, or, <=, >=, <, >, =, +, -, *, /)",
                      f.loc)
-            f.kind = _SKIP
-        if f.kind in (_AND, _OR, _ATOM) and parent is not None and parent.kind in (_DECL, _SKIP):
             f.kind = _SKIP
 
     # -- the scanner -------------------------------------------------------------
@@ -551,7 +554,11 @@ class _Reader:
             elif g == 3:  # "("
                 top = stack[-1] if stack else None
                 if top is not None and top.kind == _PENDING:
-                    top.kind = _GROUP
+                    if len(stack) == 1:
+                        self.err("expected a command (declare-const, assert) after '('", top.loc)
+                        top.kind = _SKIP
+                    else:
+                        top.kind = _GROUP
                 stack.append(_Frame(_PENDING, self.loc(m.start(3))))
             elif g == 4:  # ")"
                 if not stack:
@@ -573,8 +580,7 @@ class _Reader:
                 elif w == "false" and f.kind != _OR:
                     f.false = True
                 elif w == "true":
-                    f.kids.append(_Term(np.full(self.n_in, -_INF), np.full(self.n_in, _INF),
-                                        np.zeros((0, self.n_out)), np.zeros(0), False, f.loc))
+                    f.kids.append(self.base_term(_Frame(_AND, f.loc)))
                 elif w == "false":
                     pass
                 else:

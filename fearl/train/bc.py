@@ -45,6 +45,15 @@ class BCConfig:
         spec_samples: (s, z) samples per property per minibatch for the hinge term.
         spec_pgd_steps: sign-gradient ascent steps on z per hinge sample (0 = random z only).
         spec_pgd_step: first PGD step size (z units; it shrinks linearly).
+        spec_edge_prob: share of hinge samples whose constrained sensors are put
+            within ``spec_edge_share`` (of the precondition's width) of the face
+            where the property begins: the network has to switch there.
+        spec_edge_share: see ``spec_edge_prob``.
+        spec_warmup: cross-entropy-only epochs at the start of the first round
+            (a strong hinge on a network that has not learnt the task yet
+            pushes it to a constant output that never picks a forbidden action).
+        spec_ramp: epochs after the warm-up over which the hinge weight ramps
+            linearly from 0 to ``spec_weight``.
         eval_episodes: seeded evaluation episodes for the model card.
         seed: seeds data collection, initialisation and minibatches.
         max_steps: cap on steps per collected episode (None = env default).
@@ -71,6 +80,10 @@ class BCConfig:
     spec_samples: int = 512
     spec_pgd_steps: int = 4
     spec_pgd_step: float = 0.5
+    spec_edge_prob: float = 0.5
+    spec_edge_share: float = 0.1
+    spec_warmup: int = 5
+    spec_ramp: int = 5
     eval_episodes: int = 100
     seed: int = 0
     max_steps: int | None = None
@@ -81,10 +94,12 @@ class BCConfig:
     def __post_init__(self) -> None:
         bad = [k for k in ("episodes", "epochs", "batch_size", "spec_samples", "eval_episodes")
                if getattr(self, k) < 1]
-        bad += [k for k in ("dagger_rounds", "dagger_episodes", "check_samples", "check_points")
+        bad += [k for k in ("dagger_rounds", "dagger_episodes", "check_samples", "check_points", "spec_warmup", "spec_ramp",
+                            "spec_pgd_steps")
                 if getattr(self, k) < 0]
-        if not 0.0 <= self.beta <= 1.0:
-            bad.append("beta (must be in [0, 1])")
+        for k in ("beta", "spec_edge_prob", "spec_edge_share"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                bad.append(f"{k} (must be in [0, 1])")
         if self.lr <= 0 or self.spec_weight < 0 or self.spec_margin < 0:
             bad.append("lr / spec_weight / spec_margin (lr > 0, others >= 0)")
         if not self.hidden or any(h < 1 for h in self.hidden):
@@ -215,12 +230,13 @@ def _spec_tensors(spec, torch):
 
 
 def spec_hinge(model, props, d_z: int, n: int, margin: float, g, torch, *, pgd_steps: int = 0,
-               pgd_step: float = 0.5, edge_share: float = 0.1):
+               pgd_step: float = 0.5, edge_prob: float = 0.5, edge_share: float = 0.1):
     """Spec-aware hinge: mean over properties of ``relu(max_forbidden - max_allowed + margin)``.
 
     For each property ``n`` safety vectors are drawn in its precondition
-    (uniformly by volume; half of them with every constrained sensor within
-    ``edge_share`` of the width from the face where the property begins) and ``z`` uniformly in ``[-1,1]^d_z``.  The forbidden set
+    (uniformly by volume; a share ``edge_prob`` of them with every constrained
+    sensor within ``edge_share`` of the width from the face where the
+    property begins) and ``z`` uniformly in ``[-1,1]^d_z``.  The forbidden set
     of a sample is the union over ALL properties whose precondition contains
     it; samples where that union is every action (spec conflicts, e.g. Indoor
     obstacles close on both sides) are dropped, since no output is safe there.
@@ -237,9 +253,9 @@ def spec_hinge(model, props, d_z: int, n: int, margin: float, g, torch, *, pgd_s
     for i, (lo, hi, w, _, face) in enumerate(props):
         k = torch.multinomial(w, n, replacement=True, generator=g)
         u = torch.rand(n, lo.shape[1], generator=g, dtype=torch.float64)
-        # half the samples put every constrained sensor within edge_share of the precondition's
+        # edge_prob of the samples put every constrained sensor within edge_share of the precondition's
         # inner face: the network must switch there, and that is where violations concentrate
-        near = (torch.rand(n, 1, generator=g) < 0.5) & (face[k] != 0)
+        near = (torch.rand(n, 1, generator=g) < edge_prob) & (face[k] != 0)
         u = torch.where(near & (face[k] < 0), u * edge_share, u)
         u = torch.where(near & (face[k] > 0), 1.0 - u * edge_share, u)
         ss.append(lo[k] + u * (hi[k] - lo[k]))
@@ -319,14 +335,23 @@ def train_module_s(x: np.ndarray, y: np.ndarray, *, n_actions: int, cfg: BCConfi
     d_s = spec.d_s if spec is not None else 0
     history = []
     for epoch in range(cfg.epochs):
+        if init is not None or epoch >= cfg.spec_warmup + cfg.spec_ramp:
+            ramp = 1.0
+        else:
+            ramp = max(0.0, (epoch - cfg.spec_warmup + 1) / (cfg.spec_ramp + 1))
+        w_spec = cfg.spec_weight * ramp
         perm = torch.randperm(len(X), generator=g)
         tot, tot_h, nb = 0.0, 0.0, 0
         for start in range(0, len(X), cfg.batch_size):
             idx = perm[start : start + cfg.batch_size]
             loss = nn.functional.cross_entropy(model(X[idx]), Y[idx])
-            hinge, _ = spec_hinge(model, props, d_in - d_s, cfg.spec_samples, cfg.spec_margin, g, torch,
-                                  pgd_steps=cfg.spec_pgd_steps, pgd_step=cfg.spec_pgd_step)
-            total = loss + cfg.spec_weight * hinge
+            if w_spec > 0:
+                hinge, _ = spec_hinge(model, props, d_in - d_s, cfg.spec_samples, cfg.spec_margin, g, torch,
+                                      pgd_steps=cfg.spec_pgd_steps, pgd_step=cfg.spec_pgd_step,
+                                      edge_prob=cfg.spec_edge_prob, edge_share=cfg.spec_edge_share)
+            else:
+                hinge = torch.zeros((), dtype=torch.float64)
+            total = loss + w_spec * hinge
             opt.zero_grad()
             total.backward()
             opt.step()

@@ -63,7 +63,9 @@ def test_missing_spec_file_is_a_clear_env_error(tmp_path):
 def test_wrong_spec_shape_is_rejected(spec):
     from fearl.spec import load_spec
 
-    play = load_spec(world.__file__.rsplit("fearl", 1)[0] + "specs/playground.spec")
+    from pathlib import Path
+
+    play = load_spec(Path(__file__).resolve().parents[2] / "specs" / "playground.spec")
     with pytest.raises(EnvError, match="11 LiDAR sensors"):
         IndoorNavEnv(spec=play)
 

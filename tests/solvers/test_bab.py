@@ -130,3 +130,18 @@ def test_timeout_and_errors():
         bab.decide(net, q, config={"split": "random"})
     r = bab.decide(identity_vs_zero(), Query(Box([0.0, 0.0], [1.0, 1.0]), FORB0))
     assert r.status is Status.ERROR and "inputs" in r.reason
+
+
+def test_general_polytopes_shallow_and_deep_nets_agree_with_milp():
+    from fearl.spec.property import Polytope
+
+    rng = np.random.default_rng(0)
+    for i in range(30):
+        sizes = [[3, 3], [2, 4, 4, 4, 4, 3], [4, 5, 2]][i % 3]
+        net = Network.random(sizes, i)
+        c, r = rng.uniform(-1, 1, sizes[0]), rng.uniform(0, 0.6, sizes[0])
+        no = sizes[-1]
+        polys = (Polytope(rng.normal(size=(2, no)), rng.normal(size=2)), Polytope(rng.normal(size=(1, no)), [0.0]))
+        q = Query(Box(c - r, c + r), UnsafeSet(polys, no))
+        a, m = bab.decide(net, q, seed=i), milp.decide(net, q)
+        assert a.status is m.status and a.status in (Status.HOLDS, Status.VIOLATED), (i, a.reason, m.reason)

@@ -71,3 +71,17 @@ def test_gradients_match_finite_differences():
 def test_empty_box_gives_none():
     net = needle()
     assert falsify(net, Query(Box(np.ones(4), np.zeros(4)), FORB0), rng=np.random.default_rng(0)) is None
+
+
+def test_config_object_and_mapping():
+    import pytest
+
+    from fearl.errors import ConfigError
+    from fearl.solvers.configs import FalsifyConfig
+
+    net = needle()
+    q = Query(Box(np.zeros(4), np.ones(4)), FORB0)
+    assert falsify(net, q, rng=np.random.default_rng(0), config=FalsifyConfig(n_samples=64, pgd_steps=0)) is None
+    assert falsify(net, q, rng=np.random.default_rng(0), config={"n_samples": 64, "pgd_steps": 40}) is not None
+    with pytest.raises(ConfigError):
+        falsify(net, q, rng=np.random.default_rng(0), config={"samples": 3})

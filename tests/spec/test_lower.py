@@ -112,6 +112,16 @@ def test_require_and_or_lowering():
     assert [p.b.tolist() for p in polys] == [[0.0], [-1.0, -2.0]]
 
 
+def test_require_of_k_atoms_is_union_of_k_half_spaces():
+    spec = low("(sensor s 0 1)\n(outputs (a 0) (b 1))\n(property p (require (<= a 1) (>= b -1) (<= (+ a b) 0.5)))")
+    polys = spec.properties[0].unsafe.polytopes
+    assert [(p.A.tolist(), p.b.tolist()) for p in polys] == [
+        ([[-1.0, 0.0]], [-1.0]), ([[0.0, 1.0]], [-1.0]), ([[-1.0, -1.0]], [-0.5])]
+    ast = parse_spec("(outputs (a 0))\n(property p (require (<= a 1) (>= a 0)))")
+    assert format_spec(ast).endswith("(require (and (<= a 1) (>= a 0))))\n")
+    assert parse_spec(format_spec(ast)) == ast
+
+
 def test_linear_arithmetic():
     spec = low("(sensor s 0 1)\n(outputs (a 0) (b 1))\n(property p (require (<= (* 2 (+ a 1) 3) (- b))))")
     (poly,) = spec.properties[0].unsafe.polytopes  # 6a + 6 <= -b violated where 6a + b >= -6

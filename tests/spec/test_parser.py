@@ -126,6 +126,8 @@ def test_parse_spec_raises_error_list():
     ("(option conflicts 3)", "t.spec:1:19: expected an option value (a name like s_x), got '3'"),
     ("(context z 3 (0 1))", "t.spec:1:1: context z has dimension 3 but 1 (LO HI) pairs"),
     ("(sensor a 0 1e999)", "t.spec:1:13: sensor upper bound: number out of range '1e999'"),
+    ("(sensors v 1000000000 0 1)", "t.spec:1:12: sensor count must be <= 100000, got 1000000000"),
+    ("(context z 100001)", "t.spec:1:12: context dimension must be <= 100000, got 100001"),
 ])
 def test_form_errors(text, expected):
     assert expected in messages(text)

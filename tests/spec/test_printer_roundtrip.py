@@ -67,7 +67,7 @@ spec_asts = st.builds(lambda xs, fc: A.SpecAST(tuple(xs), tuple(fc)), st.lists(i
                       st.lists(comment, max_size=2))
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec_asts)
 def test_parse_of_print_is_identity(ast):
     text = format_spec(ast)

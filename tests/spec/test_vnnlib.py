@@ -503,3 +503,44 @@ def test_dnf_blow_up_is_refused(monkeypatch):
     assert any("expands to 128" in str(e) or "expands to 256" in str(e) for e in errs)
     monkeypatch.setattr(vnnlib_mod, "MAX_DISJUNCTS", 1000)
     assert len(read_vnnlib(text).disjuncts[0][1]) == 256  # one box, 256 unsafe polytopes
+
+
+_PIECES = ["(", ")", "assert", "and", "or", "<=", ">=", "<", "=", "+", "-", "*", "/", "X_0", "X_1", "Y_0",
+           "Y_9", "1", "-2.5", "1e3", "inf", "true", "false", "not", ";c\n", "declare-const", "Real", "\n",
+           "()", "(<= X_0 1)", "(>= X_0 0)", "(<= X_1 1)", "(>= X_1 -1)", "(<= Y_0 Y_1)", "(assert (or"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from(_PIECES), max_size=30), st.booleans())
+def test_garbage_gives_vnnlib_errors_never_crashes(pieces, with_head):
+    text = (HEAD if with_head else "") + " ".join(pieces)
+    try:
+        inst = read_vnnlib(text)
+    except VnnlibError as e:
+        assert str(e)
+    else:
+        assert inst.disjuncts and all(np.all(np.isfinite(b.lo)) for b, _ in inst.disjuncts)
+
+
+def test_reads_back_what_the_fearl_exporter_writes():
+    """Integration with fearl.spec.export: same boxes, same unsafe outputs on random points."""
+    from pathlib import Path
+
+    from fearl.spec import load_spec
+    from fearl.spec.export import property_to_vnnlib
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "data" / "tiny.spec")
+    rng = np.random.default_rng(0)
+    n = 0
+    for prop in spec.properties:
+        for k, box in enumerate(prop.sensor_boxes):
+            inst = read_vnnlib(property_to_vnnlib(spec, prop, k), n_outputs=spec.n_outputs)
+            (b, ps), = inst.disjuncts
+            assert b == box.concat(prop.z_box)
+            Y = rng.normal(scale=2.0, size=(500, spec.n_outputs))
+            ours = np.zeros(500, bool)
+            for p in ps:
+                ours |= p.contains(Y)
+            np.testing.assert_array_equal(ours, prop.unsafe.contains(Y))
+            n += 1
+    assert n >= 1

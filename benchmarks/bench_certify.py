@@ -1,0 +1,185 @@
+"""Speed of safe-region certification on paper-shaped Module S networks.
+
+For Playground (d_s=2, d_c=64, 4 actions, 4 properties), Indoor (d_s=11,
+d_c=12, 3 actions, 5 properties) and Outdoor (d_s=3, d_c=128, 4 actions, 10
+properties) it runs
+
+* ``eprove`` (forall z) with the paper's settings (3500 points, depth 20,
+  rho = 0.5 %, delta = 99.99 %),
+* ``enumerate`` (exact) with its defaults,
+* optionally a cross-check of a random sample of the accepted probabilistic boxes,
+
+and prints time and certified / refuted / undecided shares next to the
+paper's times (22.7 s, 1521.6 s, 3271.2 s) and the goals (eprove <= 1/20 of
+the paper; enumerate <= 2x eprove with a certified share at most 5 points
+lower).  Results go to ``benchmarks/results/certify.json``.
+
+Models: ``models/<env>/module_s.onnx`` when it exists, else a seeded synthetic
+2x32 ReLU head made "mostly safe" by construction (see :func:`synthetic_net`);
+the JSON says which.
+
+    python benchmarks/bench_certify.py [--envs playground indoor_nav outdoor_nav] [--quick] [--cross-check N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fearl.certify.api import certify  # noqa: E402
+from fearl.nn.network import Network  # noqa: E402
+from fearl.spec import load_spec  # noqa: E402
+
+PAPER_SECONDS = {"playground": 22.7, "indoor_nav": 1521.6, "outdoor_nav": 3271.2}
+PAPER_CERTIFIED = {"playground": 0.994, "indoor_nav": 0.789, "outdoor_nav": 0.827}
+MODEL_DIRS = {"playground": "playground", "indoor_nav": "indoor", "outdoor_nav": "outdoor"}
+PAPER_EPROVE = {"n_points": 3500, "max_depth": 20, "rho": 0.005, "delta": 0.9999}
+
+
+def synthetic_net(spec, seed: int = 0, hidden: int = 32, penalty: float = 0.6, slope: float = 40.0) -> Network:
+    """A seeded 2x32 ReLU head over ``[s; z]`` that is mostly safe for ``spec`` by construction.
+
+    One first-layer "detector" neuron per property ``relu(1 + slope * sum_j t_j(s))``
+    (``t_j`` = normalised distance inside each constrained side of the
+    precondition), copied through the second layer, subtracts ``penalty`` times
+    the random part's worst-case score advantage ``R`` (a sound CROWN bound of
+    ``max (y_a - y_b)`` over the whole sensor domain x Z) from the property's
+    forbidden actions: deeper than ``(1/penalty - 1)/slope`` inside a precondition
+    the head is safe for every z; near its inner edges it may not be.  The
+    other neurons are He-initialised over all inputs (so the head depends on z
+    and on every sensor); near the inner edges of a precondition the random
+    part can still win: the head is mostly, not entirely, safe.
+    """
+    rng = np.random.default_rng(seed)
+    d_s, d_c, n_out = spec.d_s, spec.d_c, spec.n_outputs
+    n_in = d_s + d_c
+    props = spec.properties
+    P = len(props)
+    dom_lo, dom_w = spec.sensor_domain.lo, np.maximum(spec.sensor_domain.widths, 1e-12)
+    W1 = np.zeros((hidden, n_in))
+    b1 = np.zeros(hidden)
+    W1[P:] = rng.normal(0, np.sqrt(2.0 / n_in), (hidden - P, n_in))
+    W1[P:, :d_s] /= dom_w  # sensors normalised to [0, 1]
+    b1[P:] = rng.normal(0, 0.1, hidden - P) - W1[P:, :d_s] @ dom_lo
+    for i, p in enumerate(props):
+        box = p.sensor_boxes[0]
+        b1[i] = 1.0
+        for j in range(d_s):
+            if box.lo[j] > dom_lo[j] + 1e-12:  # s_j >= lo_j
+                W1[i, j] += slope / dom_w[j]
+                b1[i] -= slope * box.lo[j] / dom_w[j]
+            if box.hi[j] < dom_lo[j] + dom_w[j] - 1e-12:  # s_j <= hi_j
+                W1[i, j] -= slope / dom_w[j]
+                b1[i] += slope * box.hi[j] / dom_w[j]
+    W2 = np.zeros((hidden, hidden))
+    b2 = np.zeros(hidden)
+    W2[:P, :P] = np.eye(P)
+    W2[P:, P:] = rng.normal(0, np.sqrt(2.0 / (hidden - P)), (hidden - P, hidden - P))
+    b2[P:] = rng.normal(0, 0.1, hidden - P)
+    W3 = np.zeros((n_out, hidden))
+    W3[:, P:] = rng.normal(0, np.sqrt(1.0 / (hidden - P)), (n_out, hidden - P))
+    b3 = rng.normal(0, 0.1, n_out)
+    # worst-case advantage of any action over any other, over the sensor domain x Z (sound CROWN bound)
+    from fearl.solvers.bounds import linear_lower_bounds
+
+    rand = Network.from_layers([(W1, b1), (W2, b2), (W3, b3)])
+    C = np.array([np.eye(n_out)[b] - np.eye(n_out)[a] for a in range(n_out) for b in range(n_out) if a != b])
+    lo = np.concatenate([spec.sensor_domain.lo, spec.z_box.lo])[None]
+    hi = np.concatenate([spec.sensor_domain.hi, spec.z_box.hi])[None]
+    R = float(-linear_lower_bounds(rand, lo, hi, C).min())
+    for i, p in enumerate(props):
+        for a in p.unsafe.forbidden_actions or ():
+            W3[a, i] -= penalty * R
+    return Network.from_layers([(W1, b1), (W2, b2), (W3, b3)], name=f"synthetic-{seed}")
+
+
+def load_model(env: str, spec, seed: int):
+    path = ROOT / "models" / MODEL_DIRS[env] / "module_s.onnx"
+    if path.exists():
+        from fearl.nn.onnx_io import load_onnx
+
+        return load_onnx(path), str(path.relative_to(ROOT))
+    return synthetic_net(spec, seed), f"synthetic (seed {seed}, benchmarks/bench_certify.py:synthetic_net)"
+
+
+def run(env: str, backend: str, net, spec, config, seed: int, timeout: float | None, cross_check):
+    t = time.perf_counter()
+    cert = certify(net, spec, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check)
+    dt = time.perf_counter() - t
+    c, r, u = cert.weighted_shares()
+    out = {
+        "backend": backend, "seconds": dt, "status": cert.status.value, "certified_share": c, "refuted_share": r,
+        "undecided_share": u, "boxes": sum(p.n_boxes for p in cert.properties),
+        "timings": {k: round(v, 4) for k, v in cert.timings.items()},
+        "properties": [{"name": p.name, "status": p.status.value, "seconds": round(p.seconds, 4),
+                        "certified_share": p.certified_share, "refuted_share": p.refuted_share,
+                        "undecided_share": p.undecided_share, "boxes": p.n_boxes,
+                        **({"false_positive_check": {k: v for k, v in p.false_positive_check.items() if k != "examples"}}
+                           if p.false_positive_check else {})}
+                       for p in cert.properties],
+    }
+    print(f"  {backend:15s} {dt:9.2f} s  certified {100*c:6.2f}%  refuted {100*r:6.2f}%  undecided {100*u:6.2f}%  "
+          f"boxes {out['boxes']:6d}  status {cert.status.value}", flush=True)
+    return out, cert
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--envs", nargs="+", default=list(PAPER_SECONDS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="smaller settings (n=1838 at 1 box budget... no: depth 12)")
+    ap.add_argument("--timeout", type=float, default=None, help="seconds per run")
+    ap.add_argument("--cross-check", type=int, default=0, help="exactly re-decide this many sampled eprove boxes")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"))
+    a = ap.parse_args(argv)
+    eprove_cfg = dict(PAPER_EPROVE)
+    enum_cfg: dict = {}
+    if a.quick:
+        eprove_cfg["max_depth"] = 12
+        enum_cfg["max_depth"] = 12
+    results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                           "load_avg_at_start": os.getloadavg()},
+               "settings": {"eprove": eprove_cfg, "enumerate": enum_cfg or "defaults", "seed": a.seed,
+                            "quick": a.quick}, "envs": {}}
+    for env in a.envs:
+        spec = load_spec(ROOT / "specs" / f"{env}.spec")
+        net, model = load_model(env, spec, a.seed)
+        print(f"{env}: d_s={spec.d_s} d_c={spec.d_c} actions={spec.n_outputs} properties={len(spec.properties)}  "
+              f"model: {model}  (paper: {PAPER_SECONDS[env]} s, {100*PAPER_CERTIFIED[env]:.1f}% certified)", flush=True)
+        cc = {"engine": "exact", "max_boxes": a.cross_check, "box_timeout": 2.0, "volume_samples": 200} if a.cross_check else None
+        ep, _ = run(env, "eprove", net, spec, eprove_cfg, a.seed, a.timeout, cc)
+        en, _ = run(env, "enumerate", net, spec, enum_cfg, a.seed, a.timeout, None)
+        goal_ep = PAPER_SECONDS[env] / 20
+        row = {
+            "model": model, "d_s": spec.d_s, "d_c": spec.d_c, "properties": len(spec.properties),
+            "paper_seconds": PAPER_SECONDS[env], "goal_eprove_seconds": goal_ep,
+            "eprove": ep, "enumerate": en,
+            "eprove_meets_goal": ep["seconds"] <= goal_ep,
+            "enumerate_within_2x": en["seconds"] <= 2 * ep["seconds"],
+            "enumerate_share_gap_points": 100 * (ep["certified_share"] - en["certified_share"]),
+        }
+        row["enumerate_meets_goal"] = row["enumerate_within_2x"] and row["enumerate_share_gap_points"] <= 5.0
+        print(f"  goal eprove <= {goal_ep:.2f} s: {'met' if row['eprove_meets_goal'] else 'MISSED'}; enumerate/eprove "
+              f"time {en['seconds'] / max(ep['seconds'], 1e-9):.2f}x, share gap {row['enumerate_share_gap_points']:.2f} points: "
+              f"{'met' if row['enumerate_meets_goal'] else 'MISSED'}", flush=True)
+        results["envs"][env] = row
+    results["machine"]["load_avg_at_end"] = os.getloadavg()
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
