@@ -103,9 +103,9 @@ def synthetic_net(spec, seed: int = 0, hidden: int = 32, penalty: float = 0.6, s
     return Network.from_layers([(W1, b1), (W2, b2), (W3, b3)], name=f"synthetic-{seed}")
 
 
-def load_model(env: str, spec, seed: int):
+def load_model(env: str, spec, seed: int, synthetic: bool = False):
     path = ROOT / "models" / MODEL_DIRS[env] / "module_s.onnx"
-    if path.exists():
+    if path.exists() and not synthetic:
         from fearl.nn.onnx_io import load_onnx
 
         return load_onnx(path), str(path.relative_to(ROOT))
@@ -137,7 +137,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--envs", nargs="+", default=list(PAPER_SECONDS))
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--quick", action="store_true", help="smaller settings (n=1838 at 1 box budget... no: depth 12)")
+    ap.add_argument("--quick", action="store_true", help="depth 12 instead of 20")
+    ap.add_argument("--synthetic", action="store_true", help="use the synthetic head even where a shipped model exists")
+    ap.add_argument("--no-joint", action="store_true", help="skip the eprove-joint-z (paper reading) run")
     ap.add_argument("--timeout", type=float, default=None, help="seconds per run")
     ap.add_argument("--cross-check", type=int, default=0, help="exactly re-decide this many sampled eprove boxes")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"))
@@ -153,19 +155,24 @@ def main(argv=None) -> int:
                             "quick": a.quick}, "envs": {}}
     for env in a.envs:
         spec = load_spec(ROOT / "specs" / f"{env}.spec")
-        net, model = load_model(env, spec, a.seed)
+        net, model = load_model(env, spec, a.seed, a.synthetic)
         print(f"{env}: d_s={spec.d_s} d_c={spec.d_c} actions={spec.n_outputs} properties={len(spec.properties)}  "
               f"model: {model}  (paper: {PAPER_SECONDS[env]} s, {100*PAPER_CERTIFIED[env]:.1f}% certified)", flush=True)
         cc = {"engine": "exact", "max_boxes": a.cross_check, "box_timeout": 2.0, "volume_samples": 200} if a.cross_check else None
         ep, _ = run(env, "eprove", net, spec, eprove_cfg, a.seed, a.timeout, cc)
         en, _ = run(env, "enumerate", net, spec, enum_cfg, a.seed, a.timeout, None)
+        jz = None
+        if not a.no_joint:
+            jcc = {"engine": "exact", "max_boxes": 10, "box_timeout": 2.0, "volume_samples": 200, "time_budget": 60.0}
+            jz, _ = run(env, "eprove-joint-z", net, spec, eprove_cfg, a.seed, a.timeout, jcc if a.cross_check else None)
         goal_ep = PAPER_SECONDS[env] / 20
         row = {
             "model": model, "d_s": spec.d_s, "d_c": spec.d_c, "properties": len(spec.properties),
             "paper_seconds": PAPER_SECONDS[env], "goal_eprove_seconds": goal_ep,
-            "eprove": ep, "enumerate": en,
-            "eprove_meets_goal": ep["seconds"] <= goal_ep,
-            "enumerate_within_2x": en["seconds"] <= 2 * ep["seconds"],
+            "eprove": ep, "enumerate": en, "eprove_joint_z": jz,
+            # a run that timed out did not finish: it meets no goal
+            "eprove_meets_goal": ep["seconds"] <= goal_ep and ep["status"] != "timeout" and ep["undecided_share"] < 0.5,
+            "enumerate_within_2x": en["seconds"] <= 2 * ep["seconds"] and en["status"] != "timeout",
             "enumerate_share_gap_points": 100 * (ep["certified_share"] - en["certified_share"]),
         }
         row["enumerate_meets_goal"] = row["enumerate_within_2x"] and row["enumerate_share_gap_points"] <= 5.0

@@ -141,7 +141,7 @@ def test_global_timeout_reports_timeout():
     net = Network.random([27, 32, 32, 3], seed=1)
     spec = _spec(n_sensors=11, d_c=16, n_actions=3, boxes=((0.0, 1.0), (0.0, 0.5), (0.5, 1.0)))
     t = time.perf_counter()
-    r = verify(net, spec, backend="z3", timeout=0.6)
+    r = verify(net, spec, backend="z3", timeout=0.6, config={"presample": 0})
     assert time.perf_counter() - t < 4.0
     assert r.status in (Status.TIMEOUT, Status.VIOLATED, Status.HOLDS)
     assert r.status is Status.TIMEOUT or all(b.result.status in (Status.HOLDS, Status.VIOLATED)

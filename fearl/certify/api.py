@@ -54,8 +54,10 @@ def certify(
             of its fields (unknown keys are a ConfigError).
         seed: seed of all randomness (same seed, same certificate bytes
             except timings).
-        timeout: wall-clock seconds for the whole run; open boxes then stay
-            undecided and their properties report TIMEOUT.
+        timeout: wall-clock seconds for the whole run, shared fairly: each
+            property gets the time left divided by the properties left (time a
+            property does not use passes on).  Open boxes then stay undecided
+            and their properties report TIMEOUT.
         cross_check: ``None``, ``"exact"``/``"milp"``, a
             :class:`CrossCheckConfig` or mapping: re-decide accepted
             probabilistic boxes exactly and record the measured false-positive
@@ -92,16 +94,22 @@ def certify(
     props = []
     bar = _Bar(progress, len(spec.properties))
     try:
+        n_props = len(spec.properties)
         for i, prop in enumerate(spec.properties):
             cb = bar.callback(i, prop.name)
+            # fair share: each property gets the remaining time divided by the properties left
+            p_deadline = None
+            if deadline is not None:
+                now = time.perf_counter()
+                p_deadline = min(deadline, now + max(deadline - now, 0.0) / (n_props - i))
             if backend == "enumerate":
                 from fearl.certify.enumerate import enumerate_property
 
-                pc = enumerate_property(net, prop, cfg, seed=seed, deadline=deadline, progress=cb, timings=timings)
+                pc = enumerate_property(net, prop, cfg, seed=seed, deadline=p_deadline, progress=cb, timings=timings)
             else:
                 from fearl.certify.eprove import eprove_property
 
-                pc = eprove_property(net, prop, cfg, seed=seed, deadline=deadline, progress=cb, timings=timings)
+                pc = eprove_property(net, prop, cfg, seed=seed, deadline=p_deadline, progress=cb, timings=timings)
             if cc is not None:
                 from fearl.certify.crosscheck import cross_check_property
 

@@ -51,3 +51,35 @@ def bc(
     card = train_bc(env_id, _expert_factory, out, cfg=cfg, spec_path=spec, log=typer.echo)
     typer.echo(f"success {card['evaluation']['student']['success_rate']:.2%}  "
                f"violations {card['evaluation']['student']['violation_rate']:.2%}  -> {out}")
+
+
+@app.command("check")
+@handle_errors
+def check(
+    model: Path = typer.Argument(..., help="Module S as ONNX (inputs [s; z], outputs action scores)"),
+    spec: Path = typer.Option(..., "--spec", help="the spec to check against"),
+    samples: int = typer.Option(100_000, "--samples", help="(s, z) samples per property"),
+    points: int = typer.Option(2_000, "--points", help="s points per property for the z-falsifier and bounds"),
+    seed: int = typer.Option(0, "--seed"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="also write the figures as JSON"),
+) -> None:
+    """Sampled (NOT proved) for-all-z violation shares of MODEL per property of SPEC."""
+    import json
+
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.spec import load_spec
+    from fearl.train.spec_check import forall_z_check
+
+    net = load_onnx(model)
+    sp = load_spec(spec)
+    if net.input_dim != sp.n_inputs:
+        raise ConfigError(f"{model} has {net.input_dim} inputs but {spec} declares d_s + d_c = {sp.n_inputs}")
+    res = forall_z_check(net, sp, n=samples, n_points=points, seed=seed)
+    typer.echo(f"{'property':32s} {'(s,z) viol':>11s} {'conflict':>9s} {'s: z found':>11s} {'s: proved':>10s}")
+    for name, r in res["properties"].items():
+        fal = f"{r['falsified_share']:.3%}" if r.get("points") else "-"
+        prv = f"{r['proved_share']:.1%}" if r.get("proved_share") is not None else "-"
+        typer.echo(f"{name:32s} {r['joint_violation_share']:11.4%} {r['conflict_share']:9.3%} {fal:>11s} {prv:>10s}")
+    typer.echo("sampled figures, not a proof: use `fearl verify` for a certificate")
+    if json_out is not None:
+        json_out.write_text(json.dumps(res, indent=2) + "\n")

@@ -13,9 +13,10 @@ Loop over a stack of open sub-boxes, ``batch`` at a time:
 4. every other box is split in two at the midpoint of one side: ``"smart"``
    picks the side with the largest ``width_i * |lam_i|`` where ``lam`` is the
    input coefficient vector of the CROWN lower bound of the best row of each
-   unproved unsafe polytope (cf. ReluVal's smart splitting), among the sides
-   split at most ~4 times more than the least-split one; ``"widest"`` the
-   widest side.
+   unproved unsafe polytope (cf. ReluVal's smart splitting) plus the
+   first-layer weight mass of the box's unstable neurons on that side
+   (``BabConfig.unstable_weight``), among the sides split at most ~4 times
+   more than the least-split one; ``"widest"`` the widest side.
 
 Complete: depth is capped and every leaf at the cap goes to the MILP, so
 the search ends with HOLDS or VIOLATED (or UNKNOWN if a MILP witness fails
@@ -36,20 +37,21 @@ from fearl.solvers.query import Query
 
 
 _GUARD = 16.0  # never split a side already split ~log2(_GUARD) more times than the least-split one
-_USE_S2 = False
 
 
-def _split_dims(lo, hi, lam, row, sl, mode: str, W0=None, l0=None, u0=None, root_w=None) -> np.ndarray:
+def _split_dims(lo, hi, lam, row, sl, mode: str, W0=None, l0=None, u0=None, root_w=None, s2_weight: float = 1.0) -> np.ndarray:
     """Dimension to split for each box ``(N,)``.
 
-    ``"smart"``: score ``|lam_i| * width_i`` with ``lam`` the input
-    coefficients of the CROWN lower bound of the best row of each unproved
-    polytope.  A side whose width relative to the root box is below
-    ``1/_GUARD`` of the largest relative width is never chosen (measured on
-    VNN-COMP vdp_10: without the guard two sides were split down to 1e-5 while
-    the third stayed 2.5 wide, and the search timed out at 60 s; with it,
-    HOLDS in ~3 s).  An optional second score (``_USE_S2``: first-layer
-    weights of unstable neurons) was measured worse on ACAS Xu and is off.
+    ``"smart"``: the sum of two scores per side ``i``, each times the side's
+    width and normalised by its largest value over the sides:
+    ``|lam_i|`` (``lam``: input coefficients of the CROWN lower bound of the
+    best row of each unproved polytope) and, weighted by ``s2_weight``,
+    ``sum_j |W0[j, i]|`` over the first-layer neurons ``j`` unstable on the box
+    (how much the side feeds relaxation error).  A side whose width relative
+    to the root box is below ``1/_GUARD`` of the largest relative width is
+    never chosen (VNN-COMP vdp_10: without the guard two sides were split down
+    to 1e-5 while the third stayed 2.5 wide and the search timed out at 60 s;
+    with it, HOLDS in ~1.5-3 s).
     """
     w = hi - lo
     widest = np.argmax(w, axis=1)
@@ -65,10 +67,10 @@ def _split_dims(lo, hi, lam, row, sl, mode: str, W0=None, l0=None, u0=None, root
         s1 += np.abs(lam[np.arange(N), r]) * unproved[:, None]
     s1 *= w
     score = s1 / np.maximum(s1.max(axis=1, keepdims=True), 1e-300)
-    if W0 is not None and _USE_S2:
+    if W0 is not None and s2_weight > 0:
         uns = ((l0 < 0) & (u0 > 0)).astype(np.float64)
         s2 = (uns @ np.abs(W0)) * w
-        score += s2 / np.maximum(s2.max(axis=1, keepdims=True), 1e-300)
+        score += s2_weight * s2 / np.maximum(s2.max(axis=1, keepdims=True), 1e-300)
     rel = w / root_w if root_w is not None else w
     score[rel < rel.max(axis=1, keepdims=True) / _GUARD] = -1.0
     d = np.argmax(score, axis=1)
@@ -195,7 +197,7 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
             continue
         lo, hi, dep, row = lo[go], hi[go], dep[go], row[go]
         lam = lam[go] if lam is not None else None
-        dims = _split_dims(lo, hi, lam, row, sl, cfg.split, net.weights[0], lbs[0][0][go], lbs[0][1][go], root_w)
+        dims = _split_dims(lo, hi, lam, row, sl, cfg.split, net.weights[0], lbs[0][0][go], lbs[0][1][go], root_w, cfg.unstable_weight)
         r = np.arange(go.size)
         mid = 0.5 * (lo[r, dims] + hi[r, dims])
         hi1 = hi.copy()

@@ -117,6 +117,11 @@ class BabConfig:
             many levels (0: only at the root).
         samples_per_node: random points tried per open node when falsifying.
         pgd_steps: PGD steps of the falsifier at the root.
+        unstable_weight: weight of the "unstable first-layer neurons" score
+            in ``"smart"`` splitting (0: only the CROWN-coefficient score).
+            Measured (load ~4): on 2x32 Module S boxes with z over all of Z,
+            1.0 needed about half the nodes of 0.0; on ACAS Xu 1_1 prop 3,
+            0.0-0.3 needed ~5,800 nodes and 1.0 about 23,000.
         milp: configuration of the leaf MILPs.
     """
 
@@ -127,6 +132,7 @@ class BabConfig:
     falsify_every: int = 1
     samples_per_node: int = 4
     pgd_steps: int = 20
+    unstable_weight: float = 1.0
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:
@@ -134,6 +140,8 @@ class BabConfig:
             raise ValueError(f"split must be 'smart' or 'widest', got {self.split!r}")
         if self.milp_unstable < 0 or self.max_depth < 1 or self.batch < 1:
             raise ValueError("milp_unstable >= 0, max_depth >= 1 and batch >= 1 are required")
+        if self.unstable_weight < 0:
+            raise ValueError("unstable_weight must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
             raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")
 

@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from fearl.nn.network import Network
-from fearl.result import EXACT, Result, Status
+from fearl.result import EXACT, NO_GUARANTEE, Result, Status
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 
@@ -366,12 +366,6 @@ def decide(net: Network, query: Query, *, config=None, deadline: float | None = 
     except Exception as exc:
         return Result(Status.ERROR, backend="milp", name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=f"{type(exc).__name__}: {exc}")
     return Result(
-        status, EXACT if status is Status.HOLDS else _none(), backend="milp", counterexample=cex,
+        status, EXACT if status is Status.HOLDS else NO_GUARANTEE, backend="milp", counterexample=cex,
         name=query.name, seconds=time.perf_counter() - t0, seed=seed, reason=reason, stats=stats,
     )
-
-
-def _none():
-    from fearl.result import NO_GUARANTEE
-
-    return NO_GUARANTEE

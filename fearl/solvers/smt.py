@@ -12,7 +12,9 @@ common with them but :class:`~fearl.nn.network.Network` and
   :class:`SmtConfig`), plus the valid cuts ``h >= 0, h >= p``;
 * stable neurons can be pre-fixed with this module's own interval arithmetic
   (outward-rounded, see :func:`interval_bounds_outward`), *not* H3a's bounds code,
-  so a bug there cannot hide here.
+  so a bug there cannot hide here;
+* before z3 runs, a few hundred seeded float64 samples are tried: a replayed hit
+  is returned as VIOLATED at once (sampling can only refute, never prove).
 
 Scope: this is a second opinion for small cases (a few dozen unstable ReLUs).
 It is not the main engine: on ACAS Xu (300 ReLUs) it times out.
@@ -61,6 +63,10 @@ class SmtConfig:
             scale) so the witness is strictly inside; ``0`` disables the retry.
         max_unstable: refuse (``UNKNOWN``) queries with more unstable ReLUs than
             this, instead of letting z3 run until the deadline (``None``: no cap).
+        presample: float64 points (box centre plus seeded uniform samples) tried
+            before z3; a replayed hit is returned as ``VIOLATED`` without
+            calling z3 (``0``: always ask z3).  It can only find witnesses, so a
+            ``HOLDS`` still comes from z3 alone.
     """
 
     timeout_s: float | None = None
@@ -68,6 +74,7 @@ class SmtConfig:
     fix_stable: bool = True
     robust_margin: float = 1e-7
     max_unstable: int | None = None
+    presample: int = 256
 
     def __post_init__(self) -> None:
         if self.relu_encoding not in ("ite", "disjunction"):
@@ -76,6 +83,8 @@ class SmtConfig:
             raise ValueError(f"timeout_s must be > 0, got {self.timeout_s!r}")
         if not self.robust_margin >= 0:
             raise ValueError(f"robust_margin must be >= 0, got {self.robust_margin!r}")
+        if self.presample < 0:
+            raise ValueError(f"presample must be >= 0, got {self.presample!r}")
         if self.max_unstable is not None and self.max_unstable < 0:
             raise ValueError(f"max_unstable must be >= 0, got {self.max_unstable!r}")
 
@@ -271,6 +280,13 @@ def decide(
             return done(Status.ERROR, reason=(
                 f"query is for {query.box.dim} inputs / {query.unsafe.n_outputs} outputs, "
                 f"network has {net.input_dim} / {net.output_dim}"))
+        if deadline is not None and time.perf_counter() >= deadline:
+            return done(Status.TIMEOUT, reason="deadline already passed")
+        if cfg.presample > 0:
+            cex = _presample(net, query, cfg.presample, seed)
+            if cex is not None:
+                stats["witness_from"] = "sampling"
+                return done(Status.VIOLATED, counterexample=cex)
         ctx = z3.Context()
         enc = _encode(z3, net, query, cfg, ctx, seed)
         stats["unstable_relus"] = enc.n_unstable
@@ -312,11 +328,26 @@ def decide(
             s.pop()
             cex, last_reason = replay(net, query, xw)
             if cex is not None:
+                stats["witness_from"] = "z3"
                 stats["witness_margin_retry"] = attempt > 0
                 return done(Status.VIOLATED, counterexample=cex)
         return done(Status.UNKNOWN, reason=f"z3 witness failed float64 replay: {last_reason}")
     except Exception as exc:  # a backend failure is ERROR, never HOLDS
         return done(Status.ERROR, reason=f"z3 backend failed: {type(exc).__name__}: {exc}")
+
+
+def _presample(net: Network, query: Query, n: int, seed: int):
+    """A float64-replayed witness among the box centre and ``n - 1`` seeded uniform points, or ``None``."""
+    box = query.box
+    rng = np.random.default_rng(seed)
+    xs = np.vstack([(box.lo + box.hi) / 2.0, rng.uniform(box.lo, box.hi, size=(max(n - 1, 0), box.dim))])
+    ys = net.forward(xs)
+    m = np.min(np.stack([p.margin(ys) for p in query.polytopes]), axis=0)
+    for i in np.flatnonzero(m <= 0.0)[:4]:
+        cex, _ = replay(net, query, xs[i])
+        if cex is not None:
+            return cex
+    return None
 
 
 def _check(solver, ctx, limit: float | None):

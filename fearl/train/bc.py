@@ -518,6 +518,7 @@ def _plot_history(history: list[dict], path: Path) -> None:
     ax[0].plot([h["ce"] for h in history], label="cross-entropy")
     ax[0].plot([h["spec_hinge"] for h in history], label="spec hinge")
     ax[0].set_xlabel("epoch (all rounds)")
+    ax[0].set_yscale("symlog", linthresh=1e-3)
     ax[0].legend()
     ax[1].plot([h["train_acc"] for h in history])
     ax[1].set_xlabel("epoch (all rounds)")
@@ -533,7 +534,9 @@ def render_card(card: dict) -> str:
     tr = card["training"]
     cfg = tr["config"]
     pad = f"\n| padding | {card['padding']} |" if card.get("padding") else ""
-    dag = "".join(f" round {d['round']}: mixed-policy success {d['mixed_policy_success']:.0%};" for d in tr.get("dagger", []))
+    dag = ";".join(f" round {d['round']}: mixed-policy success {d['mixed_policy_success']:.0%}" for d in tr.get("dagger", []))
+    dagger_txt = (f" + {cfg['dagger_rounds']} DAgger rounds x {cfg['dagger_episodes']} episodes (expert action executed with "
+                  f"probability {cfg['beta']};{dag})" if cfg["dagger_rounds"] else ", no DAgger")
     text = f"""# Module S model card: {card['env_id']}
 
 | field | value |
@@ -544,7 +547,7 @@ def render_card(card: dict) -> str:
 | context z | {card['context']} |
 | file | `{card['onnx']}` (sha256 of weights: `{card['digest'][:16]}...`) |
 | spec | `{card['spec']}` |
-| training data | {cfg['episodes']} expert episodes (seeds {tr['expert_episode_seeds']}, {tr['expert_samples']} steps) + {cfg['dagger_rounds']} DAgger rounds x {cfg['dagger_episodes']} episodes (beta {cfg['beta']});{dag} {tr['samples']} labelled steps in all |
+| training data | {cfg['episodes']} expert episodes (seeds {tr['expert_episode_seeds']}, {tr['expert_samples']} steps){dagger_txt}; {tr['samples']} labelled steps in all |
 | training | {tr['method']}; cross-entropy + {cfg['spec_weight']} x spec-aware hinge (margin {cfg['spec_margin']}, {cfg['spec_samples']} (s, z) samples per property per minibatch, z uniform in [-1,1]^{card['d_c_used']}); {cfg['epochs']} epochs per round, Adam lr {cfg['lr']}, batch {cfg['batch_size']}, seed {cfg['seed']} |
 | final epoch | cross-entropy {tr['final']['ce']:.4f}, spec hinge {tr['final']['spec_hinge']:.4f}, train accuracy {tr['final']['train_acc']:.3f} |
 | wall time | training {tr['seconds']} s, evaluation {card['evaluation']['seconds']} s, total {card['seconds']} s (1 torch thread, shared 2-core machine) |

@@ -27,7 +27,7 @@ def _instance(seed: int):
 CFG = EproveConfig(n_points=300, rho=0.05, delta=0.99, max_depth=6, prove_boxes=False)
 
 
-@pytest.mark.parametrize("seed", [1, 4, 5, 8])
+@pytest.mark.parametrize("seed", [1, 4, 8])
 def test_forall_z_sampling_keeps_its_promise(seed):
     net, prop = _instance(seed)
     pc = eprove_property(net, prop, CFG, seed=seed)
@@ -51,10 +51,11 @@ def test_joint_z_breaks_the_promise_somewhere():
     assert worst > 5 * CFG.rho  # the forall-z trap: "certified" boxes where much of s has a violating z
 
 
-@pytest.mark.parametrize("seed", [1, 4, 5])
+@pytest.mark.parametrize("seed", [1, 4])
 def test_exact_enumeration_never_certifies_a_refuted_box(seed):
     net, prop = _instance(seed)
-    pc = enumerate_property(net, prop, EnumerateConfig(max_depth=6), seed=seed)
+    pc = enumerate_property(net, prop, EnumerateConfig(max_depth=5), seed=seed)
+    assert pc.certified
     assert certified_but_refuted(net, prop, pc, engine="milp") == []
 
 

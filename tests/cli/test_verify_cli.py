@@ -65,8 +65,9 @@ def test_timeout_exit_4(tmp_path):
     (tmp_path / "big.spec").write_text(
         "(sensors lidar 11 0 3)\n(context z 16)\n(actions (L 0) (R 1) (F 2))\n"
         "(property p (when (<= lidar_1 3)) (forbid F))\n")
+    (tmp_path / "c.toml").write_text("[z3]\npresample = 0\n")  # z3 itself, no sampling shortcut
     r = run("verify", tmp_path / "big.onnx", tmp_path / "big.spec", "-b", "z3", "--timeout", "0.5",
-            "--json", tmp_path / "r.json")
+            "--json", tmp_path / "r.json", "--config", tmp_path / "c.toml")
     # 64 unstable ReLUs over a wide box: z3 ran > 300 s on this query when measured
     assert r.exit_code == 4, r.output
     assert json.loads((tmp_path / "r.json").read_text())["status"] == "timeout"

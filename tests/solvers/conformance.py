@@ -151,8 +151,8 @@ def check_contract(net: Network, query: Query, r: Result, backend: str) -> None:
         assert r.guarantee.kind is GuaranteeKind.NONE
 
 
-def decide(backend: str, net: Network, query: Query, timeout: float = 10.0, seed: int = 0) -> Result:
-    return registry.get_backend(backend)(net, query, deadline=time.perf_counter() + timeout, seed=seed)
+def decide(backend: str, net: Network, query: Query, timeout: float = 10.0, seed: int = 0, config=None) -> Result:
+    return registry.get_backend(backend)(net, query, config=config, deadline=time.perf_counter() + timeout, seed=seed)
 
 
 # --- helpers for other suites ---------------------------------------------------------------
@@ -179,6 +179,7 @@ class BackendConformance:
     """Subclass with ``backend = "<name>"``; pytest collects the subclass."""
 
     backend: str = ""
+    config = None  # backend config (mapping) used by every call of the suite
     n_random: int = 30
 
     @property
@@ -187,7 +188,7 @@ class BackendConformance:
 
     @pytest.mark.parametrize("case", hand_cases(), ids=lambda c: c.name)
     def test_hand_case(self, case: Case) -> None:
-        r = decide(self.backend, case.net, case.query)
+        r = decide(self.backend, case.net, case.query, config=self.config)
         check_contract(case.net, case.query, r, self.backend)
         if self.exact:
             assert r.status is case.expected, f"{case.name}: {r.status} ({r.reason})"
@@ -200,7 +201,7 @@ class BackendConformance:
 
     def test_z_dependent_witness_is_in_the_unsafe_z_range(self) -> None:
         case = next(c for c in hand_cases() if c.name == "z_dependent_violated")
-        r = decide(self.backend, case.net, case.query)
+        r = decide(self.backend, case.net, case.query, config=self.config)
         if r.status is Status.VIOLATED:
             s, z = r.counterexample.s[0], r.counterexample.z[0]
             assert z >= 0.5 + s / 4 - 1e-12
@@ -208,21 +209,21 @@ class BackendConformance:
     def test_random_contract(self) -> None:
         for seed in range(self.n_random):
             net, q = random_instance(1000 + seed)
-            r = decide(self.backend, net, q, timeout=5.0)
+            r = decide(self.backend, net, q, timeout=5.0, config=self.config)
             check_contract(net, q, r, self.backend)
             assert r.status is not Status.ERROR, r.reason
 
     def test_passed_deadline_is_timeout_or_decided(self) -> None:
         # a deadline already in the past: never HOLDS without work, never an exception
         net, q = random_instance(7, sizes=[3, 8, 8, 3])
-        r = registry.get_backend(self.backend)(net, q, deadline=time.perf_counter() - 1.0)
+        r = registry.get_backend(self.backend)(net, q, config=self.config, deadline=time.perf_counter() - 1.0)
         check_contract(net, q, r, self.backend)
         assert r.status is not Status.ERROR
 
     def test_deterministic_per_seed(self) -> None:
         net, q = random_instance(11)
-        a = decide(self.backend, net, q, seed=3)
-        b = decide(self.backend, net, q, seed=3)
+        a = decide(self.backend, net, q, seed=3, config=self.config)
+        b = decide(self.backend, net, q, seed=3, config=self.config)
         assert a.status is b.status
         if a.status is Status.VIOLATED:
             assert np.array_equal(a.counterexample.x, b.counterexample.x)

@@ -94,7 +94,7 @@ def test_leaves_go_to_milp_and_widest_split_is_also_exact():
         qs.append(Query(Box(c - r, c + r), UnsafeSet.from_forbidden_actions([i % 3], 3)))
     for q in qs:
         m = milp.decide(net, q).status
-        for cfg in (BabConfig(milp_unstable=64), BabConfig(split="widest", milp_unstable=0), {"max_depth": 2}):
+        for cfg in (BabConfig(milp_unstable=64), BabConfig(split="widest", milp_unstable=0), {"max_depth": 2}, {"unstable_weight": 0.0}):
             r = bab.decide(net, q, config=cfg)
             assert r.status is m, (cfg, r.reason)
     r = bab.decide(net, qs[0], config=BabConfig(milp_unstable=64, falsify_every=0, pgd_steps=0))

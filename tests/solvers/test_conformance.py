@@ -22,6 +22,9 @@ from conformance import (  # tests/solvers is on sys.path (pytest rootdir import
 )
 
 
+PURE_Z3 = {"presample": 0}
+
+
 class TestExactConformance(BackendConformance):
     backend = "exact"
 
@@ -32,6 +35,13 @@ class TestMilpConformance(BackendConformance):
 
 class TestZ3Conformance(BackendConformance):
     backend = "z3"
+
+
+class TestZ3PureConformance(BackendConformance):
+    """z3 without its float64 pre-sampling: every answer comes from the SMT encoding."""
+
+    backend = "z3"
+    config = {"presample": 0}
 
 
 class TestBoundsConformance(BackendConformance):
@@ -54,7 +64,8 @@ def _agreement(seeds) -> tuple[int, int]:
     decided_all = 0
     for seed in seeds:
         net, q = random_instance(seed)
-        results = {b: decide(b, net, q, timeout=5.0, seed=0) for b in EXACT}
+        # z3 without pre-sampling, so each of its answers is an independent SMT decision
+        results = {b: decide(b, net, q, timeout=5.0, seed=0, config=PURE_Z3 if b == "z3" else None) for b in EXACT}
         for b, r in results.items():
             check_contract(net, q, r, b)
         decided = {b: r.status for b, r in results.items() if r.status in DECIDED}

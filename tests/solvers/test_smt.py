@@ -55,7 +55,7 @@ def test_exception_becomes_error(monkeypatch):
         raise RuntimeError("encoder exploded")
 
     monkeypatch.setattr(smt, "_encode", boom)
-    r = smt.decide(_identity(), Query(Box([0.0], [1.0]), FORB0))
+    r = smt.decide(_identity(), Query(Box([0.0], [1.0]), FORB0), config={"presample": 0})
     assert r.status is Status.ERROR and "encoder exploded" in r.reason
 
 
@@ -68,7 +68,7 @@ def test_timeout_is_honoured_on_a_hard_query():
     net = Network.random([27, 32, 32, 3], seed=1)
     q = Query(Box(np.zeros(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0], 3))
     t = time.perf_counter()
-    r = smt.decide(net, q, deadline=t + 0.5)
+    r = smt.decide(net, q, deadline=t + 0.5, config={"presample": 0})
     took = time.perf_counter() - t
     assert r.status in (Status.TIMEOUT, Status.HOLDS, Status.VIOLATED)
     assert took < 3.0, f"z3 overran its 0.5 s deadline: {took:.2f} s"
@@ -77,10 +77,10 @@ def test_timeout_is_honoured_on_a_hard_query():
 def test_config_timeout_and_cap():
     net = Network.random([27, 32, 32, 3], seed=1)
     q = Query(Box(np.zeros(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0], 3))
-    r = smt.decide(net, q, config={"max_unstable": 3})
+    r = smt.decide(net, q, config={"max_unstable": 3, "presample": 0})
     assert r.status is Status.UNKNOWN and "max_unstable" in r.reason
     t = time.perf_counter()
-    r = smt.decide(net, q, config=smt.SmtConfig(timeout_s=0.3))
+    r = smt.decide(net, q, config=smt.SmtConfig(timeout_s=0.3, presample=0))
     assert r.status is Status.TIMEOUT and time.perf_counter() - t < 3.0, (r.status, r.reason, time.perf_counter() - t)
 
 
@@ -109,21 +109,23 @@ def test_encodings_and_stable_fixing_agree(seed):
     c = rng.uniform(-1, 1, 2)
     q = Query(Box(c - 0.4, c + 0.4), FORB0)
     answers = {smt.decide(net, q, config=cfg, deadline=time.perf_counter() + 10).status
-               for cfg in ({}, {"relu_encoding": "ite"}, {"fix_stable": False})}
+               for cfg in ({"presample": 0}, {"relu_encoding": "ite", "presample": 0},
+                           {"fix_stable": False, "presample": 0}, {})}
     assert len(answers) == 1 and answers <= {Status.HOLDS, Status.VIOLATED}
 
 
 def test_multi_disjunct_witness_names_its_polytope():
     net = Network.from_layers([(np.eye(2), np.zeros(2)), (np.eye(2), np.zeros(2))])  # y = relu(x)
     unsafe = UnsafeSet((Polytope([[-1.0, 0.0]], [-2.0]), Polytope([[0.0, -1.0]], [-0.5])), 2)  # y0>=2 or y1>=0.5
-    r = smt.decide(net, Query(Box([0.0, 0.0], [1.0, 1.0]), unsafe))
+    r = smt.decide(net, Query(Box([0.0, 0.0], [1.0, 1.0]), unsafe), config={"presample": 0})
+    assert r.stats["witness_from"] == "z3"
     assert r.status is Status.VIOLATED and r.counterexample.disjunct == 1 and r.counterexample.x[1] >= 0.5
 
 
 def test_same_seed_same_witness():
     net = Network.random([3, 5, 5, 2], seed=4)
     q = Query(Box(-np.ones(3), np.ones(3)), FORB0)
-    a, b = smt.decide(net, q, seed=5), smt.decide(net, q, seed=5)
+    a, b = smt.decide(net, q, seed=5, config={"presample": 0}), smt.decide(net, q, seed=5, config={"presample": 0})
     assert a.status is b.status
     if a.status is Status.VIOLATED:
         assert np.array_equal(a.counterexample.x, b.counterexample.x)
@@ -140,3 +142,13 @@ def test_outward_intervals_contain_samples(seed, width):
     xs = np.vstack([rng.uniform(lo, hi, size=(200, 3)), lo, hi])
     for (bl, bh), pre in zip(bounds, net.pre_activations(xs)):
         assert np.all(pre >= bl) and np.all(pre <= bh)
+
+
+def test_presampling_only_refutes():
+    net = _identity()
+    r = smt.decide(net, Query(Box([0.0], [1.0]), FORB0))
+    assert r.status is Status.VIOLATED and r.stats["witness_from"] == "sampling"
+    r = smt.decide(net, Query(Box([-1.0], [-0.1]), FORB0))
+    assert r.status is Status.HOLDS and "witness_from" not in r.stats
+    with pytest.raises(ValueError):
+        smt.SmtConfig(presample=-1)

@@ -215,3 +215,42 @@ def test_train_bc_end_to_end_playground(tmp_path):
     assert "Measured over 2 seeded episodes" in (tmp_path / "model_card.md").read_text()
     hist = json.loads((tmp_path / "training_history.json").read_text())
     assert len(hist) == 2 * cfg.epochs and {h["round"] for h in hist} == {0, 1}
+
+
+@pytest.mark.torch
+def test_spec_hinge_drops_indoor_conflict_samples():
+    torch = pytest.importorskip("torch")
+    from fearl.train.bc import _spec_tensors, spec_hinge
+
+    spec = load_spec(INDOOR)
+    props = _spec_tensors(spec, torch)
+    # inner faces: every lidar <= 0.2 bound is an upper face (+1); unconstrained rays 0
+    assert props[0][4][0, :3].tolist() == [1.0, 1.0, 1.0] and props[0][4][0, 3:].abs().sum() == 0
+    model = torch.nn.Sequential(torch.nn.Linear(23, 8), torch.nn.ReLU(), torch.nn.Linear(8, 3)).double()
+    g = torch.Generator().manual_seed(0)
+    loss, kept = spec_hinge(model, props, 12, 4000, 0.5, g, torch, pgd_steps=2, edge_prob=1.0, edge_share=1.0)
+    assert torch.isfinite(loss)
+    # uniform in each precondition, (0.2/3)^3 or (0.2/3)^2 of the samples fall in a conflict box
+    assert 0.97 < kept < 1.0
+
+
+# ------------------------------------------------------------------ CLI
+def test_cli_check_and_errors(tmp_path):
+    from typer.testing import CliRunner
+
+    from fearl.cli.main import app
+    from fearl.nn.onnx_io import save_onnx
+
+    spec_path = tmp_path / "small.spec"
+    spec_path.write_text(SMALL)
+    save_onnx(_const_net(5, [1.0, 0.0, 0.0, 0.0]), tmp_path / "right.onnx")
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "check", str(tmp_path / "right.onnx"), "--spec", str(spec_path),
+                            "--samples", "200", "--points", "20", "--json", str(tmp_path / "c.json")])
+    assert r.exit_code == 0, r.output
+    assert "p1_right" in r.output and "100.0000%" in r.output
+    assert json.loads((tmp_path / "c.json").read_text())["properties"]["p1_right"]["falsified_share"] == 1.0
+    r = runner.invoke(app, ["train", "check", str(tmp_path / "right.onnx"), "--spec", str(PLAYGROUND)])
+    assert r.exit_code != 0 and "66" in r.output
+    r = runner.invoke(app, ["train", "bc", "nowhere", "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0 and "unknown environment" in r.output
