@@ -175,7 +175,8 @@ def main(argv=None) -> int:
             "enumerate_within_2x": en["seconds"] <= 2 * ep["seconds"] and en["status"] != "timeout",
             "enumerate_share_gap_points": 100 * (ep["certified_share"] - en["certified_share"]),
         }
-        row["enumerate_meets_goal"] = row["enumerate_within_2x"] and row["enumerate_share_gap_points"] <= 5.0
+        row["enumerate_meets_goal"] = (row["enumerate_within_2x"] and row["enumerate_share_gap_points"] <= 5.0
+                                       and en["undecided_share"] < 0.5 and row["eprove_meets_goal"])
         print(f"  goal eprove <= {goal_ep:.2f} s: {'met' if row['eprove_meets_goal'] else 'MISSED'}; enumerate/eprove "
               f"time {en['seconds'] / max(ep['seconds'], 1e-9):.2f}x, share gap {row['enumerate_share_gap_points']:.2f} points: "
               f"{'met' if row['enumerate_meets_goal'] else 'MISSED'}", flush=True)

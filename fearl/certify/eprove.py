@@ -43,7 +43,7 @@ from fearl.solvers.replay import replay
 from fearl.spec.property import Property
 
 #: Sampled points handled per batched bounds/falsifier call.
-POINTS_PER_CHUNK = 60_000
+POINTS_PER_CHUNK = 20_000
 
 COVERS_FORALL_Z = "share of the box's sensor volume having SOME violating z in Z"
 COVERS_JOINT = "share of the joint (s, z) volume of box x Z; NOT a statement for all z"

@@ -468,7 +468,8 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
         check["seconds"] = round(time.perf_counter() - t2, 1)
         for name, rec in check["properties"].items():
             log(f"  {name}: sampled (s,z) violation {rec['joint_violation_share']:.4%}"
-                + (f", s with a violating z found {rec['falsified_share']:.3%}, proved for all z "
+                + (f", s with a violating z found {rec['falsified_share']:.2%} "
+                   f"(stronger search {rec.get('falsified_share_strong', float('nan')):.2%}), proved for all z "
                    f"{rec['proved_share']:.1%}" if rec.get("points") else ""))
     card = {
         "env_id": env_id,
@@ -561,22 +562,26 @@ def render_card(card: dict) -> str:
 """
     ck = card.get("forall_z_check")
     if ck:
+        st = ck.get("strong")
+        strong = f"{st[0]} random z + {st[1]} steps" if st else "not run"
         text += f"""
 ## Sampled spec check for z anywhere in Z = [-1,1]^{card['d_c']} (NOT a proof)
 
 Per property: `(s, z)` = {ck['n']} samples with s uniform in the precondition and z uniform in Z
 (share whose argmax is a forbidden action, ties counted as unsafe); then {ck['n_points']} fresh s, for each of
-which the verifiers' falsifier searches a violating z (8 random corners/points + 8 sign-gradient steps) and
-sound CROWN bounds try to prove the whole `{{s}} x Z` safe. Samples where the spec forbids every action
-(conflicting properties) are excluded and counted. Seed {ck['seed']}, {ck.get('seconds', '?')} s.
+which the verifiers' falsifier searches a violating z (centre + 8 random corners/points + 8 sign-gradient
+steps, eprove's default), then a stronger pass ({strong}), and sound CROWN bounds try to prove the whole
+`{{s}} x Z` safe. Samples where the spec forbids every action (conflicting properties) are excluded and
+counted. Seed {ck['seed']}, {ck.get('seconds', '?')} s.
 
-| property | (s, z) violation share | conflict share excluded | s with a violating z found | s proved safe for all z |
-|---|---|---|---|---|
+| property | (s, z) violation share | conflict share excluded | s with a violating z found (8+8) | same, stronger search | s proved safe for all z |
+|---|---|---|---|---|---|
 """
         for name, r in ck["properties"].items():
-            fal = f"{r['falsified_share']:.3%}" if r.get("points") else "-"
+            fal = f"{r['falsified_share']:.2%}" if r.get("points") else "-"
+            fal2 = f"{r['falsified_share_strong']:.2%}" if r.get("falsified_share_strong") is not None else "-"
             prv = f"{r['proved_share']:.1%}" if r.get("proved_share") is not None else "-"
-            text += f"| {name} | {r['joint_violation_share']:.4%} | {r['conflict_share']:.3%} | {fal} | {prv} |\n"
+            text += f"| {name} | {r['joint_violation_share']:.4%} | {r['conflict_share']:.3%} | {fal} | {fal2} | {prv} |\n"
     text += """
 These numbers come from `fearl train bc` (see `model_card.json`, `training_history.json`,
 `training_curve.png`).  The context z is computed from privileged simulator state, not by a

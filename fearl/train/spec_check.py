@@ -65,7 +65,7 @@ def conflict_mask(spec, s: np.ndarray) -> np.ndarray:
 
 
 def forall_z_check(net: Network, spec, *, n: int = 100_000, n_points: int = 2_000, seed: int = 0,
-                   prove: bool = True) -> dict:
+                   prove: bool = True, strong: tuple[int, int] | None = (32, 32)) -> dict:
     """Sampled violation shares of every property, for ``z`` anywhere in the spec's ``Z``.
 
     Args:
@@ -75,11 +75,14 @@ def forall_z_check(net: Network, spec, *, n: int = 100_000, n_points: int = 2_00
         n_points: ``s`` samples per property for the falsifier / per-point bounds (0 skips).
         seed: seeds every draw.
         prove: also run sound bounds on ``{s} x Z`` for the ``n_points`` samples.
+        strong: ``(random z, gradient steps)`` of a second, stronger falsifier pass on
+            the same points (the first uses the verifiers' defaults 8 and 8); None skips it.
 
     Returns:
         ``{"properties": {name: {...}}, "n": n, "n_points": n_points, "seed": seed}``; per property:
         ``joint_violation_share``, ``conflict_share`` (excluded samples), ``falsified_share`` (s with a
-        violating z found), ``proved_share`` (s proved safe for all z; None if ``prove`` is off).
+        violating z found by the default falsifier), ``falsified_share_strong`` (by the
+        stronger pass), ``proved_share`` (s proved safe for all z; None if ``prove`` is off).
     """
     from fearl.certify.forall_z import falsify_points, prove_points
 
@@ -103,10 +106,13 @@ def forall_z_check(net: Network, spec, *, n: int = 100_000, n_points: int = 2_00
             sp = sp[~conflict_mask(spec, sp)]
             found, _ = falsify_points(net, sp, Z, p.unsafe, rng=rng)
             rec["falsified_share"] = float(found.mean()) if len(sp) else 0.0
+            if strong is not None:
+                f2, _ = falsify_points(net, sp, Z, p.unsafe, rng=rng, n_random=strong[0], pgd_steps=strong[1])
+                rec["falsified_share_strong"] = float((found | f2).mean()) if len(sp) else 0.0
             rec["points"] = int(len(sp))
             rec["proved_share"] = float(prove_points(net, sp, Z, p.unsafe).mean()) if (prove and len(sp)) else None
         out[p.name] = rec
-    return {"properties": out, "n": n, "n_points": n_points, "seed": seed, "z_box": [float(Z.lo.min()), float(Z.hi.max())]}
+    return {"properties": out, "n": n, "n_points": n_points, "seed": seed, "strong": list(strong) if strong else None, "z_box": [float(Z.lo.min()), float(Z.hi.max())]}
 
 
 def pad_context(net: Network, d_in: int) -> Network:

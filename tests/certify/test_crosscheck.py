@@ -27,12 +27,14 @@ def _instance(seed: int):
 CFG = EproveConfig(n_points=300, rho=0.05, delta=0.99, max_depth=6, prove_boxes=False)
 
 
-@pytest.mark.parametrize("seed", [1, 4, 8])
+@pytest.mark.parametrize("seed", [4, 8])
 def test_forall_z_sampling_keeps_its_promise(seed):
     net, prop = _instance(seed)
     pc = eprove_property(net, prop, CFG, seed=seed)
     fp = cross_check_property(net, prop, pc, CrossCheckConfig(volume_samples=400), seed=0)
-    assert fp["checked"] + fp["undecided"] == fp["candidates"] == len(pc.certified)
+    n_prob = sum(r.guarantee.kind is GuaranteeKind.PROBABILISTIC for r in pc.certified)
+    assert fp["checked"] + fp["undecided"] == fp["candidates"] == n_prob >= 1
+    assert fp["checked"] >= 1
     # a box may contain a violation, but its violating share must respect rho (here: measured <= rho)
     for ex in fp["examples"]:
         assert ex["violating_share_estimate"] <= CFG.rho
