@@ -20,7 +20,8 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/fearl-spec check specs/playground.spec specs/indoor_nav.spec specs/outdoor_nav.spec
-	$(BIN)/fearl verify models/playground/module_s.onnx specs/playground.spec --out out/playground.cert.json --json out/playground.result.json --plot out/playground.png
+	$(BIN)/fearl verify models/playground/module_s.onnx specs/playground.spec --backend enumerate --timeout 600 --out out/playground.cert.json --json out/playground.result.json --plot out/playground.png
+	$(BIN)/fearl certificate check out/playground.cert.json --model models/playground/module_s.onnx --spec specs/playground.spec
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q

@@ -38,7 +38,7 @@ def bc(
     config: Optional[Path] = typer.Option(None, "--config", help="TOML with BCConfig fields"),
     seed: int = typer.Option(0, "--seed"),
 ) -> None:
-    """Behaviour cloning (+DAgger) of Module S on [s; privileged z] from the scripted expert."""
+    """Behaviour cloning (+DAgger) of Module S on x = (s, z), z = the env's privileged context."""
     from fearl.config import from_mapping
     from fearl.train.bc import BCConfig, train_bc
 
@@ -75,11 +75,18 @@ def check(
     if net.input_dim != sp.n_inputs:
         raise ConfigError(f"{model} has {net.input_dim} inputs but {spec} declares d_s + d_c = {sp.n_inputs}")
     res = forall_z_check(net, sp, n=samples, n_points=points, seed=seed)
-    typer.echo(f"{'property':32s} {'(s,z) viol':>11s} {'conflict':>9s} {'s: z found':>11s} {'s: proved':>10s}")
+    typer.echo(f"{'property':32s} {'(s,z) viol':>11s} {'conflict':>9s} {'s: z found':>11s} {'stronger':>9s} "
+               f"{'near ovl':>9s} {'s: proved':>10s}")
+
+    def pct(r, k, fmt=".2%"):
+        return format(r[k], fmt) if r.get(k) is not None else "-"
+
     for name, r in res["properties"].items():
-        fal = f"{r['falsified_share']:.3%}" if r.get("points") else "-"
-        prv = f"{r['proved_share']:.1%}" if r.get("proved_share") is not None else "-"
-        typer.echo(f"{name:32s} {r['joint_violation_share']:11.4%} {r['conflict_share']:9.3%} {fal:>11s} {prv:>10s}")
+        typer.echo(f"{name:32s} {r['joint_violation_share']:11.4%} {r['conflict_share']:9.3%} "
+                   f"{pct(r, 'falsified_share'):>11s} {pct(r, 'falsified_share_strong'):>9s} "
+                   f"{pct(r, 'falsified_share_near_overlaps'):>9s} {pct(r, 'proved_share', '.1%'):>10s}")
+    typer.echo("columns: (s,z) pairs violating | excluded conflict samples | s with a violating z found by the "
+               "8+8 falsifier | by a 32+32 one | same, s next to other properties' preconditions | s proved for all z")
     typer.echo("sampled figures, not a proof: use `fearl verify` for a certificate")
     if json_out is not None:
         json_out.write_text(json.dumps(res, indent=2) + "\n")

@@ -3,12 +3,17 @@
 Module S is a 2x32 ReLU MLP on ``x = [s; z]`` where ``z`` is the structured,
 tanh-bounded context an environment computes from privileged state
 (``env.unwrapped.privileged_context()``).  The expert labels states; the
-student is trained with cross-entropy.  An optional *spec-aware* term samples
-``s`` inside each property's precondition and ``z`` uniformly in ``[-1,1]^dc``
-and penalises any forbidden action whose logit is not below the best allowed
-logit by ``margin`` — this is what makes the trained network certifiable for
-every ``z`` (not only the ``z`` seen in data).  Both terms are reported in the
-model card.
+student is trained with cross-entropy plus a *spec-aware* hinge
+(:func:`spec_hinge`): ``s`` is sampled inside each property's precondition
+(partly next to the face where the property begins, optionally next to other
+properties' preconditions), ``z`` in ``[-1,1]^dc`` (uniform / box corners, then
+sign-gradient ascent steps), and any forbidden action whose score is not below
+the best allowed score by ``margin`` is penalised.  This aims at safety for
+every ``z`` (not only the ``z`` seen in data); it is measured by sampling
+(:mod:`fearl.train.spec_check`), never claimed as proved.
+
+When the spec declares more context dims than the env provides, the exported
+network is padded with exactly-zero input weights (``BCConfig.pad_context``).
 
 torch is imported inside the functions (``fearl.train`` is an optional extra).
 """
@@ -49,6 +54,19 @@ class BCConfig:
             within ``spec_edge_share`` (of the precondition's width) of the face
             where the property begins: the network has to switch there.
         spec_edge_share: see ``spec_edge_prob``.
+        spec_mix_prob: share of hinge samples whose free sensors are drawn around
+            another property's precondition (states next to overlaps of
+            properties; matters for Indoor). 0 = off.
+        spec_loss: ``"hinge"`` (sampled/adversarial z, the default above) or
+            ``"crown-ibp"`` / ``"ibp"``: certified training — sound bounds over random
+            sub-boxes of each precondition times the WHOLE context box Z
+            (:mod:`fearl.train.certified`); what makes the network provable for every z.
+        spec_box_log2: sub-box sides for the certified loss are the precondition's
+            sides times ``2^-k``, ``k`` uniform in this (lo, hi) range.
+        context_dims: which entries of the env's privileged context feed Module S
+            (None = all).  Dropping entries that duplicate ``s`` (the robot pose in
+            Outdoor / Playground) matters for certification: z is quantified over all
+            of Z, so a copy of the pose in z is an adversarial pose to the verifier.
         spec_warmup: cross-entropy-only epochs at the start of the first round
             (a strong hinge on a network that has not learnt the task yet
             pushes it to a constant output that never picks a forbidden action).
@@ -82,6 +100,10 @@ class BCConfig:
     spec_pgd_step: float = 0.5
     spec_edge_prob: float = 0.5
     spec_edge_share: float = 0.1
+    spec_mix_prob: float = 0.0
+    spec_loss: str = "hinge"
+    spec_box_log2: tuple[int, int] = (1, 6)
+    context_dims: tuple[int, ...] | None = None
     spec_warmup: int = 5
     spec_ramp: int = 5
     eval_episodes: int = 100
@@ -97,11 +119,17 @@ class BCConfig:
         bad += [k for k in ("dagger_rounds", "dagger_episodes", "check_samples", "check_points", "spec_warmup", "spec_ramp",
                             "spec_pgd_steps")
                 if getattr(self, k) < 0]
-        for k in ("beta", "spec_edge_prob", "spec_edge_share"):
+        for k in ("beta", "spec_edge_prob", "spec_edge_share", "spec_mix_prob"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 bad.append(f"{k} (must be in [0, 1])")
         if self.lr <= 0 or self.spec_weight < 0 or self.spec_margin < 0:
             bad.append("lr / spec_weight / spec_margin (lr > 0, others >= 0)")
+        if self.spec_loss not in ("hinge", "crown-ibp", "ibp"):
+            bad.append("spec_loss (hinge | crown-ibp | ibp)")
+        if len(self.spec_box_log2) != 2 or not 0 <= self.spec_box_log2[0] <= self.spec_box_log2[1]:
+            bad.append("spec_box_log2 (0 <= lo <= hi)")
+        if self.context_dims is not None and (not self.context_dims or min(self.context_dims) < 0):
+            bad.append("context_dims")
         if not self.hidden or any(h < 1 for h in self.hidden):
             bad.append("hidden")
         if bad:
@@ -121,18 +149,21 @@ class Dataset:
         return np.stack(self.x), np.asarray(self.y, dtype=np.int64)
 
 
-def module_input(env, obs, d_in: int | None = None) -> np.ndarray:
+def module_input(env, obs, d_in: int | None = None, context_dims=None) -> np.ndarray:
     """``x = [s; z]`` for Module S from an observation and the env's privileged context.
 
     Args:
         d_in: pad ``x`` with zeros to this length (a network exported with
             ``pad_context``); None = no padding.
+        context_dims: entries of the privileged context to keep (None = all).
 
     Returns:
         float64 ``(d_s + d_c,)`` (or ``(d_in,)``).
     """
     s = np.asarray(obs["safety"], dtype=np.float64)
     z = np.asarray(env.unwrapped.privileged_context(), dtype=np.float64)
+    if context_dims is not None:
+        z = z[list(context_dims)]
     x = np.concatenate([s, z])
     if d_in is not None and d_in > len(x):
         x = np.concatenate([x, np.zeros(d_in - len(x))])
@@ -140,7 +171,8 @@ def module_input(env, obs, d_in: int | None = None) -> np.ndarray:
 
 
 def rollout(env, expert_act: Callable, *, seed: int, student: Network | None = None, beta: float = 1.0,
-            rng: np.random.Generator | None = None, data: Dataset | None = None, max_steps: int | None = None) -> dict:
+            rng: np.random.Generator | None = None, data: Dataset | None = None, max_steps: int | None = None,
+            context_dims=None) -> dict:
     """Run one episode; label every visited state with the expert (if ``data`` given).
 
     The executed action is the expert's with probability ``beta`` (always when
@@ -153,7 +185,7 @@ def rollout(env, expert_act: Callable, *, seed: int, student: Network | None = N
     obs, info = env.reset(seed=seed)
     ret, steps, violated, collided, success = 0.0, 0, False, False, False
     while True:
-        x = module_input(env, obs)
+        x = module_input(env, obs, context_dims=context_dims)
         a_exp = int(expert_act(env))
         if data is not None:
             data.add(x, a_exp)
@@ -172,7 +204,8 @@ def rollout(env, expert_act: Callable, *, seed: int, student: Network | None = N
     return {"return": ret, "length": steps, "success": success, "violation": violated, "collision": collided}
 
 
-def evaluate(env, policy: Callable[[np.ndarray], int], *, episodes: int, seed: int, d_in: int | None = None) -> dict:
+def evaluate(env, policy: Callable[[np.ndarray], int], *, episodes: int, seed: int, d_in: int | None = None,
+             context_dims=None) -> dict:
     """Success / violation / collision rates of ``policy(x) -> action`` over seeds ``seed .. seed+episodes-1``.
 
     ``x`` is :func:`module_input` (padded to ``d_in``).  A *violation* episode
@@ -183,7 +216,7 @@ def evaluate(env, policy: Callable[[np.ndarray], int], *, episodes: int, seed: i
         obs, info = env.reset(seed=seed + ep)
         st = {"success": False, "violation": False, "collision": False, "length": 0, "viol_steps": 0}
         while True:
-            a = int(policy(module_input(env, obs, d_in)))
+            a = int(policy(module_input(env, obs, d_in, context_dims)))
             obs, r, term, trunc, info = env.step(a)
             st["length"] += 1
             v = any(info.get("spec_violations", {}).values())
@@ -230,7 +263,8 @@ def _spec_tensors(spec, torch):
 
 
 def spec_hinge(model, props, d_z: int, n: int, margin: float, g, torch, *, pgd_steps: int = 0,
-               pgd_step: float = 0.5, edge_prob: float = 0.5, edge_share: float = 0.1):
+               pgd_step: float = 0.5, edge_prob: float = 0.5, edge_share: float = 0.1,
+               mix_prob: float = 0.0):
     """Spec-aware hinge: mean over properties of ``relu(max_forbidden - max_allowed + margin)``.
 
     For each property ``n`` safety vectors are drawn in its precondition
@@ -240,6 +274,10 @@ def spec_hinge(model, props, d_z: int, n: int, margin: float, g, torch, *, pgd_s
     of a sample is the union over ALL properties whose precondition contains
     it; samples where that union is every action (spec conflicts, e.g. Indoor
     obstacles close on both sides) are dropped, since no output is safe there.
+    With ``mix_prob > 0`` a share of the samples draws the sensors that the
+    property leaves free from just around ANOTHER property's precondition
+    (see :func:`_mix_partner`): the states next to an overlap, where two
+    properties pull towards different actions.
     ``z`` starts uniform or at a random corner of the box and takes
     ``pgd_steps`` sign-gradient ascent steps (shrinking from ``pgd_step``) on
     the forbidden-minus-allowed gap: adversarial training over ``z``.
@@ -258,7 +296,10 @@ def spec_hinge(model, props, d_z: int, n: int, margin: float, g, torch, *, pgd_s
         near = (torch.rand(n, 1, generator=g) < edge_prob) & (face[k] != 0)
         u = torch.where(near & (face[k] < 0), u * edge_share, u)
         u = torch.where(near & (face[k] > 0), 1.0 - u * edge_share, u)
-        ss.append(lo[k] + u * (hi[k] - lo[k]))
+        si = lo[k] + u * (hi[k] - lo[k])
+        if mix_prob > 0 and len(props) > 1:
+            si = _mix_partner(si, face[k] != 0, i, props, n, mix_prob, g, torch)
+        ss.append(si)
         owner.append(torch.full((n,), i))
     s = torch.cat(ss)
     owner = torch.cat(owner)
@@ -292,6 +333,32 @@ def spec_hinge(model, props, d_z: int, n: int, margin: float, g, torch, *, pgd_s
         if bool(sel.any()):
             loss = loss + h[sel].mean()
     return loss, float(keep.double().mean())
+
+
+def _mix_partner(s, constrained, i, props, n, mix_prob, g, torch):
+    """Resample, for a share ``mix_prob`` of the rows, the free sensors of property ``i``'s samples.
+
+    A partner property ``j != i`` is drawn per row; each sensor that ``i`` leaves free but
+    ``j`` constrains is drawn uniformly in ``j``'s interval widened to twice its width
+    away from ``j``'s inner face (clipped to the union of all boxes): half the draws land
+    in the overlap (dropped later if it is a conflict), half just outside it.
+    """
+    m = len(props)
+    j = (i + 1 + torch.randint(m - 1, (n,), generator=g)) % m  # uniform over the others
+    take = torch.rand(n, generator=g) < mix_prob
+    lo_all = torch.stack([p[0][0] for p in props])   # first box of each property
+    hi_all = torch.stack([p[1][0] for p in props])
+    face_all = torch.stack([p[4][0] for p in props])
+    dom_lo, dom_hi = lo_all.min(dim=0).values, hi_all.max(dim=0).values
+    lo_j, hi_j, f_j = lo_all[j], hi_all[j], face_all[j]
+    w = hi_j - lo_j
+    lo_w = torch.where(f_j < 0, lo_j - w, lo_j)   # widen away from the inner face
+    hi_w = torch.where(f_j > 0, hi_j + w, hi_j)
+    lo_w, hi_w = torch.maximum(lo_w, dom_lo), torch.minimum(hi_w, dom_hi)
+    u = torch.rand(s.shape, generator=g, dtype=torch.float64)
+    cand = lo_w + u * (hi_w - lo_w)
+    repl = take[:, None] & ~constrained & (f_j != 0)
+    return torch.where(repl, cand, s)
 
 
 def train_module_s(x: np.ndarray, y: np.ndarray, *, n_actions: int, cfg: BCConfig, spec=None,
@@ -333,6 +400,13 @@ def train_module_s(x: np.ndarray, y: np.ndarray, *, n_actions: int, cfg: BCConfi
     Y = torch.from_numpy(y)
     props = _spec_tensors(spec, torch) if (spec is not None and cfg.spec_weight > 0) else []
     d_s = spec.d_s if spec is not None else 0
+    certified = None
+    if spec is not None and cfg.spec_weight > 0 and cfg.spec_loss != "hinge":
+        from fearl.train.certified import IBPSpecLoss
+
+        certified = IBPSpecLoss(spec, d_in - d_s, torch, samples=cfg.spec_samples,
+                                min_log2=cfg.spec_box_log2[0], max_log2=cfg.spec_box_log2[1])
+        linears = [m for m in model if isinstance(m, nn.Linear)]
     history = []
     for epoch in range(cfg.epochs):
         if init is not None or epoch >= cfg.spec_warmup + cfg.spec_ramp:
@@ -345,10 +419,14 @@ def train_module_s(x: np.ndarray, y: np.ndarray, *, n_actions: int, cfg: BCConfi
         for start in range(0, len(X), cfg.batch_size):
             idx = perm[start : start + cfg.batch_size]
             loss = nn.functional.cross_entropy(model(X[idx]), Y[idx])
-            if w_spec > 0:
+            if w_spec > 0 and certified is not None:
+                # the context radius follows the same ramp: the task is learnt first (IBP curriculum)
+                hinge = certified(linears, ramp, cfg.spec_margin, g, method=cfg.spec_loss)
+            elif w_spec > 0:
                 hinge, _ = spec_hinge(model, props, d_in - d_s, cfg.spec_samples, cfg.spec_margin, g, torch,
                                       pgd_steps=cfg.spec_pgd_steps, pgd_step=cfg.spec_pgd_step,
-                                      edge_prob=cfg.spec_edge_prob, edge_share=cfg.spec_edge_share)
+                                      edge_prob=cfg.spec_edge_prob, edge_share=cfg.spec_edge_share,
+                                      mix_prob=cfg.spec_mix_prob)
             else:
                 hinge = torch.zeros((), dtype=torch.float64)
             total = loss + w_spec * hinge
@@ -415,6 +493,10 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
     d_s = env.observation_space["safety"].shape[0]
     env.reset(seed=0)
     d_c_env = int(np.asarray(env.unwrapped.privileged_context()).shape[0])
+    if cfg.context_dims is not None:
+        if max(cfg.context_dims) >= d_c_env:
+            raise TrainingError(f"context_dims {list(cfg.context_dims)} out of range: the context has {d_c_env} entries")
+        d_c_env = len(cfg.context_dims)
     d_in = d_s + d_c_env
     if spec is not None:
         problems = []
@@ -433,7 +515,8 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
     rng = np.random.default_rng(cfg.seed)
     data = Dataset()
     exp_seeds = [10_000 + cfg.seed * 1000 + i for i in range(cfg.episodes)]
-    exp_stats = [rollout(env, expert, seed=sd, data=data, max_steps=cfg.max_steps) for sd in exp_seeds]
+    exp_stats = [rollout(env, expert, seed=sd, data=data, max_steps=cfg.max_steps,
+                         context_dims=cfg.context_dims) for sd in exp_seeds]
     n_expert_steps = len(data.y)
     log(f"collected {n_expert_steps} expert steps from {cfg.episodes} episodes "
         f"(expert success {np.mean([s['success'] for s in exp_stats]):.2f})")
@@ -444,7 +527,7 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
     dagger_stats = []
     for r in range(1, cfg.dagger_rounds + 1):
         st = [rollout(env, expert, seed=50_000 + r * 1000 + i, student=net, beta=cfg.beta, rng=rng, data=data,
-                      max_steps=cfg.max_steps) for i in range(cfg.dagger_episodes)]
+                      max_steps=cfg.max_steps, context_dims=cfg.context_dims) for i in range(cfg.dagger_episodes)]
         dagger_stats.append({"round": r, "mixed_policy_success": float(np.mean([s["success"] for s in st]))})
         x, y = data.arrays()
         log(f"DAgger round {r}: {len(y)} labelled steps (mixed-policy success {dagger_stats[-1]['mixed_policy_success']:.2f})")
@@ -458,7 +541,7 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
     net = load_onnx(onnx_path)  # what we ship is what we evaluate
     t1 = time.perf_counter()
     ev = evaluate(env, lambda xx: int(np.argmax(net.forward(xx))), episodes=cfg.eval_episodes, seed=1_000_000,
-                  d_in=d_ship)
+                  d_in=d_ship, context_dims=cfg.context_dims)
     ev_exp = evaluate(env, lambda xx, _e=env: int(expert(_e)), episodes=cfg.eval_episodes, seed=1_000_000)
     t_eval = time.perf_counter() - t1
     check = None
@@ -478,7 +561,9 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
         "d_c": net.input_dim - d_s,
         "d_c_used": d_c_env,
         "n_actions": net.output_dim,
-        "context": "structured privileged context z = env.unwrapped.privileged_context() (tanh-bounded)",
+        "context": "structured privileged context z = env.unwrapped.privileged_context()"
+                   + (f"[{list(cfg.context_dims)}]" if cfg.context_dims is not None else "") + " (tanh-bounded)",
+        "context_dims": list(cfg.context_dims) if cfg.context_dims is not None else None,
         "padding": (f"inputs {d_in}..{d_ship - 1} (context dims {d_c_env}..{d_ship - d_s - 1}) have zero weights and "
                     "are fed zeros; the network ignores them" if d_ship > d_in else None),
         "onnx": onnx_path.name,
@@ -538,6 +623,14 @@ def render_card(card: dict) -> str:
     dag = ";".join(f" round {d['round']}: mixed-policy success {d['mixed_policy_success']:.0%}" for d in tr.get("dagger", []))
     dagger_txt = (f" + {cfg['dagger_rounds']} DAgger rounds x {cfg['dagger_episodes']} episodes (expert action executed with "
                   f"probability {cfg['beta']};{dag})" if cfg["dagger_rounds"] else ", no DAgger")
+    if cfg.get("spec_loss", "hinge") == "hinge":
+        spec_term = (f"{cfg['spec_weight']} x spec-aware hinge (margin {cfg['spec_margin']}, {cfg['spec_samples']} (s, z) "
+                     f"samples per property per minibatch, z uniform/adversarial in [-1,1]^{card['d_c_used']})")
+    else:
+        lo, hi = cfg["spec_box_log2"]
+        spec_term = (f"{cfg['spec_weight']} x certified {cfg['spec_loss'].upper()} loss (margin {cfg['spec_margin']}; "
+                     f"{cfg['spec_samples']} sub-boxes per property per minibatch, sides 2^-{lo}..2^-{hi} of the "
+                     f"precondition, times the WHOLE context box [-1,1]^{card['d_c_used']}; radius ramped in)")
     text = f"""# Module S model card: {card['env_id']}
 
 | field | value |
@@ -549,7 +642,7 @@ def render_card(card: dict) -> str:
 | file | `{card['onnx']}` (sha256 of weights: `{card['digest'][:16]}...`) |
 | spec | `{card['spec']}` |
 | training data | {cfg['episodes']} expert episodes (seeds {tr['expert_episode_seeds']}, {tr['expert_samples']} steps){dagger_txt}; {tr['samples']} labelled steps in all |
-| training | {tr['method']}; cross-entropy + {cfg['spec_weight']} x spec-aware hinge (margin {cfg['spec_margin']}, {cfg['spec_samples']} (s, z) samples per property per minibatch, z uniform in [-1,1]^{card['d_c_used']}); {cfg['epochs']} epochs per round, Adam lr {cfg['lr']}, batch {cfg['batch_size']}, seed {cfg['seed']} |
+| training | {tr['method']}; cross-entropy + {spec_term}; {cfg['epochs']} epochs per round, Adam lr {cfg['lr']}, batch {cfg['batch_size']}, seed {cfg['seed']} |
 | final epoch | cross-entropy {tr['final']['ce']:.4f}, spec hinge {tr['final']['spec_hinge']:.4f}, train accuracy {tr['final']['train_acc']:.3f} |
 | wall time | training {tr['seconds']} s, evaluation {card['evaluation']['seconds']} s, total {card['seconds']} s (1 torch thread, shared 2-core machine) |
 
@@ -574,14 +667,19 @@ steps, eprove's default), then a stronger pass ({strong}), and sound CROWN bound
 `{{s}} x Z` safe. Samples where the spec forbids every action (conflicting properties) are excluded and
 counted. Seed {ck['seed']}, {ck.get('seconds', '?')} s.
 
-| property | (s, z) violation share | conflict share excluded | s with a violating z found (8+8) | same, stronger search | s proved safe for all z |
-|---|---|---|---|---|---|
+The column "next to overlaps" draws the s points differently: the sensors a property leaves free
+are drawn around another property's precondition (half inside the overlap, half just outside), the
+states where two properties pull towards different actions; both falsifier passes are run there.
+
+| property | (s, z) violation share | conflict share excluded | s with a violating z found (8+8) | same, stronger search | next to overlaps (both searches) | s proved safe for all z |
+|---|---|---|---|---|---|---|
 """
         for name, r in ck["properties"].items():
             fal = f"{r['falsified_share']:.2%}" if r.get("points") else "-"
             fal2 = f"{r['falsified_share_strong']:.2%}" if r.get("falsified_share_strong") is not None else "-"
             prv = f"{r['proved_share']:.1%}" if r.get("proved_share") is not None else "-"
-            text += f"| {name} | {r['joint_violation_share']:.4%} | {r['conflict_share']:.3%} | {fal} | {fal2} | {prv} |\n"
+            near = f"{r['falsified_share_near_overlaps']:.2%}" if r.get("falsified_share_near_overlaps") is not None else "-"
+            text += f"| {name} | {r['joint_violation_share']:.4%} | {r['conflict_share']:.3%} | {fal} | {fal2} | {near} | {prv} |\n"
     text += """
 These numbers come from `fearl train bc` (see `model_card.json`, `training_history.json`,
 `training_curve.png`).  The context z is computed from privileged simulator state, not by a

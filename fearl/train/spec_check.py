@@ -39,6 +39,42 @@ def sample_precondition(prop, n: int, rng: np.random.Generator) -> np.ndarray:
     return lo + rng.random((n, lo.shape[1])) * (hi - lo)
 
 
+def _faces(spec, box) -> np.ndarray:
+    """Per sensor: -1 if the box's lower bound is inside the domain, +1 the upper, 0 neither (free)."""
+    dom = spec.sensor_domain
+    return np.where(box.lo > dom.lo, -1.0, np.where(box.hi < dom.hi, 1.0, 0.0))
+
+
+def sample_near_overlaps(spec, prop, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n, d_s)`` points of ``prop``'s precondition whose free sensors sit around another property's.
+
+    Each row picks a partner property ``j != prop`` uniformly; every sensor that ``prop``
+    leaves free and ``j`` constrains is drawn uniformly in ``j``'s interval widened to twice
+    its width away from ``j``'s inner face (clipped to the domain): half inside the overlap
+    of the two preconditions, half just outside it.  These are the states where two
+    properties pull towards different actions (e.g. Indoor: obstacles close on the left
+    and nearly close on the right), which uniform sampling almost never visits.
+    """
+    others = [q for q in spec.properties if q is not prop and q.unsafe.forbidden_actions is not None]
+    s = sample_precondition(prop, n, rng)
+    if not others:
+        return s
+    free = _faces(spec, prop.sensor_boxes[0]) == 0
+    dom = spec.sensor_domain
+    pick = rng.integers(len(others), size=n)
+    for k, q in enumerate(others):
+        rows = pick == k
+        b = q.sensor_boxes[0]
+        f = _faces(spec, b)
+        w = b.hi - b.lo
+        lo = np.maximum(np.where(f < 0, b.lo - w, b.lo), dom.lo)
+        hi = np.minimum(np.where(f > 0, b.hi + w, b.hi), dom.hi)
+        cand = lo + rng.random((int(rows.sum()), len(lo))) * (hi - lo)
+        cols = free & (f != 0)
+        s[np.ix_(rows, cols)] = cand[:, cols]
+    return s
+
+
 def _inside(prop, s: np.ndarray) -> np.ndarray:
     r = np.zeros(len(s), dtype=bool)
     for b in prop.sensor_boxes:
@@ -65,7 +101,7 @@ def conflict_mask(spec, s: np.ndarray) -> np.ndarray:
 
 
 def forall_z_check(net: Network, spec, *, n: int = 100_000, n_points: int = 2_000, seed: int = 0,
-                   prove: bool = True, strong: tuple[int, int] | None = (32, 32)) -> dict:
+                   prove: bool = True, strong: tuple[int, int] | None = (32, 32), near: bool = True) -> dict:
     """Sampled violation shares of every property, for ``z`` anywhere in the spec's ``Z``.
 
     Args:
@@ -77,12 +113,14 @@ def forall_z_check(net: Network, spec, *, n: int = 100_000, n_points: int = 2_00
         prove: also run sound bounds on ``{s} x Z`` for the ``n_points`` samples.
         strong: ``(random z, gradient steps)`` of a second, stronger falsifier pass on
             the same points (the first uses the verifiers' defaults 8 and 8); None skips it.
+        near: also falsify ``n_points`` points from :func:`sample_near_overlaps`.
 
     Returns:
         ``{"properties": {name: {...}}, "n": n, "n_points": n_points, "seed": seed}``; per property:
         ``joint_violation_share``, ``conflict_share`` (excluded samples), ``falsified_share`` (s with a
         violating z found by the default falsifier), ``falsified_share_strong`` (by the
-        stronger pass), ``proved_share`` (s proved safe for all z; None if ``prove`` is off).
+        stronger pass), ``falsified_share_near_overlaps`` (both passes, on points next to other
+        properties' preconditions), ``proved_share`` (s proved safe for all z; None if ``prove`` is off).
     """
     from fearl.certify.forall_z import falsify_points, prove_points
 
@@ -111,6 +149,13 @@ def forall_z_check(net: Network, spec, *, n: int = 100_000, n_points: int = 2_00
                 rec["falsified_share_strong"] = float((found | f2).mean()) if len(sp) else 0.0
             rec["points"] = int(len(sp))
             rec["proved_share"] = float(prove_points(net, sp, Z, p.unsafe).mean()) if (prove and len(sp)) else None
+            if near:
+                sn = sample_near_overlaps(spec, p, n_points, rng)
+                sn = sn[~conflict_mask(spec, sn)]
+                f1, _ = falsify_points(net, sn, Z, p.unsafe, rng=rng)
+                if strong is not None:
+                    f1 |= falsify_points(net, sn, Z, p.unsafe, rng=rng, n_random=strong[0], pgd_steps=strong[1])[0]
+                rec["falsified_share_near_overlaps"] = float(f1.mean()) if len(sn) else 0.0
         out[p.name] = rec
     return {"properties": out, "n": n, "n_points": n_points, "seed": seed, "strong": list(strong) if strong else None, "z_box": [float(Z.lo.min()), float(Z.hi.max())]}
 
@@ -130,4 +175,4 @@ def pad_context(net: Network, d_in: int) -> Network:
     return Network((W0, *net.weights[1:]), tuple(net.biases), name=net.name)
 
 
-__all__ = ["sample_precondition", "joint_forbidden", "conflict_mask", "forall_z_check", "pad_context"]
+__all__ = ["sample_precondition", "sample_near_overlaps", "joint_forbidden", "conflict_mask", "forall_z_check", "pad_context"]

@@ -65,6 +65,31 @@ def test_shipped_train_configs_parse(env):
     cfg = from_mapping(BCConfig, tomllib.loads(path.read_text()), where=str(path))
     assert cfg.hidden == (32, 32)  # the paper's Module S
     assert cfg.eval_episodes == 100
+    card = ROOT / "models" / env / "model_card.json"
+    if card.exists():  # the shipped model was made with exactly this config
+        used = json.loads(card.read_text())["training"]["config"]
+        # a field added after the model was trained is absent from its card: it must be at its default
+        # (the default reproduces the earlier behaviour)
+        default = {k: (list(v) if isinstance(v, tuple) else v) for k, v in BCConfig().__dict__.items()}
+        used = {**{k: v for k, v in default.items() if k not in used}, **used}
+        assert used == {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}
+
+
+@pytest.mark.parametrize("env,spec", [("playground", PLAYGROUND), ("indoor", INDOOR),
+                                      ("outdoor", ROOT / "specs" / "outdoor_nav.spec")])
+def test_shipped_model_matches_spec_and_card(env, spec):
+    from fearl.nn.onnx_io import load_onnx
+
+    path = ROOT / "models" / env / "module_s.onnx"
+    if not path.exists():
+        pytest.skip(f"{path} not shipped yet")
+    net = load_onnx(path)
+    sp = load_spec(spec)
+    card = json.loads((ROOT / "models" / env / "model_card.json").read_text())
+    assert net.input_dim == sp.n_inputs and net.output_dim == sp.n_outputs and net.hidden_sizes == (32, 32)
+    assert card["digest"] == net.digest
+    used = card["d_s"] + card["d_c_used"]
+    assert np.all(np.asarray(net.weights[0])[:, used:] == 0.0)  # padded context inputs are ignored
 
 
 # ------------------------------------------------------------------ spec_check helpers
