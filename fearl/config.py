@@ -68,3 +68,14 @@ def _coerce(tp: Any, v: Any, where: str) -> Any:
 def to_dict(cfg: Any) -> dict[str, Any]:
     """The resolved configuration as JSON-ready data."""
     return dataclasses.asdict(cfg)
+
+
+def resolve(cls: type[T], config: Any, where: str) -> T:
+    """``config`` as a ``cls`` instance: ``None`` -> defaults, mapping -> :func:`from_mapping`, instance as is."""
+    if config is None:
+        return cls()  # type: ignore[call-arg]
+    if isinstance(config, cls):
+        return config
+    if isinstance(config, Mapping):
+        return from_mapping(cls, config, where=where)
+    raise ConfigError(f"{where}: expected a {cls.__name__} or a mapping, got {type(config).__name__}")

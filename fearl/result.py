@@ -10,6 +10,7 @@ a backend exception is ``ERROR`` (never ``HOLDS``).
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -192,13 +193,19 @@ class Result:
         return d
 
 
-def _jsonable(v):
+def jsonable(v):
+    """Plain JSON data from nested dicts/lists/numpy values (non-finite floats -> None)."""
     if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, np.generic):
-        return v.item()
+        v = v.item()
     if isinstance(v, np.ndarray):
-        return v.tolist()
+        return jsonable(v.tolist())
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
     return v
+
+
+_jsonable = jsonable

@@ -31,7 +31,7 @@ import numpy as np
 
 from fearl.box import Box
 from fearl.errors import CertificateError
-from fearl.result import Counterexample, Guarantee, GuaranteeKind, Status, combine
+from fearl.result import Counterexample, Guarantee, GuaranteeKind, Status, combine, jsonable
 
 SCHEMA_VERSION = "fearl-certificate/1"
 BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
@@ -621,15 +621,4 @@ def _parse_certificate(data: Any, where: str) -> Certificate:
     )
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
+_jsonable = jsonable

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, TypeVar
 
 from fearl.certify import stats
-from fearl.config import from_mapping
+from fearl.config import from_mapping, resolve
 from fearl.errors import ConfigError
 
 T = TypeVar("T")
@@ -217,14 +217,3 @@ class CrossCheckConfig:
             raise ValueError("box_timeout > 0 and volume_samples >= 0 are required")
         if self.time_budget is not None and self.time_budget <= 0:
             raise ValueError("time_budget must be > 0")
-
-
-def resolve(cls: type[T], config: Any, where: str) -> T:
-    """``config`` as a ``cls``: ``None`` -> defaults, mapping -> from_mapping, instance as is."""
-    if config is None:
-        return cls()  # type: ignore[call-arg]
-    if isinstance(config, cls):
-        return config
-    if isinstance(config, Mapping):
-        return from_mapping(cls, config, where=where)
-    raise ConfigError(f"{where}: expected a {cls.__name__} or a mapping, got {type(config).__name__}")

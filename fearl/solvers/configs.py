@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping, TypeVar
 
-from fearl.config import from_mapping
+from fearl.config import from_mapping, resolve
 
 T = TypeVar("T")
 
@@ -144,16 +144,3 @@ class BabConfig:
             raise ValueError("unstable_weight must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
             raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")
-
-
-def resolve(cls: type[T], config: Any, where: str) -> T:
-    """``config`` as a ``cls`` instance (``None`` -> defaults; mapping -> from_mapping)."""
-    if config is None:
-        return cls()  # type: ignore[call-arg]
-    if isinstance(config, cls):
-        return config
-    if isinstance(config, Mapping):
-        return from_mapping(cls, config, where=where)
-    from fearl.errors import ConfigError
-
-    raise ConfigError(f"{where}: expected a {cls.__name__} or a mapping, got {type(config).__name__}")
