@@ -55,7 +55,8 @@ def register_envs() -> bool:
     return True
 
 
-def load_env_spec(default_file: str, spec=None):
+def load_env_spec(default_file: str, spec=None, *, env: str = "the env", d_s: int | None = None,
+                  n_actions: int | None = None, sensors: str = "sensors"):
     """The safety spec an env monitors (for ``info["spec_violations"]`` and experts).
 
     Args:
@@ -63,30 +64,36 @@ def load_env_spec(default_file: str, spec=None):
         spec: ``None`` (load the shipped ``specs/<default_file>``), a path to a
             ``.spec``/``.vnnlib`` file, or an already lowered
             :class:`fearl.spec.property.Spec`.
+        env: the env's name, for messages.
+        d_s, n_actions: the shape the env needs (checked when given).
+        sensors: what the sensors are called in the shape message.
 
     Returns:
         The :class:`~fearl.spec.property.Spec`.
 
     Raises:
-        EnvError: the spec loader or the file is missing.
+        EnvError: the spec loader or the file is missing, or the spec does not fit the env.
         SpecError: the file is invalid (from the loader).
     """
     from fearl.errors import EnvError
     from fearl.spec.property import Spec
 
-    if isinstance(spec, Spec):
-        return spec
-    path = Path(spec) if spec is not None else SPECS_DIR / default_file
-    if not path.is_file():
-        raise EnvError(f"safety spec {path} not found (pass spec=<path or Spec> to the env)")
-    try:
-        from fearl.spec import load_spec
-    except ImportError as exc:
-        raise EnvError(
-            f"cannot load {path}: the spec loader fearl.spec.load_spec is not available ({exc}); "
-            "pass an already lowered Spec as spec=..."
-        ) from None
-    return load_spec(path)
+    if not isinstance(spec, Spec):
+        path = Path(spec) if spec is not None else SPECS_DIR / default_file
+        if not path.is_file():
+            raise EnvError(f"safety spec file not found: {path}; pass spec=<path or Spec> to {env}")
+        try:
+            from fearl.spec import load_spec
+        except ImportError as exc:
+            raise EnvError(
+                f"cannot load {path}: the spec loader fearl.spec.load_spec is not available ({exc}); "
+                "pass an already lowered Spec as spec=..."
+            ) from None
+        spec = load_spec(path)
+    if (d_s is not None and spec.d_s != d_s) or (n_actions is not None and spec.n_outputs != n_actions):
+        raise EnvError(f"{env} needs a spec over {d_s} {sensors} and {n_actions} actions, "
+                       f"got d_s={spec.d_s}, n_outputs={spec.n_outputs}")
+    return spec
 
 
 register_envs()

@@ -66,7 +66,6 @@ ACTION_REPEAT = 5
 MAX_EPISODE_STEPS = 500
 IMAGE_SIZE = 256
 REWARD_GOAL, REWARD_COLLISION, REWARD_STEP = 1.0, -0.2, -0.01
-SPEC_PATH = Path(__file__).resolve().parents[2] / "specs" / "indoor_nav.spec"
 CONTEXT_DIM = 12
 
 _FLOOR = (232, 232, 228)
@@ -77,24 +76,17 @@ _HEADING = (255, 200, 0)
 _RAY = (255, 140, 0)
 
 
-def load_indoor_spec(path: str | Path | None = None):
-    """Load the Indoor spec (default ``specs/indoor_nav.spec``) with :func:`fearl.spec.load_spec`.
+def load_indoor_spec(spec=None):
+    """The Indoor spec (default ``specs/indoor_nav.spec``; a path or a lowered Spec also do).
 
     Raises:
         EnvError: the spec loader or the file is missing, or the spec does not
             fit the env (11 sensors, 3 discrete actions).
     """
-    p = Path(path) if path is not None else SPEC_PATH
-    try:
-        from fearl.spec import load_spec
-    except ImportError as exc:
-        raise EnvError(
-            f"cannot load the Indoor spec {p}: fearl.spec.load_spec is not available ({exc}); "
-            "pass spec=<a fearl.spec.property.Spec> to IndoorNavEnv"
-        ) from None
-    if not p.is_file():
-        raise EnvError(f"Indoor spec file not found: {p}; pass spec=<path or Spec> to IndoorNavEnv")
-    return load_spec(p)
+    from fearl.envs import load_env_spec
+
+    return load_env_spec("indoor_nav.spec", spec, env="IndoorNavEnv", d_s=N_RAYS, n_actions=3,
+                         sensors="LiDAR sensors")
 
 
 def unicycle_step(x: float, y: float, yaw: float, v_l: float, v_r: float, dt: float, r: float, L: float):
@@ -179,9 +171,7 @@ class IndoorNavEnv(gym.Env):
             self.layout_config = layout
         else:
             self.layout_config = from_mapping(LayoutConfig, layout, where="IndoorNavEnv.layout")
-        if spec is None or isinstance(spec, (str, Path)):
-            spec = load_indoor_spec(spec)
-        self._check_spec(spec)
+        spec = load_indoor_spec(spec)
         self.spec_ = spec
         self.monitor = SpecMonitor(spec)
 
@@ -205,14 +195,6 @@ class IndoorNavEnv(gym.Env):
         self.episode_id = -1  # increments at each reset (experts use it to re-plan)
 
     # ------------------------------------------------------------------ setup
-    @staticmethod
-    def _check_spec(spec) -> None:
-        if getattr(spec, "d_s", None) != N_RAYS or getattr(spec, "n_outputs", None) != 3:
-            raise EnvError(
-                f"IndoorNavEnv needs a spec over {N_RAYS} LiDAR sensors and 3 actions, got "
-                f"d_s={getattr(spec, 'd_s', None)}, n_outputs={getattr(spec, 'n_outputs', None)}"
-            )
-
     def _build(self, layout: IndoorLayout) -> None:
         self.layout = layout
         self.model = mujoco.MjModel.from_xml_string(model_xml(layout, self.geometry))

@@ -110,12 +110,7 @@ class OutdoorNavEnv(gym.Env):
         if locomotion not in ("abstract", "go2"):
             raise EnvError(f"locomotion must be 'abstract' or 'go2', got {locomotion!r}")
         self.render_mode = render_mode
-        self.safety_spec = load_env_spec("outdoor_nav.spec", spec)
-        if self.safety_spec.d_s != 3 or self.safety_spec.n_outputs != 4:
-            raise EnvError(
-                "outdoor spec must have 3 sensors and 4 actions, got "
-                f"{self.safety_spec.d_s} and {self.safety_spec.n_outputs}"
-            )
+        self.safety_spec = load_env_spec("outdoor_nav.spec", spec, env="OutdoorNavEnv", d_s=3, n_actions=4)
         self.monitor = SpecMonitor(self.safety_spec)
         self.render_image = bool(render_image)
         self.max_steps = int(max_steps)

@@ -106,12 +106,7 @@ class PlaygroundEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise EnvError(f"unsupported render_mode {render_mode!r}; use None or 'rgb_array'")
         self.render_mode = render_mode
-        self.safety_spec = load_env_spec("playground.spec", spec)
-        if self.safety_spec.d_s != 2 or self.safety_spec.n_outputs != 4:
-            raise EnvError(
-                "playground spec must have 2 sensors and 4 actions, got "
-                f"{self.safety_spec.d_s} and {self.safety_spec.n_outputs}"
-            )
+        self.safety_spec = load_env_spec("playground.spec", spec, env="PlaygroundEnv", d_s=2, n_actions=4)
         self.monitor = SpecMonitor(self.safety_spec)
         self.render_image = bool(render_image)
         self.render_size = int(render_size)
