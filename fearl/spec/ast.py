@@ -93,10 +93,11 @@ class OutputsDecl:
 
 @dataclass(frozen=True)
 class OptionDecl:
-    """``(option NAME VALUE)``, e.g. ``(option conflicts warn)``."""
+    """``(option NAME VALUE)``, e.g. ``(option conflicts warn)``, or a flag ``(option NAME)``
+    (``value is None``), e.g. ``(option allow-vacuous)``."""
 
     name: str
-    value: str
+    value: str | None
     loc: Loc = _loc()
 
 

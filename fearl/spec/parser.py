@@ -16,6 +16,7 @@ from fearl.spec import ast as A
 from fearl.spec.sexpr import SAtom, SExpr, SList, read, to_text
 
 IDENT_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+OPTION_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*\Z")  # option names may contain '-' (allow-vacuous)
 DECL_KEYWORDS = ("sensor", "sensors", "context", "actions", "outputs", "option", "property")
 PROPERTY_KEYWORDS = ("when", "for-context", "forbid", "require")
 _NAN = float("nan")
@@ -149,11 +150,16 @@ class _Parser:
         return self._outputs_like(f, False)
 
     def _option(self, f: SList):
-        if not self.arity(f, (2,), "NAME VALUE"):
+        if not self.arity(f, (1, 2), "NAME [VALUE]"):
             return None
-        name = self.ident(f.items[1], "an option name")
-        value = self.ident(f.items[2], "an option value")
-        if name is None or value is None:
+        node = f.items[1]
+        if isinstance(node, SAtom) and OPTION_RE.match(node.text):
+            name = node.text
+        else:
+            self.err(f"expected an option name (like conflicts or allow-vacuous), got '{to_text(node)}'", node)
+            name = None
+        value = self.ident(f.items[2], "an option value") if len(f.items) == 3 else None
+        if name is None or (len(f.items) == 3 and value is None):
             return None
         return A.OptionDecl(name, value, f.loc)
 

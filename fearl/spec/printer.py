@@ -92,7 +92,7 @@ def _decl(d: A.Decl) -> str:
         kw = "actions" if d.discrete else "outputs"
         return f"({kw} " + " ".join(f"({it.name} {it.index})" for it in d.items) + ")"
     if isinstance(d, A.OptionDecl):
-        return f"(option {d.name} {d.value})"
+        return f"(option {d.name})" if d.value is None else f"(option {d.name} {d.value})"
     # property
     lines = [f"(property {d.name}"]
     if d.pre is not None:
@@ -217,8 +217,16 @@ def format_lowered(spec) -> str:
         lines.append(f"(property {_ident(p.name)}")
         conj = []
         for b in p.sensor_boxes:
-            bounds = [A.Bound("in", spec.sensor_names[i], float(b.lo[i]), float(b.hi[i]))
-                      for i in range(b.dim) if b.lo[i] != dom.lo[i] or b.hi[i] != dom.hi[i]]
+            bounds = []
+            for i in range(b.dim):
+                nm, lo, hi = spec.sensor_names[i], float(b.lo[i]), float(b.hi[i])
+                if lo > hi:  # an empty side (only under allow-vacuous): one-sided bounds re-lower to it
+                    if lo != dom.lo[i]:
+                        bounds.append(A.Bound(">=", nm, lo, None))
+                    if hi != dom.hi[i]:
+                        bounds.append(A.Bound("<=", nm, None, hi))
+                elif lo != dom.lo[i] or hi != dom.hi[i]:
+                    bounds.append(A.Bound("in", nm, lo, hi))
             conj.append(A.PreAnd(tuple(bounds)) if len(bounds) != 1 else bounds[0])
         pre = conj[0] if len(conj) == 1 else A.PreOr(tuple(conj))
         if not (isinstance(pre, A.PreAnd) and not pre.items):
@@ -240,23 +248,31 @@ def format_lowered(spec) -> str:
                 lines.append("  (require " + body + ")")
         lines[-1] += ")"
     text = "\n".join(lines) + "\n"
-    if _has_conflicts(text):
+    options = _needed_options(text)
+    if options:
         # a lowered Spec was accepted already (or came from VNN-LIB, which has no
-        # such check): keep its text loadable
-        k = lines.index("")  if "" in lines else len(lines)
-        lines.insert(k, "(option conflicts warn)")
+        # such checks): keep its text loadable
+        k = lines.index("") if "" in lines else len(lines)
+        lines[k:k] = options
         text = "\n".join(lines) + "\n"
     return text
 
 
-def _has_conflicts(text: str) -> bool:
+def _needed_options(text: str) -> list[str]:
+    """The options the text needs to lower: conflicts warn, allow-vacuous."""
     from fearl.spec.parser import parse_partial
     from fearl.spec.validate import find_conflicts, resolve
 
     ast, errors = parse_partial(text)
     if errors:
-        return False
-    return bool(find_conflicts(resolve(ast))[0])
+        return []
+    r = resolve(ast)
+    out = []
+    if find_conflicts(r)[0]:
+        out.append("(option conflicts warn)")
+    if any(d.kind == "vacuous" and d.severity == "error" for d in r.diagnostics):
+        out.append("(option allow-vacuous)")
+    return out
 
 
 def format_spec(ast_or_spec) -> str:

@@ -7,10 +7,16 @@ empty intervals, bounds outside the declared domain, bad action indices...).
 action, and **conflicts**: overlapping properties whose forbidden sets
 together leave no allowed action (no policy can satisfy the spec there).
 Conflicts are errors unless the spec says ``(option conflicts warn)``.
+
+**Vacuity** (a property that would hold without checking anything) is an
+error unless the spec says ``(option allow-vacuous)``: an empty or
+measure-zero precondition, an empty unsafe set, a spec with no properties.
+Bounds whose width overflows float64 are always errors.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,7 +26,9 @@ from fearl.errors import SourceLocation, SpecError
 from fearl.spec import ast as A
 from fearl.spec.lower import DnfTooLarge, MAX_DISJUNCTS, Nonlinear, atom_violation, linearize, negate_dnf, pre_dnf
 
-OPTIONS = {"conflicts": ("error", "warn")}
+#: known options: name -> allowed values (``None``: a flag without a value)
+OPTIONS: dict[str, tuple[str, ...] | None] = {"conflicts": ("error", "warn"), "allow-vacuous": None}
+VACUOUS_HINT = "add (option allow-vacuous) to accept this"
 MAX_CONFLICT_NODES = 20000  # cap on the overlap enumeration (reported when hit)
 MAX_CONFLICTS_REPORTED = 50
 
@@ -38,6 +46,7 @@ class Diagnostic:
     severity: str
     location: SourceLocation | None
     message: str
+    kind: str = field(default="", compare=False)  # "vacuous" for the checks (option allow-vacuous) downgrades
 
     def __str__(self) -> str:
         prefix = f"{self.location}: " if self.location else ""
@@ -108,6 +117,16 @@ class Resolved:
         if d not in self.diagnostics:
             self.diagnostics.append(d)
 
+    def vacuous(self, loc, msg: str, hint: str = "; " + VACUOUS_HINT) -> None:
+        """A vacuity finding: an error, or a warning under ``(option allow-vacuous)``.
+
+        ``msg`` is the text without the hint; ``hint`` is appended to errors only.
+        """
+        allowed = "allow-vacuous" in self.options
+        d = Diagnostic("warning" if allowed else "error", loc, msg if allowed else msg + hint, "vacuous")
+        if d not in self.diagnostics:
+            self.diagnostics.append(d)
+
     def prop(self, name: str) -> ResolvedProperty:
         for p in self.properties:
             if p.name == name:
@@ -162,9 +181,24 @@ def resolve(ast: A.SpecAST) -> Resolved:
         kinds[name] = (kind, loc)
         return True
 
-    def check_interval(name, lo, hi, loc) -> None:
-        if lo == lo and hi == hi and lo > hi:
+    def check_interval(name, lo, hi, loc) -> bool:
+        """Empty, non-finite and overflowing declared bounds; True when ``[lo, hi]`` is usable."""
+        if lo != lo or hi != hi:  # a number that did not parse (already reported)
+            return False
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            r.error(loc, f"bounds of {name} {interval_text(lo, hi)} are not finite")
+            return False
+        if lo > hi:
             r.error(loc, f"empty interval for {name}: {fmt_num(lo)} > {fmt_num(hi)}")
+            return False
+        if not math.isfinite(hi - lo):
+            r.error(loc, f"bounds of {name} {interval_text(lo, hi)} are too large: their width overflows float64")
+            return False
+        if not math.isfinite(lo + hi):
+            r.error(loc, f"bounds of {name} {interval_text(lo, hi)} are too large: their midpoint "
+                         "(lo + hi) / 2 overflows float64")
+            return False
+        return True
 
     # --- declarations ------------------------------------------------------------
     contexts = ast.decls(A.ContextDecl)
@@ -184,14 +218,18 @@ def resolve(ast: A.SpecAST) -> Resolved:
                     r.sensor_lo.append(d.lo)
                     r.sensor_hi.append(d.hi)
         elif isinstance(d, A.OptionDecl):
+            allowed = OPTIONS.get(d.name, ())
             if d.name not in OPTIONS:
                 r.error(d.loc, f"unknown option {d.name} (known: {', '.join(sorted(OPTIONS))})")
-            elif d.value not in OPTIONS[d.name]:
-                r.error(d.loc, f"option {d.name} must be one of {', '.join(OPTIONS[d.name])}, got {d.value}")
+            elif allowed is None and d.value is not None:
+                r.error(d.loc, f"option {d.name} is a flag and takes no value: write ({'option'} {d.name}), "
+                               f"got {d.value}")
+            elif allowed is not None and d.value not in allowed:
+                r.error(d.loc, f"option {d.name} must be one of {', '.join(allowed)}, got {d.value or 'no value'}")
             elif d.name in r.options:
                 r.error(d.loc, f"option {d.name} given twice")
             else:
-                r.options[d.name] = d.value
+                r.options[d.name] = d.value or ""
     if len(contexts) > 1:
         for d in contexts[1:]:
             r.error(d.loc, f"only one (context ...) is allowed; first one at {contexts[0].loc}")
@@ -202,10 +240,12 @@ def resolve(ast: A.SpecAST) -> Resolved:
         if c.bounds and len(c.bounds) not in (1, c.dim):
             r.error(c.loc, f"context {c.name} has dimension {c.dim} but {len(c.bounds)} (LO HI) pairs")
             cb = [(-1.0, 1.0)] * c.dim
-        for i, (lo, hi) in enumerate(cb):
-            if lo == lo and hi == hi and lo > hi:
-                r.error(c.loc, f"empty interval for {c.name}_{i + 1}: {fmt_num(lo)} > {fmt_num(hi)}")
-                break
+        if len(c.bounds) == 1 and c.dim > 1:  # uniform bounds: one finding for every coordinate
+            check_interval(f"{c.name}_1..{c.name}_{c.dim}", *c.bounds[0], c.loc)
+        elif c.bounds:
+            for i, (lo, hi) in enumerate(cb):
+                if not check_interval(f"{c.name}_{i + 1}", lo, hi, c.loc) and lo == lo and hi == hi and lo > hi:
+                    break  # one empty coordinate is enough
         r.z_lo = np.array([b[0] for b in cb], dtype=np.float64)
         r.z_hi = np.array([b[1] for b in cb], dtype=np.float64)
         for nm in c.names:
@@ -241,7 +281,10 @@ def resolve(ast: A.SpecAST) -> Resolved:
     def bound_interval(b: A.Bound, lo0: float, hi0: float) -> tuple[float, float]:
         return (b.lo if b.lo is not None else lo0), (b.hi if b.hi is not None else hi0)
 
+    reported: set[int] = set()  # id() of bounds that already have an error
+
     def check_bound(b: A.Bound, table: dict[str, int], los, his, what: str, other: dict[str, int], other_msg: str):
+        reported.add(id(b))
         if b.var not in table:
             if b.var in other:
                 r.error(b.loc, f"{b.var} is {other_msg}")
@@ -259,6 +302,8 @@ def resolve(ast: A.SpecAST) -> Resolved:
         elif lo < los[i] or hi > his[i]:
             r.error(b.loc, f"precondition {b.var} in {interval_text(lo, hi)} is outside its declared domain "
                            f"{interval_text(los[i], his[i])}")
+        else:
+            reported.discard(id(b))
 
     def walk_bounds(p):
         if isinstance(p, A.Bound):
@@ -275,6 +320,7 @@ def resolve(ast: A.SpecAST) -> Resolved:
             r.error(d.loc, f"duplicate property name {d.name}" + (f" (first at {where})" if where else ""))
         seen_props.setdefault(d.name, d.loc)
         ok = True
+        n_errors = len(r.errors)
         for b in walk_bounds(d.pre):
             check_bound(b, sensor_index, r.sensor_lo, r.sensor_hi, "sensor", z_index,
                         f"a context variable: restrict it with (for-context ...), not in (when ...)")
@@ -291,9 +337,11 @@ def resolve(ast: A.SpecAST) -> Resolved:
             dnf, ok = [], False
         if isinstance(d.pre, A.PreOr) and not d.pre.items:
             ok = False
+        emptied: list[A.Bound | None] = []  # per box: the unreported bound that made it empty
         for conj in dnf:
             lo, hi = dom_lo.copy(), dom_hi.copy()
             where = conj[0].loc if conj else (d.pre.loc if d.pre is not None else d.loc)
+            culprit: A.Bound | None = None
             for b in conj:
                 if b.var not in sensor_index:
                     ok = False
@@ -303,14 +351,22 @@ def resolve(ast: A.SpecAST) -> Resolved:
                 if blo != blo or bhi != bhi:
                     ok = False
                     continue
+                box_was_empty = bool(np.any(lo > hi))
                 was_empty = lo[i] > hi[i]
                 lo[i], hi[i] = max(lo[i], blo), min(hi[i], bhi)
-                if lo[i] > hi[i] and not was_empty and not (b.op == "in" and b.lo > b.hi):
-                    within = bound_interval(b, dom_lo[i], dom_hi[i])
-                    if within[0] <= within[1]:
-                        r.error(b.loc, f"empty interval for {b.var}: {fmt_num(lo[i])} > {fmt_num(hi[i])} "
-                                       f"(conjunction of bounds in {d.name})")
+                if lo[i] > hi[i] and not was_empty:
+                    if not box_was_empty:
+                        culprit = None if id(b) in reported else b
+                    if not (b.op == "in" and b.lo > b.hi):
+                        within = bound_interval(b, dom_lo[i], dom_hi[i])
+                        if within[0] <= within[1]:
+                            r.error(b.loc, f"empty interval for {b.var}: {fmt_num(lo[i])} > {fmt_num(hi[i])} "
+                                           f"(conjunction of bounds in {d.name})")
+                            culprit = None
             boxes.append((lo, hi, where))
+            emptied.append(culprit)
+        if ok:
+            _precondition_vacuity(r, d.name, boxes, emptied, dom_lo, dom_hi, sensor_index)
         z_lo, z_hi = r.z_lo.copy(), r.z_hi.copy()
         for b in d.context:
             if b.var in z_index:
@@ -371,6 +427,11 @@ def resolve(ast: A.SpecAST) -> Resolved:
                     if not used and atoms_ok:
                         r.error(atom.loc, "constraint mentions no output variable")
                         atoms_ok = False
+                    if atoms_ok:
+                        a_row, b_row = atom_violation(atom, out_index, n_out)
+                        if not (np.all(np.isfinite(a_row)) and math.isfinite(b_row)):
+                            r.error(atom.loc, "constraint coefficients or constant overflow float64")
+                            atoms_ok = False
                 if not atoms_ok:
                     ok = False
                     continue
@@ -384,11 +445,98 @@ def resolve(ast: A.SpecAST) -> Resolved:
                     rows = [atom_violation(a, out_index, n_out) for a in conj]
                     Am = np.array([a for a, _ in rows], dtype=np.float64).reshape(len(rows), n_out)
                     polys.append((Am, np.array([b for _, b in rows], dtype=np.float64)))
+        if ok and len(r.errors) == n_errors and not forbidden and not any(_polytope_nonempty(Am, b) for Am, b in polys):
+            r.vacuous(d.loc, f"property {d.name} forbids nothing: its unsafe set is empty, so it holds vacuously",
+                      f" ({VACUOUS_HINT})")
         if ok:
             r.properties.append(ResolvedProperty(d.name, d.loc, boxes, z_lo, z_hi, forbidden, polys, has_require))
     if not ast.decls(A.PropertyDecl):
-        r.warn(_file_loc(ast), "spec declares no properties")
+        r.vacuous(_file_loc(ast), "spec declares no properties: nothing would be verified", f" ({VACUOUS_HINT})")
     return r
+
+
+def _bound_text(b: A.Bound) -> str:
+    if b.op == "<=":
+        return f"{b.var} <= {fmt_num(b.hi)}"
+    if b.op == ">=":
+        return f"{b.var} >= {fmt_num(b.lo)}"
+    return f"{b.var} in {interval_text(b.lo, b.hi)}"
+
+
+def _flat_coords(lo, hi, dom_lo, dom_hi, names) -> list[str]:
+    """``name = v`` for coordinates where the box is a single value but the domain is not."""
+    return [f"{names[i]} = {fmt_num(lo[i])}" for i in range(lo.size) if lo[i] == hi[i] and dom_lo[i] < dom_hi[i]]
+
+
+def _precondition_vacuity(r: Resolved, name: str, boxes, emptied, dom_lo, dom_hi, sensor_index) -> None:
+    """Empty and measure-zero preconditions (measure taken in the domain's own non-flat coordinates).
+
+    An empty box whose emptiness is not already an error is a vacuity finding
+    (``(<= v c)`` below the domain); a precondition whose every box is empty or
+    flat has measure zero, also a finding; a flat box next to a full-dimensional
+    one is only a warning (it adds nothing to the share of the sensor space).
+    """
+    if np.any(dom_lo > dom_hi):
+        return  # an empty declared domain is reported already
+    names = list(sensor_index)
+    several = len(boxes) > 1
+    full, flat = False, []
+    for (lo, hi, where), culprit in zip(boxes, emptied):
+        if np.any(lo > hi):
+            if culprit is not None:
+                i = sensor_index[culprit.var]
+                what = (f"empty disjunct of the precondition of {name}" if several
+                        else f"empty precondition of {name}")
+                r.vacuous(culprit.loc, f"{what}: {_bound_text(culprit)} leaves nothing of its declared domain "
+                                       f"{interval_text(dom_lo[i], dom_hi[i])}"
+                                       + ("" if several else "; the property would hold vacuously"),
+                          f" ({VACUOUS_HINT})")
+            continue
+        fc = _flat_coords(lo, hi, dom_lo, dom_hi, names)
+        if fc:
+            flat.append((where, fc))
+        else:
+            full = True
+    if not flat:
+        return
+    if full:
+        for where, fc in flat:
+            r.warn(where, f"disjunct of the precondition of {name} has measure zero ({', '.join(fc[:3])}): "
+                          "it adds nothing to the share of the sensor space")
+        return
+    where, fc = flat[0]
+    r.vacuous(where, f"precondition of {name} has measure zero ({', '.join(fc[:3])}): a verifier checks only a "
+                     "lower-dimensional set")
+
+
+def _polytope_nonempty(A_: np.ndarray, b: np.ndarray) -> bool:
+    """Whether ``{y : A y <= b}`` has a point (up to a small relative tolerance).
+
+    Rows are scaled to unit norm; a zero row is decided exactly (``0 <= b``);
+    ``y = 0`` is tried first; otherwise the LP ``min t s.t. A y - t <= b``
+    (HiGHS) gives the least uniform slack, and the set counts as empty only
+    when that slack is clearly positive.  Deciding "non-empty" in doubt keeps a
+    nearly empty set checked rather than calling it vacuous.
+    """
+    if A_.shape[0] == 0:
+        return True
+    norms = np.linalg.norm(A_, axis=1)
+    zero = norms == 0
+    if np.any(zero & (b < 0)):
+        return False
+    A_, b = A_[~zero] / norms[~zero, None], b[~zero] / norms[~zero]
+    if A_.shape[0] == 0 or np.all(b >= 0):
+        return True
+    from scipy.optimize import linprog
+
+    m, n = A_.shape
+    c = np.zeros(n + 1)
+    c[-1] = 1.0
+    res = linprog(c, A_ub=np.hstack([A_, -np.ones((m, 1))]), b_ub=b,
+                  bounds=[(None, None)] * n + [(-1.0, None)], method="highs")
+    if res.status != 0:
+        return True  # in doubt: not vacuous
+    return bool(res.fun <= 1e-9 * (1.0 + float(np.max(np.abs(b)))))
 
 
 def _atoms(f: A.Formula):

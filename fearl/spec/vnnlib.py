@@ -874,6 +874,14 @@ def read_vnnlib(path_or_text: str | os.PathLike | bytes, *, n_inputs: int | None
         where = SourceLocation(reader.fname, 1, 1)
         raise VnnlibError("no disjunct of the property has a non-empty input region"
                           f" ({dropped} dropped as unsatisfiable)", where)
+    big = []
+    for (box, _), loc in zip(disjuncts, locs):  # widths and midpoints must be float64 numbers
+        with np.errstate(over="ignore", invalid="ignore"):
+            bad = ~(np.isfinite(box.hi - box.lo) & np.isfinite(box.hi + box.lo))
+        for i in np.flatnonzero(bad)[:3]:
+            big.append(VnnlibError(f"input X_{i} in [{box.lo[i]!r}, {box.hi[i]!r}] is too large: its width "
+                                   "overflows float64", loc))
+    _raise_if_any(big)
     return VnnlibInstance(reader.n_in, reader.n_out, tuple(disjuncts), source, digest,
                           reader.n_strict, dropped, tuple(locs))
 

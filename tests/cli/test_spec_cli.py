@@ -154,3 +154,32 @@ def test_spec_cli_does_not_import_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_vacuous_spec_is_an_error_unless_allowed(tmp_path):
+    # issue 8 class 7: (<= lidar_1 -7.5) with domain [0, 3] used to print "[0, -7.5]", 0 % and exit 0
+    body = "(sensors lidar 3 0 3)\n(actions (Left 0) (Forward 1))\n(property p (when (<= lidar_1 -7.5)) (forbid Forward))\n"
+    f = tmp_path / "vac.spec"
+    f.write_text(body)
+    r = run("check", f)
+    assert r.exit_code == 2
+    assert f"{f}:3:19: empty precondition of p: lidar_1 <= -7.5" in r.stderr
+    f.write_text("(option allow-vacuous)\n" + body)
+    r = run("check", f)
+    assert r.exit_code == 0, r.stderr
+    assert "warning: empty precondition of p" in r.stdout
+
+
+def test_spec_without_properties_exits_2(tmp_path):
+    f = tmp_path / "none.spec"
+    f.write_text("(sensor s 0 1)\n(actions (A 0) (B 1))\n; (property p (forbid A))\n")
+    r = run("check", f)
+    assert r.exit_code == 2 and "spec declares no properties" in r.stderr
+
+
+def test_overflowing_context_box_exits_2(tmp_path):
+    f = tmp_path / "big.spec"
+    f.write_text("(sensor s 0 1)\n(context z 2 -1e308 1e308)\n(actions (A 0) (B 1))\n(property p (forbid A))\n")
+    r = run("check", f)
+    assert r.exit_code == 2
+    assert f"{f}:2:1: bounds of z_1..z_2 [-1e+308, 1e+308] are too large: their width overflows float64" in r.stderr

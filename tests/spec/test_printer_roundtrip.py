@@ -59,6 +59,7 @@ decl = st.one_of(
     st.builds(lambda d, xs: A.OutputsDecl(d, tuple(A.OutputItem(n, i) for n, i in xs)), st.booleans(),
               st.lists(st.tuples(names, small_int), min_size=1, max_size=4)),
     st.builds(A.OptionDecl, names, names),
+    st.builds(A.OptionDecl, st.from_regex(r"[A-Za-z_][A-Za-z0-9_-]{0,8}", fullmatch=True), st.none()),
     st.builds(lambda n, p, c, ps: A.PropertyDecl(n, p, tuple(c), tuple(ps)), names, st.none() | pre,
               st.lists(bounds, max_size=2), st.lists(post, min_size=1, max_size=3)),
 )
@@ -123,7 +124,7 @@ def test_lowered_print_of_require_and_context_round_trips():
     text = ("(sensor s 0 1)\n(sensor t -1 1)\n(context c 2 (0 1) (-3 3))\n(outputs (v 0) (w 1) (u 2))\n"
             "(property p (when (or (<= s 0.25) (and (>= t 0.5) (<= s 0.75)))) (for-context (<= c_2 0))\n"
             "  (require (and (<= (+ (* 2.5 v) (- w) 0.1) 1e-3) (or (>= u w) (<= v -7)))))\n"
-            "(property q (require (or)))\n(property r (require (and)))")
+            "(property q (require (or)))\n(property r (require (and)))\n(option allow-vacuous)")
     spec = lower(parse_spec(text))
     again = lower(parse_spec(format_spec(spec)))
     same_spec(spec, again)

@@ -96,13 +96,14 @@ def test_missing_or_repeated_declarations():
     assert diags("(actions (A 0) (B 1))\n(outputs (v 0))\n(context z 2)\n(context y 1)\n(property p (forbid A))") \
         == ["t.spec:2:1: only one (actions ...) or (outputs ...) is allowed; first one at t.spec:1:1",
             "t.spec:4:1: only one (context ...) is allowed; first one at t.spec:3:1"]
-    assert diags("(actions (A 0))") == ["t.spec:1:1: warning: spec declares no properties"]
+    assert diags("(actions (A 0))") == ["t.spec:1:1: spec declares no properties: nothing would be verified "
+                                        "(add (option allow-vacuous) to accept this)"]
 
 
 def test_options():
     assert diags("(option colour red)\n(option conflicts maybe)\n(option conflicts warn)\n(option conflicts warn)\n"
                  "(actions (A 0) (B 1))\n(property p (forbid A))") == [
-        "t.spec:1:1: unknown option colour (known: conflicts)",
+        "t.spec:1:1: unknown option colour (known: allow-vacuous, conflicts)",
         "t.spec:2:1: option conflicts must be one of error, warn, got maybe",
         "t.spec:4:1: option conflicts given twice",
     ]

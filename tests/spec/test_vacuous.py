@@ -1,0 +1,193 @@
+"""Vacuous specs (issue 8, class 7) and overflowing bounds (class 4, spec side).
+
+A precondition that is empty or has measure zero, a property whose forbidden
+set is empty, and a spec without properties are located errors unless the spec
+says ``(option allow-vacuous)``; bounds whose width overflows float64 are
+always errors.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fearl.errors import FearlError
+from fearl.spec import check_text, format_spec, load_spec, lower, parse_spec
+
+ROOT = Path(__file__).resolve().parents[2]
+LIDAR = "(sensors lidar 3 0 3)\n(context z 2)\n(actions (Left 0) (Forward 1) (Right 2))\n"
+ALLOW = "(option allow-vacuous)\n"
+
+
+def errors(text):
+    _, ds = check_text(text, "t.spec")
+    return [str(d) for d in ds if d.severity == "error"]
+
+
+def warnings(text):
+    _, ds = check_text(text, "t.spec")
+    return [str(d) for d in ds if d.severity == "warning"]
+
+
+def test_empty_precondition_from_a_one_sided_bound_is_an_error():
+    # the issue's reproducer: lidar in [0, 3], (<= lidar_1 -7.5) is empty
+    text = LIDAR + "(property p (when (<= lidar_1 -7.5)) (forbid Forward))"
+    assert errors(text) == [
+        "t.spec:4:19: empty precondition of p: lidar_1 <= -7.5 leaves nothing of its declared domain [0, 3]; "
+        "the property would hold vacuously (add (option allow-vacuous) to accept this)"]
+    with pytest.raises(FearlError, match="empty precondition"):
+        lower(parse_spec(text, "t.spec"))
+
+
+def test_empty_one_sided_bound_above_the_domain():
+    text = LIDAR + "(property p (when (>= lidar_2 4)) (forbid Forward))"
+    assert [e.split(": ", 1)[1] for e in errors(text)] == [
+        "empty precondition of p: lidar_2 >= 4 leaves nothing of its declared domain [0, 3]; "
+        "the property would hold vacuously (add (option allow-vacuous) to accept this)"]
+
+
+def test_measure_zero_precondition_is_an_error():
+    text = LIDAR + "(property p (when (in lidar_1 0.5 0.5)) (forbid Forward))"
+    assert errors(text) == [
+        "t.spec:4:19: precondition of p has measure zero (lidar_1 = 0.5): a verifier checks only a "
+        "lower-dimensional set; add (option allow-vacuous) to accept this"]
+
+
+def test_measure_zero_from_touching_one_sided_bounds():
+    text = LIDAR + "(property p (when (and (<= lidar_1 0) (<= lidar_3 2))) (forbid Forward))"
+    assert len(errors(text)) == 1 and "measure zero (lidar_1 = 0)" in errors(text)[0]
+
+
+def test_empty_disjunct_is_an_error_even_when_others_are_not():
+    text = LIDAR + "(property p (when (or (<= lidar_1 0.2) (<= lidar_2 -1))) (forbid Forward))"
+    (e,) = errors(text)
+    assert e.startswith("t.spec:4:40: empty disjunct of the precondition of p: lidar_2 <= -1")
+
+
+def test_measure_zero_disjunct_next_to_a_full_box_is_a_warning():
+    text = LIDAR + "(property p (when (or (<= lidar_1 0.2) (in lidar_2 1 1))) (forbid Forward))"
+    assert errors(text) == []
+    (w,) = warnings(text)
+    assert "disjunct of the precondition of p has measure zero (lidar_2 = 1)" in w
+
+
+def test_degenerate_declared_domain_is_not_measure_zero_by_itself():
+    # a sensor fixed by its domain (VNN-LIB style): measure is taken in the other coordinates
+    text = "(sensor a 0 1)\n(sensor b 2 2)\n(actions (A 0) (B 1))\n(property p (when (<= a 0.5)) (forbid A))"
+    assert errors(text) == [] and warnings(text) == []
+
+
+def test_empty_forbidden_set_of_a_require_property_is_an_error():
+    head = "(sensor s 0 1)\n(outputs (v 0) (w 1))\n"
+    assert errors(head + "(property p (require (and)))") == [
+        "t.spec:3:1: property p forbids nothing: its unsafe set is empty, so it holds vacuously "
+        "(add (option allow-vacuous) to accept this)"]
+    # (v <= 1) or (v >= 2) is violated where v >= 1 and v <= 2: not empty
+    assert errors(head + "(property p (require (or (<= v 1) (>= v 2))))") == []
+    # (v <= 2) or (v >= 1) is violated where v >= 2 and v <= 1: empty (needs an LP over the outputs)
+    (e,) = errors(head + "(property p (require (or (<= v 2) (>= v 1))))")
+    assert "property p forbids nothing" in e
+    # 0*v >= -1 always holds: its violation 0 <= -1 is empty
+    (e,) = errors(head + "(property p (require (>= (* 0 v) -1)))")
+    assert "property p forbids nothing" in e
+    # an empty disjunct next to a non-empty one is harmless: the property still forbids something
+    assert errors(head + "(property p (require (>= (* 0 v) -1) (<= w 3)))") == []
+
+
+def test_spec_without_properties_is_an_error():
+    assert errors("(sensor s 0 1)\n(actions (A 0) (B 1))\n") == [
+        "t.spec:1:1: spec declares no properties: nothing would be verified "
+        "(add (option allow-vacuous) to accept this)"]
+
+
+def test_file_truncated_inside_a_comment_is_an_error(tmp_path):
+    text = (ROOT / "specs" / "playground.spec").read_text()
+    cut = text[: text.index("(property")] + "; s_x in [0.9, 1] => not Ri"
+    f = tmp_path / "cut.spec"
+    f.write_text(cut)
+    with pytest.raises(FearlError, match="no properties"):
+        load_spec(f)
+    import fearl
+
+    with pytest.raises(FearlError, match="no properties"):
+        fearl.load_spec(f)
+
+
+def test_allow_vacuous_downgrades_to_warnings_and_lowers():
+    text = ALLOW + LIDAR + (
+        "(property p (when (<= lidar_1 -7.5)) (forbid Forward))\n"
+        "(property q (when (in lidar_1 0.5 0.5)) (forbid Left))\n")
+    assert errors(text) == []
+    ws = warnings(text)
+    assert any("empty precondition of p" in w for w in ws) and any("measure zero" in w for w in ws)
+    assert not any("allow-vacuous) to accept" in w for w in ws)
+    spec = lower(parse_spec(text, "t.spec"))
+    again = lower(parse_spec(format_spec(spec)))  # the lowered text round-trips (keeps the option)
+    assert again.digest == spec.digest
+    assert [b.lo.tolist() + b.hi.tolist() for p in again.properties for b in p.sensor_boxes] == \
+           [b.lo.tolist() + b.hi.tolist() for p in spec.properties for b in p.sensor_boxes]
+    assert errors(ALLOW + "(sensor s 0 1)\n(actions (A 0) (B 1))\n") == []
+
+
+def test_allow_vacuous_is_a_flag_without_a_value_and_known():
+    assert errors(ALLOW + ALLOW + LIDAR + "(property p (forbid Left))") == [
+        "t.spec:2:1: option allow-vacuous given twice"]
+    (e,) = errors("(option allow-vacuous yes)\n" + LIDAR + "(property p (forbid Left))")
+    assert "allow-vacuous" in e
+
+
+def test_explicit_empty_in_interval_stays_an_error_with_allow_vacuous():
+    text = ALLOW + LIDAR + "(property p (when (in lidar_1 2 1)) (forbid Forward))"
+    assert errors(text) == ["t.spec:5:19: empty interval for lidar_1: 2 > 1"]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "specs").glob("*.spec")), ids=lambda p: p.name)
+def test_shipped_specs_are_not_vacuous(path):
+    _, ds = check_text(path.read_text(), str(path))
+    assert not [d for d in ds if d.severity == "error"]
+    assert not [d for d in ds if "vacuous" in d.message or "measure zero" in d.message]
+
+
+# --- class 4, spec side: bounds whose width overflows -------------------------------------
+def test_context_box_of_1e308_is_a_located_error():
+    text = "(sensor s 0 1)\n(context z 2 -1e308 1e308)\n(actions (A 0) (B 1))\n(property p (forbid A))"
+    assert errors(text) == [
+        "t.spec:2:1: bounds of z_1..z_2 [-1e+308, 1e+308] are too large: their width overflows float64"]
+    with pytest.raises(FearlError, match="overflows float64"):
+        lower(parse_spec(text, "t.spec"))
+
+
+def test_per_coordinate_context_and_sensor_overflow():
+    text = ("(sensor s -1.5e308 1e308)\n(sensors v 2 0 1)\n(context z 2 (0 1) (-9e307 9e307))\n"
+            "(actions (A 0) (B 1))\n(property p (forbid A))")
+    assert errors(text) == [
+        "t.spec:1:1: bounds of s [-1.5e+308, 1e+308] are too large: their width overflows float64",
+        "t.spec:3:1: bounds of z_2 [-9e+307, 9e+307] are too large: their width overflows float64"]
+
+
+def test_large_but_finite_widths_are_accepted():
+    text = "(sensor s -1e300 1e300)\n(context z 1 (-1e300 1e300))\n(actions (A 0) (B 1))\n(property p (forbid A))"
+    assert errors(text) == []
+
+
+def test_non_finite_bounds_in_a_programmatic_ast_are_errors():
+    from fearl.spec import ast as A
+
+    ast = A.SpecAST((A.Item(A.SensorDecl("s", 0.0, float("inf"))),
+                     A.Item(A.ContextDecl("z", 1, ((float("-inf"), 0.0),))),
+                     A.Item(A.OutputsDecl(True, (A.OutputItem("A", 0), A.OutputItem("B", 1)))),
+                     A.Item(A.PropertyDecl("p", None, (), (A.Forbid((A.Var("A"),)),)))))
+    msgs = errors(format_spec(ast)) if False else [str(d) for d in check_text("", "x")[1]][:0]
+    from fearl.spec import validate
+
+    msgs = [d.message for d in validate(ast) if d.severity == "error"]
+    assert "bounds of s [0, inf] are not finite" in msgs
+    assert "bounds of z_1 [-inf, 0] are not finite" in msgs
+
+
+def test_vnnlib_with_overflowing_input_box_is_rejected(tmp_path):
+    f = tmp_path / "big.vnnlib"
+    f.write_text("(declare-const X_0 Real)\n(declare-const Y_0 Real)\n(declare-const Y_1 Real)\n"
+                 "(assert (>= X_0 -1e308))\n(assert (<= X_0 1e308))\n(assert (<= Y_0 Y_1))\n")
+    with pytest.raises(FearlError, match="overflows float64"):
+        load_spec(f)
