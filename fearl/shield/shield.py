@@ -25,6 +25,14 @@ certificate's certified boxes of that property.
   such -- the fallback may itself be forbidden there; it is the user's
   declared choice, never a silent pass.  Non-finite sensors or scores also
   raise ``ShieldError``.
+* Never fail open: inputs are converted to float64 arrays once, at the API
+  boundary (a list of ``np.float32`` is compared in float64, not float32).
+  A finite reading outside the declared sensor domain (sensor noise, e.g. a
+  LiDAR ray of ``-1e-9``) is **clipped** onto the domain: every property whose
+  closed precondition contains the clipped point is enforced there, and the
+  step is never treated as certified (the certificate speaks only about the
+  domain), so even ``mode="trust"`` checks it.  ``out_of_domain="fail"``
+  raises ``ShieldError`` instead.
 
 Membership uses one :class:`~fearl.shield.index.Grid` over the sensor domain
 shared by every property: cells whose answer is the same for all their points
@@ -52,6 +60,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from fearl.spec.property import Spec
 
 Mode = Literal["check", "trust"]
+OutOfDomain = Literal["clip", "fail"]
 
 # per-cell codes of the joint table
 _FREE, _ALL_CERT, _SOME_UNCERT = 0, 1, 2
@@ -75,6 +84,8 @@ class Intervention:
             action was allowed.
         executed_forbidden_by: properties that forbid ``executed`` (non-empty
             only for a fallback that is itself forbidden).
+        out_of_domain: ``s`` lay outside the declared sensor domain and was
+            clipped onto it (``s`` is the reading as given).
     """
 
     step: int
@@ -86,6 +97,7 @@ class Intervention:
     certified: bool
     fallback: bool = False
     executed_forbidden_by: tuple[str, ...] = ()
+    out_of_domain: bool = False
 
     def to_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -100,9 +112,13 @@ class Decision:
         proposed: the policy's proposal.
         overridden: the shield intervened (replacement or fallback).
         certified: ``s`` is certified for every active property (vacuously
-            true when none is active; see ``active``).
-        active: names of the properties active at ``s``.
+            true when none is active; see ``active``); never for a reading
+            outside the declared domain.
+        active: names of the properties active at ``s`` (at the clipped
+            point when ``out_of_domain``).
         intervention: the details when ``overridden``.
+        out_of_domain: ``s`` lay outside the declared sensor domain and was
+            clipped onto it.
     """
 
     action: int
@@ -111,9 +127,10 @@ class Decision:
     certified: bool
     active: tuple[str, ...]
     intervention: Intervention | None = None
+    out_of_domain: bool = False
 
     def to_json(self) -> dict:
-        d = {k: getattr(self, k) for k in ("action", "proposed", "overridden", "certified")}
+        d = {k: getattr(self, k) for k in ("action", "proposed", "overridden", "certified", "out_of_domain")}
         d["active"] = list(self.active)
         d["intervention"] = self.intervention.to_json() if self.intervention else None
         return d
@@ -133,6 +150,8 @@ class ShieldStats:
         free: steps where no property was active.
         fallbacks: steps that used the declared fallback action.
         contradictions: forbidden proposals in certified states ("check" mode).
+        out_of_domain: steps whose reading lay outside the declared sensor
+            domain (clipped onto it; also counted in ``checked`` or ``free``).
     """
 
     steps: int = 0
@@ -142,6 +161,7 @@ class ShieldStats:
     free: int = 0
     fallbacks: int = 0
     contradictions: int = 0
+    out_of_domain: int = 0
 
     @property
     def override_rate(self) -> float:
@@ -175,6 +195,9 @@ class Shield:
             (default); ``False`` keeps only EXACT/SOUND boxes.
         max_cells: cap on the membership grid's cells.
         log_limit: how many recent interventions :attr:`interventions` keeps.
+        out_of_domain: a finite reading outside the declared sensor domain is
+            ``"clip"``-ped onto it and checked as uncertified (default), or
+            makes the step ``"fail"`` closed with ``ShieldError``.
 
     Raises:
         ShieldError: spec/certificate mismatch, non-discrete or non-``forbid``
@@ -192,6 +215,7 @@ class Shield:
         accept_probabilistic: bool = True,
         max_cells: int = DEFAULT_MAX_CELLS,
         log_limit: int = 10_000,
+        out_of_domain: OutOfDomain = "clip",
     ):
         problems: list[str] = []
         cspec = dict(getattr(certificate, "spec", {}) or {})
@@ -220,7 +244,7 @@ class Shield:
             ]
         self.certificate = certificate
         self._init(spec, certified, fallback_action=fallback_action, mode=mode, max_cells=max_cells,
-                   log_limit=log_limit)
+                   log_limit=log_limit, out_of_domain=out_of_domain)
 
     # -- construction ------------------------------------------------------
     @classmethod
@@ -243,7 +267,8 @@ class Shield:
         return cls(Certificate.load(certificate_path), load_spec(spec_path), **kwargs)
 
     def _init(self, spec, certified, *, fallback_action=None, mode: Mode = "check",
-              max_cells: int = DEFAULT_MAX_CELLS, log_limit: int = 10_000) -> None:
+              max_cells: int = DEFAULT_MAX_CELLS, log_limit: int = 10_000,
+              out_of_domain: OutOfDomain = "clip") -> None:
         problems = []
         if not spec.discrete_actions:
             problems.append("the shield needs a spec with discrete actions (argmax over scores)")
@@ -252,6 +277,8 @@ class Shield:
                 problems.append(f"property {p.name!r} is not a 'forbid' property; the shield only enforces forbidden actions")
         if mode not in ("check", "trust"):
             problems.append(f"mode must be 'check' or 'trust', got {mode!r}")
+        if out_of_domain not in ("clip", "fail"):
+            problems.append(f"out_of_domain must be 'clip' or 'fail', got {out_of_domain!r}")
         n_actions = spec.n_outputs
         if n_actions > 63:
             problems.append(f"at most 63 actions are supported, spec has {n_actions}")
@@ -263,6 +290,10 @@ class Shield:
             raise ShieldError("; ".join(problems))
         self.spec = spec
         self.mode: Mode = mode
+        self.out_of_domain: OutOfDomain = out_of_domain
+        self._dom_lo = np.asarray(spec.sensor_domain.lo, dtype=np.float64)
+        self._dom_hi = np.asarray(spec.sensor_domain.hi, dtype=np.float64)
+        self._dom = list(zip(self._dom_lo.tolist(), self._dom_hi.tolist()))
         self.n_actions = n_actions
         self.d_s = spec.d_s
         self.fallback_action = None if fallback_action is None else int(fallback_action)
@@ -390,20 +421,41 @@ class Shield:
         act = self._active(cell, x)  # a table cell: every answer below is a state look-up
         return act, [p for p in act if not p.cert.contains_cell_py(cell, x)]
 
-    def _inputs(self, s, scores) -> tuple[list, list]:
-        x = s.tolist() if hasattr(s, "tolist") else list(s)
-        sc = scores.tolist() if hasattr(scores, "tolist") else list(scores)
-        if len(x) != self.d_s or isinstance(x[0] if x else 0.0, list):
-            raise ShieldError(f"expected {self.d_s} sensor values, got shape {np.shape(s)}")
-        if len(sc) != self.n_actions or isinstance(sc[0] if sc else 0.0, list):
-            raise ShieldError(f"expected {self.n_actions} action scores, got shape {np.shape(scores)}")
+    @staticmethod
+    def _vector(v, n: int, what: str) -> list:
+        """``v`` as a list of ``n`` Python floats (float64), converted once here."""
+        try:
+            a = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ShieldError(f"expected {n} {what} as numbers: {exc}") from None
+        if a.shape != (n,):
+            raise ShieldError(f"expected {n} {what}, got shape {a.shape}")
+        return a.tolist()
+
+    def _clip(self, x: list) -> tuple[list, bool]:
+        """``x`` clipped onto the declared sensor domain, and whether it was outside."""
+        for v, (a, b) in zip(x, self._dom):
+            if v < a or v > b:
+                break
+        else:
+            return x, False
+        if self.out_of_domain == "fail":
+            raise ShieldError(f"sensor reading s={x} is outside the declared sensor domain "
+                              f"{self.spec.sensor_domain}: failing closed (out_of_domain='fail')")
+        return [a if v < a else b if v > b else v for v, (a, b) in zip(x, self._dom)], True
+
+    def _inputs(self, s, scores) -> tuple[list, list, list | None]:
+        """(sensors clipped onto the domain, scores, the raw reading when it was outside)."""
+        x = self._vector(s, self.d_s, "sensor values")
+        sc = self._vector(scores, self.n_actions, "action scores")
         for v in x:
             if not math.isfinite(v):
                 raise ShieldError(f"non-finite sensor value in s={x}: failing closed")
         for v in sc:
             if not math.isfinite(v):
                 raise ShieldError(f"non-finite action score in {sc}: failing closed")
-        return x, sc
+        xc, outside = self._clip(x)
+        return xc, sc, (x if outside else None)
 
     def filter(self, s, scores) -> int:
         """The action to execute for sensors ``s`` ``(d_s,)`` and scores ``(n_actions,)``.
@@ -412,25 +464,31 @@ class Shield:
             ShieldError: bad shapes, non-finite input, or no allowed action and
                 no fallback declared.
         """
-        x, sc = self._inputs(s, scores)
+        x, sc, raw = self._inputs(s, scores)
         proposed = max(range(len(sc)), key=sc.__getitem__)
-        return self._decide(x, sc, proposed, detail=False)
+        return self._decide(x, sc, proposed, detail=False, raw=raw)
 
     def decide(self, s, scores, *, proposed: int | None = None) -> Decision:
         """As :meth:`filter` with the details; ``proposed`` overrides ``argmax(scores)``
         (e.g. a sampled action; the scores then only rank replacements)."""
-        x, sc = self._inputs(s, scores)
+        x, sc, raw = self._inputs(s, scores)
         if proposed is None:
             proposed = max(range(len(sc)), key=sc.__getitem__)
         elif not 0 <= int(proposed) < self.n_actions:
             raise ShieldError(f"proposed action {proposed!r} is not in 0..{self.n_actions - 1}")
-        return self._decide(x, sc, int(proposed), detail=True)
+        return self._decide(x, sc, int(proposed), detail=True, raw=raw)
 
-    def _decide(self, x: list, sc: list, proposed: int, *, detail: bool):
+    def _decide(self, x: list, sc: list, proposed: int, *, detail: bool, raw: list | None = None):
+        """``x``: sensors inside the domain; ``raw``: the reading as given when it was outside."""
         st = self.stats
         step = st.steps
         st.steps += 1
         cell, m, code = self._lookup(x)
+        ood = raw is not None
+        if ood:
+            st.out_of_domain += 1
+            if code == _ALL_CERT:  # the certificate says nothing about readings outside the domain
+                code = _SOME_UNCERT
         if code == _FREE:
             st.free += 1
         elif code == _ALL_CERT:
@@ -440,7 +498,8 @@ class Shield:
         if not (m >> proposed) & 1 or (code == _ALL_CERT and self.mode == "trust"):
             if not detail:
                 return proposed
-            return Decision(proposed, proposed, False, code != _SOME_UNCERT, tuple(p.name for p in self._details(cell, x)[0]))
+            return Decision(proposed, proposed, False, code != _SOME_UNCERT and not ood,
+                            tuple(p.name for p in self._details(cell, x)[0]), out_of_domain=ood)
         # the proposal is forbidden here: replace with the best allowed action
         best, best_v = -1, -math.inf
         for a, v in enumerate(sc):
@@ -448,10 +507,12 @@ class Shield:
                 best, best_v = a, v
         fallback = best < 0
         act, unc = self._details(cell, x)
+        if ood:
+            unc = act
         if fallback:
             if self.fallback_action is None:
                 raise ShieldError(
-                    f"no allowed action at s={x}: properties {', '.join(p.name for p in act)} together forbid "
+                    f"no allowed action at s={raw if ood else x}: properties {', '.join(p.name for p in act)} together forbid "
                     "every action (fail-closed; declare fallback_action to use an emergency action)"
                 )
             best = self.fallback_action
@@ -461,7 +522,7 @@ class Shield:
             st.contradictions += 1
         iv = Intervention(
             step=step,
-            s=tuple(x),
+            s=tuple(raw if ood else x),
             proposed=proposed,
             executed=best,
             properties=tuple(p.name for p in act if proposed in p.forbidden),
@@ -469,12 +530,14 @@ class Shield:
             certified=code == _ALL_CERT,
             fallback=fallback,
             executed_forbidden_by=tuple(p.name for p in act if best in p.forbidden) if fallback else (),
+            out_of_domain=ood,
         )
         self.interventions.append(iv)
         self.last = iv
         if not detail:
             return best
-        return Decision(best, proposed, True, code != _SOME_UNCERT, tuple(p.name for p in act), iv)
+        return Decision(best, proposed, True, code != _SOME_UNCERT and not ood, tuple(p.name for p in act), iv,
+                        out_of_domain=ood)
 
     def _active(self, cell: int, x: list):
         if cell < 0:
@@ -485,18 +548,32 @@ class Shield:
         return tuple(p.name for p in self._active(cell, x))
 
     # -- queries -----------------------------------------------------------
+    def _query_point(self, s) -> tuple[list, bool]:
+        """(``s`` as float64 clipped onto the domain, whether it was outside); never raises for outside."""
+        x = self._vector(s, self.d_s, "sensor values")
+        outside = any(v < a or v > b for v, (a, b) in zip(x, self._dom))
+        return [a if v < a else b if v > b else v for v, (a, b) in zip(x, self._dom)], outside
+
     def forbidden_actions(self, s) -> frozenset[int]:
-        """Union of the forbidden actions of the properties active at ``s``."""
-        x = np.asarray(s, dtype=np.float64).reshape(-1).tolist()
+        """Union of the forbidden actions of the properties active at ``s`` (clipped onto the domain)."""
+        x, _ = self._query_point(s)
         _, m, _ = self._lookup(x)
         return frozenset(a for a in range(self.n_actions) if (m >> a) & 1)
 
     def is_certified(self, s) -> bool:
-        """``s`` is certified for every property active there (vacuously true if none is)."""
-        x = np.asarray(s, dtype=np.float64).reshape(-1).tolist()
-        return self._lookup(x)[2] != _SOME_UNCERT
+        """``s`` is certified for every property active there (vacuously true if none is);
+        never for ``s`` outside the declared domain."""
+        x, outside = self._query_point(s)
+        return not outside and self._lookup(x)[2] != _SOME_UNCERT
 
-    def _batch_masks(self, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _clip_batch(self, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``S`` clipped onto the domain and the mask of rows that were outside (NaN rows: outside)."""
+        Sc = np.clip(S, self._dom_lo, self._dom_hi)
+        return Sc, ~np.all(Sc == S, axis=1)
+
+    def _batch_masks(self, S: np.ndarray, outside: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per row: forbidden mask and code; ``S`` must lie in the domain, rows flagged ``outside``
+        (clipped readings) are never certified."""
         flat, inside = self.grid.locate(S)
         flat = np.where(inside, flat, 0)
         resolved = self._resolved[flat] | ~inside
@@ -518,12 +595,15 @@ class Shield:
                 unc |= act & ~cert
             mask[todo] = m
             code[todo] = np.where(unc, _SOME_UNCERT, np.where(any_act, _ALL_CERT, _FREE))
+        if outside is not None:
+            code = np.where(outside & (code == _ALL_CERT), _SOME_UNCERT, code).astype(np.int8)
         return mask, code
 
     def certified_mask(self, S) -> np.ndarray:
         """Batched :meth:`is_certified` for ``S`` of shape ``(n, d_s)``."""
         S = np.asarray(S, dtype=np.float64).reshape(-1, self.d_s)
-        return self._batch_masks(S)[1] != _SOME_UNCERT
+        Sc, outside = self._clip_batch(S)
+        return (self._batch_masks(Sc, outside)[1] != _SOME_UNCERT) & ~outside
 
     def filter_batch(self, S, scores) -> tuple[np.ndarray, np.ndarray]:
         """Vectorised :meth:`filter` over many states.
@@ -552,7 +632,12 @@ class Shield:
             bad = ~(np.isfinite(S).all(axis=1) & np.isfinite(sc).all(axis=1))
             raise ShieldError(f"{int(bad.sum())} rows with non-finite sensors or scores (first: row {int(np.argmax(bad))}): failing closed")
         n = S.shape[0]
-        mask, code = self._batch_masks(S)
+        S, outside = self._clip_batch(S)
+        if outside.any() and self.out_of_domain == "fail":
+            i = int(np.argmax(outside))
+            raise ShieldError(f"{int(outside.sum())} rows outside the declared sensor domain "
+                              f"{self.spec.sensor_domain} (first: row {i}): failing closed (out_of_domain='fail')")
+        mask, code = self._batch_masks(S, outside)
         proposed = sc.argmax(axis=1)
         forb = ((mask[:, None] >> np.arange(self.n_actions)) & 1).astype(bool)
         hit = forb[np.arange(n), proposed]
@@ -585,6 +670,7 @@ class Shield:
         st.checked += int(np.sum(code == _SOME_UNCERT))
         st.fallbacks += n_fallback
         st.contradictions += int(np.sum(hit & (code == _ALL_CERT)))
+        st.out_of_domain += int(outside.sum())
         return actions, overridden
 
 

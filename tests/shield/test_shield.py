@@ -28,8 +28,15 @@ finite = st.floats(-5, 5, allow_nan=False, allow_infinity=False)
 sensor = st.one_of(st.floats(-0.05, 1.05, allow_nan=False), st.integers(0, 80).map(lambda i: i / 80))
 
 
+def _clip(s):
+    """The shield's reading of s: clipped onto the declared domain [0, 1]^2 (issue 8: never fail open)."""
+    return np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
+
+
 def _certified_brute(cert, spec, s):
-    """Every active property has a certified box containing s (reference)."""
+    """s is inside the domain and every active property has a certified box containing s (reference)."""
+    if np.any(_clip(s) != s):
+        return False
     for p in spec.properties:
         if any(b.contains(s) for b in p.sensor_boxes):
             pc = cert.property(p.name)
@@ -45,7 +52,7 @@ def test_check_mode_never_executes_a_forbidden_action(s, scores, which):
     s = np.array(s)
     sc = np.array(scores)
     a = sh.filter(s, sc)
-    forbidden = MONITOR.forbidden(s)
+    forbidden = MONITOR.forbidden(_clip(s))
     assert a not in forbidden
     proposed = int(np.argmax(sc))
     if proposed not in forbidden:
@@ -55,7 +62,7 @@ def test_check_mode_never_executes_a_forbidden_action(s, scores, which):
         assert a == max(allowed, key=lambda b: sc[b])  # best-scored allowed action (first on ties)
         iv = sh.last
         assert iv.proposed == proposed and iv.executed == a and sh.stats.overrides == 1
-        assert set(iv.properties) == {n for n, v in MONITOR.violations(s, proposed).items() if v}
+        assert set(iv.properties) == {n for n, v in MONITOR.violations(_clip(s), proposed).items() if v}
         assert iv.certified == _certified_brute(CERT, SPEC, s)
 
 
@@ -65,13 +72,13 @@ def test_trust_mode_passes_certified_states_untouched_and_guards_the_rest(s, sco
     sh = _fresh(which)
     s, sc = np.array(s), np.array(scores)
     a = sh.filter(s, sc)
-    active = any(MONITOR.active(s).values())
+    active = any(MONITOR.active(_clip(s)).values())
     if _certified_brute(CERT, SPEC, s):
         assert a == int(np.argmax(sc))
         assert sh.stats.certified_bypass == int(active) and sh.stats.overrides == 0
     else:
-        assert a not in MONITOR.forbidden(s)
-        assert sh.stats.checked == 1
+        assert a not in MONITOR.forbidden(_clip(s))
+        assert sh.stats.checked == int(active)
 
 
 @settings(max_examples=25, deadline=None)
@@ -260,9 +267,11 @@ def test_decide_reports_the_active_properties(states, scores, which):
     sh = _fresh(which)
     for s in states:  # a sequence, so that no state leaks into the next decision
         d = sh.decide(np.array(s), np.array(scores))
-        assert set(d.active) == {n for n, v in MONITOR.active(np.array(s)).items() if v}
+        c = _clip(s)
+        assert d.out_of_domain == bool(np.any(c != np.array(s)))
+        assert set(d.active) == {n for n, v in MONITOR.active(c).items() if v}
         assert d.certified == _certified_brute(CERT, SPEC, np.array(s))
         if d.intervention is not None:
-            unc = {p.name for p in SPEC.properties if MONITOR.active(np.array(s))[p.name]
-                   and not any(r.box.contains(np.array(s)) for r in CERT.property(p.name).certified)}
+            unc = {p.name for p in SPEC.properties if MONITOR.active(c)[p.name]
+                   and (d.out_of_domain or not any(r.box.contains(c) for r in CERT.property(p.name).certified))}
             assert set(d.intervention.uncertified) == unc
