@@ -70,7 +70,7 @@ def check_text(text: str, filename: str = "<string>") -> tuple[SpecAST, list[Dia
         # semantic problems of the forms that did parse; skip those a dropped form explains
         sem = validate(ast)
         if syntax:
-            sem = [d for d in sem if not d.message.startswith(("undeclared", "no (actions"))]
+            sem = [d for d in sem if not d.message.startswith(("undeclared", "no (actions", "spec declares no"))]
         diags += sem
     diags.sort(key=lambda d: (d.location.line, d.location.col) if d.location else (0, 0))
     return ast, diags
@@ -87,12 +87,17 @@ def load_spec(path):
         The lowered :class:`~fearl.spec.property.Spec`.
 
     Raises:
-        SpecError / ErrorList: every error in the file (warnings do not raise).
+        SpecError / ErrorList: every error in the file (warnings do not raise),
+            vacuous properties included (see :mod:`fearl.spec.validate`).
     """
     if is_vnnlib(path):
         from fearl.spec.vnnlib import read_vnnlib, vnnlib_to_spec
 
-        return vnnlib_to_spec(read_vnnlib(path), source=str(path))
+        from fearl.spec.validate import spec_vacuity
+
+        spec = vnnlib_to_spec(read_vnnlib(path), source=str(path))
+        ErrorList.raise_if_any([d.to_error() for d in spec_vacuity(spec)])
+        return spec
     text = read_text(path)
     ast, diags = check_text(text, str(path))
     ErrorList.raise_if_any([d.to_error() for d in diags if d.severity == "error"])

@@ -509,6 +509,26 @@ def _precondition_vacuity(r: Resolved, name: str, boxes, emptied, dom_lo, dom_hi
                      "lower-dimensional set")
 
 
+def spec_vacuity(spec) -> list[Diagnostic]:
+    """Vacuity errors of an already lowered :class:`~fearl.spec.property.Spec` (e.g. read from
+    VNN-LIB, which has no options): a property whose unsafe set is empty, or whose precondition
+    has measure zero in the domain's non-flat coordinates.  ``.spec`` files get the same checks,
+    with better messages, from :func:`resolve`."""
+    out = []
+    dom = spec.sensor_domain
+    for p in spec.properties:
+        if not any(_polytope_nonempty(q.A, q.b) for q in p.unsafe.polytopes):
+            out.append(Diagnostic("error", p.location, f"property {p.name} forbids nothing: its unsafe set is "
+                                                       "empty, so it holds vacuously", "vacuous"))
+        boxes = [b for b in p.sensor_boxes if not b.is_empty]
+        flats = [_flat_coords(b.lo, b.hi, dom.lo, dom.hi, spec.sensor_names) for b in boxes]
+        if not boxes or all(flats):
+            what = f"measure zero ({', '.join(flats[0][:3])})" if boxes else "no point"
+            out.append(Diagnostic("error", p.location, f"precondition of {p.name} has {what}: a verifier "
+                                                       "checks only a lower-dimensional set", "vacuous"))
+    return out
+
+
 def _polytope_nonempty(A_: np.ndarray, b: np.ndarray) -> bool:
     """Whether ``{y : A y <= b}`` has a point (up to a small relative tolerance).
 

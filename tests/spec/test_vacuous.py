@@ -191,3 +191,27 @@ def test_vnnlib_with_overflowing_input_box_is_rejected(tmp_path):
                  "(assert (>= X_0 -1e308))\n(assert (<= X_0 1e308))\n(assert (<= Y_0 Y_1))\n")
     with pytest.raises(FearlError, match="overflows float64"):
         load_spec(f)
+
+
+def test_vnnlib_with_an_empty_unsafe_set_is_rejected(tmp_path):
+    head = "(declare-const X_0 Real)\n(declare-const Y_0 Real)\n(assert (>= X_0 0))\n(assert (<= X_0 1))\n"
+    f = tmp_path / "empty.vnnlib"
+    f.write_text(head + "(assert (>= Y_0 1))\n(assert (<= Y_0 0))\n")
+    with pytest.raises(FearlError, match="forbids nothing"):
+        load_spec(f)
+    f.write_text(head + "(assert (>= Y_0 1))\n")
+    assert len(load_spec(f).properties) == 1
+
+
+def test_vnnlib_whose_input_region_is_a_point_inside_a_wider_domain_is_rejected(tmp_path):
+    f = tmp_path / "pt.vnnlib"
+    f.write_text("(declare-const X_0 Real)\n(declare-const X_1 Real)\n(declare-const Y_0 Real)\n"
+                 "(assert (or (and (>= X_0 0) (<= X_0 0) (>= X_1 0) (<= X_1 1) (>= Y_0 1))\n"
+                 "            (and (>= X_0 1) (<= X_0 1) (>= X_1 0) (<= X_1 1) (>= Y_0 1))))\n")
+    with pytest.raises(FearlError, match="measure zero"):
+        load_spec(f)
+    # a coordinate fixed in every disjunct (so in the domain too) is fine
+    f.write_text("(declare-const X_0 Real)\n(declare-const X_1 Real)\n(declare-const Y_0 Real)\n"
+                 "(assert (>= X_0 0))\n(assert (<= X_0 0))\n(assert (>= X_1 0))\n(assert (<= X_1 1))\n"
+                 "(assert (>= Y_0 1))\n")
+    assert len(load_spec(f).properties) == 1
