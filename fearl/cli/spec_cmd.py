@@ -136,7 +136,8 @@ def _print_table(path: Path, spec, shares, total) -> None:
     t.add_column("unsafe" if not spec.discrete_actions else "forbidden / constraint")
     t.add_column("share of s-space", justify="right")
     for p, sh in zip(spec.properties, shares):
-        region = " or ".join(box_text(spec.sensor_names, b.lo, b.hi, dom.lo, dom.hi) for b in p.sensor_boxes[:3])
+        region = " or ".join(("empty: " if b.is_empty else "") + box_text(spec.sensor_names, b.lo, b.hi, dom.lo, dom.hi)
+                             for b in p.sensor_boxes[:3])
         if len(p.sensor_boxes) > 3:
             region += f" or ... ({len(p.sensor_boxes)} boxes)"
         if p.z_box != spec.z_box:

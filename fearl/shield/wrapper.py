@@ -85,8 +85,9 @@ class ShieldWrapper(gym.Wrapper):
 
     ``step(action, scores=None)`` returns the usual five-tuple; ``info["shield"]``
     holds ``action`` (executed), ``proposed``, ``overridden``, ``certified``,
-    ``active`` (property names), ``intervention`` (dict or ``None``) and
-    ``stats`` (the shield's counters).
+    ``out_of_domain`` (the reading was outside the declared sensor domain and
+    was clipped onto it), ``active`` (property names), ``intervention`` (dict
+    or ``None``) and ``stats`` (the shield's counters).
     """
 
     def __init__(self, env: gym.Env, shield: Shield, policy_scores_fn: Callable[[Any], Any] | None = None,

@@ -167,7 +167,7 @@ def test_vacuous_spec_is_an_error_unless_allowed(tmp_path):
     f.write_text("(option allow-vacuous)\n" + body)
     r = run("check", f)
     assert r.exit_code == 0, r.stderr
-    assert "warning: empty precondition of p" in r.stdout
+    assert "warning: empty precondition of p" in r.stdout and "empty: lidar_1 in [0, -7.5]" in r.stdout
 
 
 def test_spec_without_properties_exits_2(tmp_path):
@@ -183,3 +183,15 @@ def test_overflowing_context_box_exits_2(tmp_path):
     r = run("check", f)
     assert r.exit_code == 2
     assert f"{f}:2:1: bounds of z_1..z_2 [-1e+308, 1e+308] are too large: their width overflows float64" in r.stderr
+
+
+def test_fearl_verify_refuses_a_vacuous_spec(tmp_path):
+    # fearl verify loads through fearl.spec.load_spec: the vacuous property is no longer "proved"
+    from fearl.cli.main import app as main_app
+
+    f = tmp_path / "vac.spec"
+    f.write_text("(sensor s_x 0 1)\n(sensor s_y 0 1)\n(context z 2)\n(actions (A 0) (B 1) (C 2))\n"
+                 "(property p (when (<= s_x -7.5)) (forbid A))\n")
+    r = runner.invoke(main_app, ["verify", str(ROOT / "tests" / "data" / "tiny_unsafe.onnx"), str(f)])
+    assert r.exit_code == 2
+    assert "empty precondition of p" in r.stderr and "holds" not in r.stdout
