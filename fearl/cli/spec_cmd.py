@@ -17,6 +17,7 @@ import json
 from pathlib import Path
 from typing import List, Optional
 
+import numpy as np
 import typer
 
 from fearl.cli.common import console, handle_errors
@@ -103,19 +104,37 @@ def _share_text(x) -> str:
     return f"{100 * x:.4g}%"
 
 
+def _unit_boxes(boxes, domain):
+    """``boxes`` in the domain's unit-cube coordinates (flat domain sides and empty boxes dropped).
+
+    Shares are ratios of volumes; taken in these coordinates the volumes are at
+    most 1, so a wide domain (40 sensors in [-1e10, 1e10]) does not overflow.
+    """
+    from fearl.box import Box
+
+    keep = domain.hi > domain.lo
+    lo0, w = domain.lo[keep], (domain.hi - domain.lo)[keep]
+    return [Box(np.clip((b.lo[keep] - lo0) / w, 0, 1), np.clip((b.hi[keep] - lo0) / w, 0, 1))
+            for b in boxes if not b.is_empty]
+
+
 def _shares(spec) -> tuple[list, object]:
+    from fearl.box import Box
     from fearl.spec.volume import VolumeTooExpensive, share
 
+    dom = spec.sensor_domain
+    unit = Box(np.zeros(int(np.sum(dom.hi > dom.lo))), np.ones(int(np.sum(dom.hi > dom.lo))))
     out = []
     every = []
     for p in spec.properties:
+        boxes = _unit_boxes(p.sensor_boxes, dom)
         try:
-            out.append(share(p.sensor_boxes, spec.sensor_domain))
+            out.append(share(boxes, unit) if boxes else 0.0)
         except VolumeTooExpensive:
             out.append(None)
-        every.extend(p.sensor_boxes)
+        every.extend(boxes)
     try:
-        total = share(every, spec.sensor_domain) if every else 0.0
+        total = share(every, unit) if every else 0.0
     except VolumeTooExpensive:
         total = None
     return out, total

@@ -195,3 +195,18 @@ def test_fearl_verify_refuses_a_vacuous_spec(tmp_path):
     r = runner.invoke(main_app, ["verify", str(ROOT / "tests" / "data" / "tiny_unsafe.onnx"), str(f)])
     assert r.exit_code == 2
     assert "empty precondition of p" in r.stderr and "holds" not in r.stdout
+
+
+def test_share_of_a_wide_domain_does_not_overflow(tmp_path):
+    # 40 sensors of width 2e10: the domain volume overflows float64 (was "nan%" plus a numpy warning)
+    f = tmp_path / "wide.spec"
+    f.write_text("(sensors v 40 -1e10 1e10)\n(actions (A 0) (B 1))\n(property p (when (<= v_1 0)) (forbid A))\n")
+    out = tmp_path / "wide.json"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = run("check", f, "--json", out)
+    assert r.exit_code == 0, r.stderr
+    d = json.loads(out.read_text())["specs"][0]
+    assert d["share"] == {"p": 0.5} and d["share_any"] == 0.5
