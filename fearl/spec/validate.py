@@ -222,7 +222,7 @@ def resolve(ast: A.SpecAST) -> Resolved:
             if d.name not in OPTIONS:
                 r.error(d.loc, f"unknown option {d.name} (known: {', '.join(sorted(OPTIONS))})")
             elif allowed is None and d.value is not None:
-                r.error(d.loc, f"option {d.name} is a flag and takes no value: write ({'option'} {d.name}), "
+                r.error(d.loc, f"option {d.name} is a flag and takes no value: write (option {d.name}), "
                                f"got {d.value}")
             elif allowed is not None and d.value not in allowed:
                 r.error(d.loc, f"option {d.name} must be one of {', '.join(allowed)}, got {d.value or 'no value'}")
@@ -532,7 +532,7 @@ def spec_vacuity(spec) -> list[Diagnostic]:
 def _polytope_nonempty(A_: np.ndarray, b: np.ndarray) -> bool:
     """Whether ``{y : A y <= b}`` has a point (up to a small relative tolerance).
 
-    Rows are scaled to unit norm; a zero row is decided exactly (``0 <= b``);
+    Rows are scaled by their largest coefficient; a zero row is decided exactly (``0 <= b``);
     ``y = 0`` is tried first; otherwise the LP ``min t s.t. A y - t <= b``
     (HiGHS) gives the least uniform slack, and the set counts as empty only
     when that slack is clearly positive.  Deciding "non-empty" in doubt keeps a
@@ -540,7 +540,7 @@ def _polytope_nonempty(A_: np.ndarray, b: np.ndarray) -> bool:
     """
     if A_.shape[0] == 0:
         return True
-    norms = np.linalg.norm(A_, axis=1)
+    norms = np.max(np.abs(A_), axis=1) if A_.shape[1] else np.zeros(A_.shape[0])  # no overflow, unlike a 2-norm
     zero = norms == 0
     if np.any(zero & (b < 0)):
         return False

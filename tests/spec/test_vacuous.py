@@ -177,12 +177,19 @@ def test_non_finite_bounds_in_a_programmatic_ast_are_errors():
                      A.Item(A.ContextDecl("z", 1, ((float("-inf"), 0.0),))),
                      A.Item(A.OutputsDecl(True, (A.OutputItem("A", 0), A.OutputItem("B", 1)))),
                      A.Item(A.PropertyDecl("p", None, (), (A.Forbid((A.Var("A"),)),)))))
-    msgs = errors(format_spec(ast)) if False else [str(d) for d in check_text("", "x")[1]][:0]
     from fearl.spec import validate
 
     msgs = [d.message for d in validate(ast) if d.severity == "error"]
     assert "bounds of s [0, inf] are not finite" in msgs
     assert "bounds of z_1 [-inf, 0] are not finite" in msgs
+
+
+def test_overflowing_require_coefficient_is_an_error():
+    head = "(sensor s 0 1)\n(outputs (v 0) (w 1))\n"
+    (e,) = errors(head + "(property p (require (<= (* 1e200 1e200 v) 1)))")
+    assert e == "t.spec:3:22: constraint coefficients or constant overflow float64"
+    (e,) = errors(head + "(property p (require (<= v (+ 1e308 1e308))))")
+    assert "overflow float64" in e
 
 
 def test_vnnlib_with_overflowing_input_box_is_rejected(tmp_path):
