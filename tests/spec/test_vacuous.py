@@ -222,3 +222,99 @@ def test_vnnlib_whose_input_region_is_a_point_inside_a_wider_domain_is_rejected(
                  "(assert (>= X_0 0))\n(assert (<= X_0 0))\n(assert (>= X_1 0))\n(assert (<= X_1 1))\n"
                  "(assert (>= Y_0 1))\n")
     assert len(load_spec(f).properties) == 1
+
+
+# --- property-based: an accepted spec is never vacuous, a rejected one really is -------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+lattice = st.sampled_from([-1.0, -0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0])
+one_sided = st.tuples(st.sampled_from(["s", "t"]), st.sampled_from(["<=", ">="]), lattice)
+
+
+def _box_of(conj):
+    lo, hi = {"s": 0.0, "t": 0.0}, {"s": 1.0, "t": 1.0}
+    for v, op, c in conj:
+        if op == "<=":
+            hi[v] = min(hi[v], c)
+        else:
+            lo[v] = max(lo[v], c)
+    return lo, hi
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.lists(one_sided, min_size=1, max_size=3), min_size=1, max_size=3))
+def test_precondition_accepted_iff_it_has_positive_measure(disjuncts):
+    pre = "(or " + " ".join("(and " + " ".join(f"({op} {v} {c})" for v, op, c in conj) + ")"
+                            for conj in disjuncts) + ")"
+    text = "(sensor s 0 1)\n(sensor t 0 1)\n(actions (A 0) (B 1))\n" + f"(property p (when {pre}) (forbid A))\n"
+    errs = errors(text)
+    boxes = [_box_of(conj) for conj in disjuncts]
+    empty = [any(lo[v] > hi[v] for v in "st") for lo, hi in boxes]
+    full = [all(lo[v] < hi[v] for v in "st") for lo, hi in boxes]
+    in_domain_conflict = False  # two in-domain bounds contradicting each other: the old "conjunction" error
+    for conj in disjuncts:
+        for v in "st":
+            his = [c for w, op, c in conj if w == v and op == "<=" and 0 <= c]
+            los = [c for w, op, c in conj if w == v and op == ">=" and c <= 1]
+            in_domain_conflict |= bool(his and los and max(los) > min(his))
+    # a bound beyond the domain on its loose side, (>= s -1), is the old "outside its declared domain" error
+    loose_outside = any((op == ">=" and c < 0) or (op == "<=" and c > 1) for conj in disjuncts for _, op, c in conj)
+    if not errs:  # accepted: nothing empty, and a full-dimensional box exists
+        assert not any(empty) and any(full)
+    if not any(empty) and any(full) and not loose_outside:
+        assert errs == []
+    if any(empty) and not in_domain_conflict:
+        assert any("empty" in e and "allow-vacuous" in e for e in errs)
+
+
+atom_1d = st.tuples(st.sampled_from(["<=", ">="]), lattice).map(lambda a: f"({a[0]} v {a[1]})")
+formula_1d = st.recursive(atom_1d, lambda kids: st.one_of(
+    st.lists(kids, min_size=1, max_size=3).map(lambda xs: "(and " + " ".join(xs) + ")"),
+    st.lists(kids, min_size=1, max_size=3).map(lambda xs: "(or " + " ".join(xs) + ")")), max_leaves=5)
+
+
+def _unsafe_intervals(f):
+    """Exact violation set of a 1-D formula as a list of closed intervals (non-strict negation)."""
+    from fearl.spec.parser import parse_spec as ps
+
+    ast = ps(f"(sensor s 0 1)\n(outputs (v 0))\n(property p (require {f}))")
+    from fearl.spec.lower import negate_dnf
+
+    (prop,) = [d for d in ast.decls() if hasattr(d, "posts")]
+    out = []
+    for conj in negate_dnf(prop.posts[0].formula):
+        lo, hi = -np.inf, np.inf
+        for a in conj:  # violation of (<= v c) is v >= c; of (>= v c) is v <= c
+            c = a.rhs.value
+            if a.op == "<=":
+                lo = max(lo, c)
+            else:
+                hi = min(hi, c)
+        out.append((lo, hi))
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(formula_1d)
+def test_require_accepted_iff_its_unsafe_set_is_non_empty(f):
+    errs = errors(f"(sensor s 0 1)\n(outputs (v 0))\n(property p (require {f}))")
+    nonempty = any(lo <= hi for lo, hi in _unsafe_intervals(f))
+    assert (errs == []) == nonempty, (f, errs)
+    if not nonempty:
+        assert len(errs) == 1 and "forbids nothing" in errs[0]
+
+
+def test_option_flag_parses_and_prints():
+    from fearl.errors import SpecError
+    from fearl.spec import ast as A
+
+    ast = parse_spec("(option allow-vacuous)\n(option conflicts warn)\n")
+    assert ast.decls() == [A.OptionDecl("allow-vacuous", None), A.OptionDecl("conflicts", "warn")]
+    assert format_spec(ast) == "(option allow-vacuous)\n(option conflicts warn)\n"
+    for bad, frag in (("(option)", r"'option' takes NAME \[VALUE\]"), ("(option a b c)", r"'option' takes NAME \[VALUE\]"),
+                      ("(option (x))", "expected an option name"), ("(option a-b c-d)", "expected an option value")):
+        with pytest.raises(SpecError, match=frag):
+            parse_spec(bad)
+    assert errors("(option conflicts)\n" + LIDAR + "(property p (forbid Left))") == [
+        "t.spec:1:1: option conflicts must be one of error, warn, got no value"]
