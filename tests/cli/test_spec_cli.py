@@ -154,3 +154,59 @@ def test_spec_cli_does_not_import_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_vacuous_spec_is_an_error_unless_allowed(tmp_path):
+    # issue 8 class 7: (<= lidar_1 -7.5) with domain [0, 3] used to print "[0, -7.5]", 0 % and exit 0
+    body = "(sensors lidar 3 0 3)\n(actions (Left 0) (Forward 1))\n(property p (when (<= lidar_1 -7.5)) (forbid Forward))\n"
+    f = tmp_path / "vac.spec"
+    f.write_text(body)
+    r = run("check", f)
+    assert r.exit_code == 2
+    assert f"{f}:3:19: empty precondition of p: lidar_1 <= -7.5" in r.stderr
+    f.write_text("(option allow-vacuous)\n" + body)
+    r = run("check", f)
+    assert r.exit_code == 0, r.stderr
+    assert "warning: empty precondition of p" in r.stdout and "empty: lidar_1 in [0, -7.5]" in r.stdout
+
+
+def test_spec_without_properties_exits_2(tmp_path):
+    f = tmp_path / "none.spec"
+    f.write_text("(sensor s 0 1)\n(actions (A 0) (B 1))\n; (property p (forbid A))\n")
+    r = run("check", f)
+    assert r.exit_code == 2 and "spec declares no properties" in r.stderr
+
+
+def test_overflowing_context_box_exits_2(tmp_path):
+    f = tmp_path / "big.spec"
+    f.write_text("(sensor s 0 1)\n(context z 2 -1e308 1e308)\n(actions (A 0) (B 1))\n(property p (forbid A))\n")
+    r = run("check", f)
+    assert r.exit_code == 2
+    assert f"{f}:2:1: bounds of z_1..z_2 [-1e+308, 1e+308] are too large: their width overflows float64" in r.stderr
+
+
+def test_fearl_verify_refuses_a_vacuous_spec(tmp_path):
+    # fearl verify loads through fearl.spec.load_spec: the vacuous property is no longer "proved"
+    from fearl.cli.main import app as main_app
+
+    f = tmp_path / "vac.spec"
+    f.write_text("(sensor s_x 0 1)\n(sensor s_y 0 1)\n(context z 2)\n(actions (A 0) (B 1) (C 2))\n"
+                 "(property p (when (<= s_x -7.5)) (forbid A))\n")
+    r = runner.invoke(main_app, ["verify", str(ROOT / "tests" / "data" / "tiny_unsafe.onnx"), str(f)])
+    assert r.exit_code == 2
+    assert "empty precondition of p" in r.stderr and "holds" not in r.stdout
+
+
+def test_share_of_a_wide_domain_does_not_overflow(tmp_path):
+    # 40 sensors of width 2e10: the domain volume overflows float64 (was "nan%" plus a numpy warning)
+    f = tmp_path / "wide.spec"
+    f.write_text("(sensors v 40 -1e10 1e10)\n(actions (A 0) (B 1))\n(property p (when (<= v_1 0)) (forbid A))\n")
+    out = tmp_path / "wide.json"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = run("check", f, "--json", out)
+    assert r.exit_code == 0, r.stderr
+    d = json.loads(out.read_text())["specs"][0]
+    assert d["share"] == {"p": 0.5} and d["share_any"] == 0.5
