@@ -27,10 +27,14 @@ def load_spec(path, **kwargs):
 
 
 def load_network(path, **kwargs):
-    """Load an ONNX MLP into a :class:`fearl.nn.Network` (checked against onnxruntime)."""
-    from fearl.nn.onnx_io import load_onnx
+    """Load a network (``.onnx``, ``.onnx.gz`` or FEARL ``.npz``; see docs/formats.md) as a :class:`fearl.nn.Network`.
 
-    return load_onnx(path, **kwargs)
+    ONNX files are checked against onnxruntime (keyword arguments go to
+    :func:`fearl.nn.onnx_io.load_onnx`).
+    """
+    from fearl.nn.onnx_io import load_network as _load
+
+    return _load(path, **kwargs)
 
 
 def verify(model, spec, backend: str = "exact", **kwargs):

@@ -248,15 +248,9 @@ Verifier = Callable[..., Any]
 
 
 def _default_verify(model, spec, *, backend, **kw):
-    """:func:`fearl.api.verify`; straight to ``certify`` for certify backends if the API is missing."""
-    try:
-        from fearl.api import verify
-    except ModuleNotFoundError as exc:
-        if exc.name != "fearl.api" or backend not in CERTIFY_BACKENDS:
-            raise FearlError(f"backend {backend!r} needs fearl.api, which is not available: {exc}") from None
-        from fearl.certify.api import certify
+    """:func:`fearl.api.verify`."""
+    from fearl.api import verify
 
-        return certify(model, spec, backend, model_path=str(model), **kw)
     return verify(model, spec, backend=backend, **kw)
 
 

@@ -34,12 +34,7 @@ _COMMANDS = [
 
 def _register() -> None:
     for modname, kind, name in _COMMANDS:
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as exc:
-            if exc.name == modname:  # not written yet
-                continue
-            raise
+        mod = importlib.import_module(modname)
         if kind == "group":
             app.add_typer(mod.app, name=name)
         else:

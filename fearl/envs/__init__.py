@@ -6,6 +6,11 @@ entry points: no env module is imported until ``gymnasium.make``)::
     import fearl.envs, gymnasium as gym
     env = gym.make("fearl/Playground-v0", render_mode="rgb_array")
 
+or, without importing ``fearl.envs`` first (Gymnasium >= 1.0 dropped plugin
+entry points; its ``"module:id"`` form imports the module itself)::
+
+    env = gymnasium.make("fearl.envs:fearl/Playground-v0")
+
 =============================  ==========================================  =================
 id                             entry point                                 max_episode_steps
 =============================  ==========================================  =================
@@ -24,8 +29,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-# The shipped property files (repository checkout: <repo>/specs/).
-SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
+from fearl.resources import SPECS_DIR  # the shipped property files (package data)
 
 ENV_IDS: dict[str, dict] = {
     "fearl/Playground-v0": {"entry_point": "fearl.envs.playground:PlaygroundEnv", "max_episode_steps": 500},
@@ -82,13 +86,8 @@ def load_env_spec(default_file: str, spec=None, *, env: str = "the env", d_s: in
         path = Path(spec) if spec is not None else SPECS_DIR / default_file
         if not path.is_file():
             raise EnvError(f"safety spec file not found: {path}; pass spec=<path or Spec> to {env}")
-        try:
-            from fearl.spec import load_spec
-        except ImportError as exc:
-            raise EnvError(
-                f"cannot load {path}: the spec loader fearl.spec.load_spec is not available ({exc}); "
-                "pass an already lowered Spec as spec=..."
-            ) from None
+        from fearl.spec import load_spec
+
         spec = load_spec(path)
     if (d_s is not None and spec.d_s != d_s) or (n_actions is not None and spec.n_outputs != n_actions):
         raise EnvError(f"{env} needs a spec over {d_s} {sensors} and {n_actions} actions, "

@@ -63,7 +63,7 @@ WHEEL_SPEEDS = ((-5.0, 5.0), (5.0, -5.0), (5.0, 5.0))
 WHEEL_RADIUS = 0.05  #: m, the paper's value (the URDF says 0.0508)
 PHYSICS_DT = 0.05  #: s
 ACTION_REPEAT = 5
-MAX_EPISODE_STEPS = 500
+MAX_STEPS = 500
 IMAGE_SIZE = 256
 REWARD_GOAL, REWARD_COLLISION, REWARD_STEP = 1.0, -0.2, -0.01
 CONTEXT_DIM = 12
@@ -123,7 +123,7 @@ class IndoorNavEnv(gym.Env):
         spec: the safety spec (a :class:`fearl.spec.property.Spec`, or a path);
             default ``specs/indoor_nav.spec``.  Used for ``info["spec_violations"]``
             and ``info["cost"]``.
-        max_episode_steps: truncation horizon ``T`` (paper: 500), also enforced
+        max_steps: truncation horizon ``T`` (paper: 500), also enforced
             without a ``TimeLimit`` wrapper.
         image_size: side of the square top-down image (paper: 256).
         layout: a :class:`~fearl.envs.indoor_world.LayoutConfig` or a mapping
@@ -148,22 +148,22 @@ class IndoorNavEnv(gym.Env):
         render_mode: str | None = None,
         mapless: bool = False,
         spec: Any = None,
-        max_episode_steps: int = MAX_EPISODE_STEPS,
+        max_steps: int = MAX_STEPS,
         image_size: int = IMAGE_SIZE,
         layout: LayoutConfig | Mapping | None = None,
     ):
         problems = []
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             problems.append(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not isinstance(max_episode_steps, int) or max_episode_steps < 1:
-            problems.append(f"max_episode_steps must be a positive int, got {max_episode_steps!r}")
+        if not isinstance(max_steps, int) or max_steps < 1:
+            problems.append(f"max_steps must be a positive int, got {max_steps!r}")
         if not isinstance(image_size, int) or image_size < 16:
             problems.append(f"image_size must be an int >= 16, got {image_size!r}")
         if problems:
             raise EnvError("IndoorNavEnv: " + "; ".join(problems))
         self.render_mode = render_mode
         self.mapless = bool(mapless)
-        self.max_episode_steps = max_episode_steps
+        self.max_steps = max_steps
         self.image_size = image_size
         if layout is None:
             self.layout_config = DEFAULT_LAYOUT
@@ -251,7 +251,7 @@ class IndoorNavEnv(gym.Env):
         success = (not collision) and self._in_goal(self.pose)
         reward = REWARD_STEP + (REWARD_GOAL if success else 0.0) + (REWARD_COLLISION if collision else 0.0)
         terminated = bool(success or collision)
-        truncated = bool(not terminated and self.steps >= self.max_episode_steps)
+        truncated = bool(not terminated and self.steps >= self.max_steps)
         info = self._info(s_before, success=success, collision=collision, viol=viol)
         return self._obs(), float(reward), terminated, truncated, info
 
@@ -409,7 +409,7 @@ class IndoorNavEnv(gym.Env):
         return img
 
     def __repr__(self) -> str:
-        return f"IndoorNavEnv(mapless={self.mapless}, T={self.max_episode_steps})"
+        return f"IndoorNavEnv(mapless={self.mapless}, T={self.max_steps})"
 
 
 __all__ = [

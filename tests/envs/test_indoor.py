@@ -94,8 +94,8 @@ def test_check_env_passes(env_id):
 
 def test_bad_arguments_are_reported_together():
     with pytest.raises(EnvError) as ei:
-        IndoorNavEnv(render_mode="human", max_episode_steps=0)
-    assert "render_mode" in str(ei.value) and "max_episode_steps" in str(ei.value)
+        IndoorNavEnv(render_mode="human", max_steps=0)
+    assert "render_mode" in str(ei.value) and "max_steps" in str(ei.value)
 
 
 def test_layout_config_unknown_key(spec):
@@ -198,7 +198,7 @@ def test_a_wrong_goal_region_does_not_end_the_episode(env):
 
 
 def test_truncation_without_time_limit_wrapper(spec):
-    e = IndoorNavEnv(spec=spec, max_episode_steps=5, mapless=True)
+    e = IndoorNavEnv(spec=spec, max_steps=5, mapless=True)
     e.reset(seed=0, options={"layout": _empty((0.0, 0.0, 0.0))})
     flags = [e.step(TL)[2:4] for _ in range(5)]
     assert flags == [(False, False)] * 4 + [(False, True)]
