@@ -19,12 +19,12 @@ Writes benchmarks/results/bounds.json.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from fearl.bench import BenchRun
 from fearl.nn.network import Network
 from fearl.solvers import bounds as bd
 from fearl.spec.property import UnsafeSet
@@ -47,10 +47,11 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=100_000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
+    run = BenchRun("bounds", args)
     net = Network.random([27, 32, 32, 3], 0)
     unsafe = UnsafeSet.from_forbidden_actions([0], 3)
     rng = np.random.default_rng(0)
-    out = {"benchmark": "bounds", "n": args.n, "net": net.name, "results": []}
+    out = {"n": args.n, "net": net.name, "results": []}
     for kind in ("sensor-narrow, z-full", "all-narrow"):
         lo, hi = boxes(kind, args.n, rng)
         for method in ("ibp", "crown-ibp", "crown"):
@@ -70,10 +71,7 @@ def main() -> None:
         dt = time.perf_counter() - t
         out["results"].append({"boxes": kind, "method": "crown_layer_bounds (no cascade)", "seconds": dt})
         print(f"{kind:22s} crown_layer_bounds, no cascade: {dt:.3f} s")
-    path = Path(__file__).resolve().parent / "results" / "bounds.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    run.write(Path(__file__).resolve().parent / "results" / "bounds.json", **out)
 
 
 if __name__ == "__main__":

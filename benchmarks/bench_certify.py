@@ -24,9 +24,6 @@ the JSON says which.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -37,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fearl.certify.api import certify  # noqa: E402
+from fearl.bench import BenchRun  # noqa: E402
 from fearl.nn.network import Network  # noqa: E402
 from fearl.spec import load_spec  # noqa: E402
 
@@ -144,14 +142,13 @@ def main(argv=None) -> int:
     ap.add_argument("--cross-check", type=int, default=0, help="exactly re-decide this many sampled eprove boxes")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"))
     a = ap.parse_args(argv)
+    bench = BenchRun("certify", a)
     eprove_cfg = dict(PAPER_EPROVE)
     enum_cfg: dict = {}
     if a.quick:
         eprove_cfg["max_depth"] = 12
         enum_cfg["max_depth"] = 12
-    results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                           "load_avg_at_start": os.getloadavg()},
-               "settings": {"eprove": eprove_cfg, "enumerate": enum_cfg or "defaults", "seed": a.seed,
+    results = {"settings": {"eprove": eprove_cfg, "enumerate": enum_cfg or "defaults", "seed": a.seed,
                             "quick": a.quick}, "envs": {}}
     for env in a.envs:
         spec = load_spec(ROOT / "specs" / f"{env}.spec")
@@ -181,11 +178,7 @@ def main(argv=None) -> int:
               f"time {en['seconds'] / max(ep['seconds'], 1e-9):.2f}x, share gap {row['enumerate_share_gap_points']:.2f} points: "
               f"{'met' if row['enumerate_meets_goal'] else 'MISSED'}", flush=True)
         results["envs"][env] = row
-    results["machine"]["load_avg_at_end"] = os.getloadavg()
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=1))
-    print(f"wrote {out}")
+    bench.write(a.out, **results)
     return 0
 
 

@@ -17,12 +17,12 @@ Prints median / p90 per net and writes benchmarks/results/exact_subbox.json.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from fearl.bench import BenchRun
 from fearl.box import Box
 from fearl.nn.network import Network
 from fearl.solvers import bab
@@ -94,11 +94,12 @@ def main() -> None:
     ap.add_argument("--limit", type=float, default=3.0, help="deadline per decision (s); TIMEOUT beyond")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    bench = BenchRun("exact_subbox", args)
     base = Network.random([D_S + D_C, 32, 32, N_ACT], args.seed)
     nets = [base, mostly_safe(base, np.random.default_rng(args.seed))]
     # every box safe by a margin of at least ~extra (PGD max over calibration boxes + extra)
     nets += [mostly_safe(base, np.random.default_rng(args.seed), target=1.0, extra=e) for e in (2.0, 8.0)]
-    out = {"benchmark": "exact_subbox", "seed": args.seed, "results": []}
+    out = {"seed": args.seed, "results": []}
     for net in nets:
         res = run(net, args.n, np.random.default_rng(args.seed + 1), args.limit)
         res["limit_s"] = args.limit
@@ -106,10 +107,7 @@ def main() -> None:
         print(f"{res['net']}: n={res['n']} median {res['median_ms']:.1f} ms, p90 {res['p90_ms']:.1f} ms, "
               f"max {res['max_ms']:.0f} ms; holds-only median {res['median_ms_holds']} ms; {res['status_counts']}; "
               f"median nodes {res['median_nodes']}, MILP calls {res['milp_calls']}")
-    path = Path(__file__).resolve().parent / "results" / "exact_subbox.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    bench.write(Path(__file__).resolve().parent / "results" / "exact_subbox.json", **out)
 
 
 if __name__ == "__main__":

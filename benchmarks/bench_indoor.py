@@ -29,13 +29,12 @@ depend on machine load: re-run on a quiet machine for documentation.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
+
+from fearl.bench import BenchRun
 
 OUT = Path(__file__).resolve().parent / "results" / "indoor.json"
 
@@ -150,6 +149,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
+    bench = BenchRun("indoor", a)
     r = measure(a.steps, a.episodes, a.stress, a.seed)
     so, rp = r["step_only"], r["random_policy"]
     print(f"step only     : {so['image']:8.0f} steps/s with image, {so['no_image']:8.0f} without")
@@ -162,16 +162,8 @@ def main(argv=None) -> dict:
                 f"{row['collision_episodes']} collision episodes, {row['spec_violating_steps']} violating steps, "
                 f"stats {row['expert_stats']}, {row['ms_per_step']:.2f} ms/step"
             )
-    report = {
-        "benchmark": "indoor",
-        "args": vars(a) | {"out": str(a.out)},
-        "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
-                    "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},  # fmt: skip
-        "results": r,
-    }
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(report, indent=2))
-    print(f"wrote {a.out}")
+    report = bench.report(results=r)
+    bench.write(a.out, results=r)
     return report
 
 

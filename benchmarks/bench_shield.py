@@ -24,9 +24,6 @@ writes ``benchmarks/results/shield.json``.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -35,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fearl.box import Box
+from fearl.bench import BenchRun
 from fearl.certify.certificate import BoxRecord, Certificate, PropertyCertificate
 from fearl.result import EXACT, Counterexample, combine
 from fearl.shield.shield import Shield
@@ -205,26 +203,21 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes (smoke test)")
     args = ap.parse_args(argv)
+    bench = BenchRun("shield", args)
     n_batch, n_single, repeats = (50_000, 500, 2) if args.quick else (1_000_000, 5_000, 5)
     envs = {"playground": (playground(), 12), "outdoor": (outdoor(), 12), "indoor": (indoor(), 12)}
-    load0 = os.getloadavg()[0]
     out = {
-        "benchmark": "shield",
-        "python": platform.python_version(),
-        "machine": platform.machine(),
         "note": "synthetic certificates; shared 2-core machine unless re-run on a quiet one",
         "goals": {"single_us_max": 20.0, "batch_states_per_s_min": 1e6},
         "envs": {},
     }
     for name, (spec, depth) in envs.items():
         out["envs"][name] = bench_env(name, spec, depth, n_batch, n_single, repeats)
-    out["loadavg_1min"] = {"start": load0, "end": os.getloadavg()[0], "cpus": os.cpu_count()}
-    print(f"load average (1 min): {load0:.2f} at start, {out['loadavg_1min']['end']:.2f} at end, {os.cpu_count()} CPUs")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / ("shield_quick.json" if args.quick else "shield.json")
-    path.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {path}")
-    return out
+    report = bench.report(**out)
+    m = report["machine"]
+    print(f"load average: {m['load_avg_start']} at start, {m['load_avg_end']} at end, {m['cpu_count']} CPUs")
+    bench.write(RESULTS / ("shield_quick.json" if args.quick else "shield.json"), **out)
+    return report
 
 
 if __name__ == "__main__":

@@ -23,14 +23,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
-import platform
 import statistics
 import sys
 import time
 from collections import defaultdict
 from pathlib import Path
+
+from fearl.bench import BenchRun
 
 ROOT = Path(__file__).resolve().parents[1]
 KIT = Path(os.environ.get("FEARL_SHARED", ROOT.parent / "shared")) / "bench" / "vnncomp"
@@ -121,6 +121,7 @@ def main(argv=None) -> int:
                          "as the reference verifiers' times are)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "vnncomp.json")
     args = ap.parse_args(argv)
+    bench = BenchRun("vnncomp", args)
 
     if not KIT.is_dir():
         print(f"VNN-COMP kit not found at {KIT}", file=sys.stderr)
@@ -169,18 +170,15 @@ def main(argv=None) -> int:
               f"verifier: {n_fast}")
     wrong = sum(r["wrong"] for r in results)
     doc = {
-        "benchmark": "vnncomp", "backend": args.backend, "timeout": args.timeout, "seed": args.seed,
+        "backend": args.backend, "timeout": args.timeout, "seed": args.seed,
         "mode": "subprocess" if args.subprocess else "in-process (loading included, interpreter start-up not)",
         "selection": "all" if args.all else ("reference" if args.reference else f"sample {args.sample}/family"),
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
         "note": "timings on a shared machine are noisy; re-run on a quiet one for reporting",
         "n": len(results), "solved": sum(r["solved"] for r in results),
         "correct": sum(r["correct"] for r in results), "wrong": wrong,
         "families": summary, "reference_comparison": comparison, "instances": results,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    bench.write(args.out, **doc)
     return 1 if wrong else 0
 
 

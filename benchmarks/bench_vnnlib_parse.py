@@ -24,9 +24,6 @@ from __future__ import annotations
 
 import argparse
 import gzip
-import json
-import os
-import platform
 import resource
 import shutil
 import tempfile
@@ -36,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fearl.bench import BenchRun
 
 def generate(path: Path, target_mb: float, n_inputs: int, n_outputs: int, seed: int) -> int:
     """Write the file; return the number of conjunctions in its ``or``."""
@@ -110,6 +108,7 @@ def main() -> None:
     ap.add_argument("--tracemalloc", action="store_true", help="also measure tracemalloc's peak (slow)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "vnnlib_parse.json"))
     args = ap.parse_args()
+    bench = BenchRun("vnnlib_parse", args)
 
     tmp = Path(tempfile.mkdtemp(prefix="fearl_vnnlib_bench_"))
     try:
@@ -130,13 +129,8 @@ def main() -> None:
             _report("gzip ", rg, size_mb)
             result["gzip"] = rg
         result["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
-        result["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count(),
-                             "loadavg": os.getloadavg()}
-        print(f"max RSS of the process: {result['max_rss_mb']:.0f} MB; load average {os.getloadavg()}")
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {out}")
+        print(f"max RSS of the process: {result['max_rss_mb']:.0f} MB")
+        bench.write(args.out, **result)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
