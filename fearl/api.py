@@ -507,13 +507,13 @@ def _ort_model(flag, model_path, spec_path):
 
     if flag is False or not is_onnx(model_path) or (flag is None and not is_vnnlib(spec_path)):
         return None
-    from fearl.vnncomp import OrtModel
+    from fearl.ort_replay import OrtModel
 
     return OrtModel(model_path)
 
 
 def _ort_replay(ort_model, q: Query, r: Result) -> Result:
-    from fearl.vnncomp import ort_check
+    from fearl.ort_replay import ort_check
 
     y, why = ort_check(ort_model, q, r.counterexample.x)
     if y is not None:

@@ -193,7 +193,7 @@ def test_bounds_backend_never_holds_on_unsafe():
 def test_vnnlib_witness_goes_through_onnxruntime(vnncomp_dir, monkeypatch):
     onnx, vnnlib = vnncomp_dir / "test/onnx/test_sat.onnx", vnncomp_dir / "test/vnnlib/test_prop.vnnlib"
     assert verify(onnx, vnnlib, timeout=30).status is Status.VIOLATED
-    import fearl.vnncomp as v
+    import fearl.ort_replay as v
 
     monkeypatch.setattr(v, "ort_check", lambda *a, **k: (None, "forced mismatch"))
     r = verify(onnx, vnnlib, timeout=30)

@@ -73,8 +73,8 @@ def certify(
         VerificationError: network and spec dimensions disagree.
     """
     t_start = time.perf_counter()
-    net, model_path = _load_net(net, model_path)
-    spec = _load_spec(spec)
+    net, model_path = load_net(net, model_path)
+    spec = load_spec_arg(spec)
     if backend not in BACKENDS:
         raise ConfigError(f"unknown certify backend {backend!r}; known: {', '.join(BACKENDS)}")
     _check_dims(net, spec)
@@ -173,16 +173,21 @@ def _cross_check_config(cc) -> CrossCheckConfig | None:
     return resolve(CrossCheckConfig, cc, "cross_check")
 
 
-def _load_net(net, model_path):
+def load_net(net, model_path=None):
+    """``(network, model_path)`` for a :class:`Network` or a path (any format of :func:`fearl.load_network`).
+
+    ``model_path`` is kept when given; else the path, or the network's name.
+    """
     if isinstance(net, Network):
         return net, model_path if model_path is not None else (net.name or None)
     path = Path(net)
     from fearl.nn import onnx_io
 
-    return onnx_io.load_onnx(path), str(path) if model_path is None else model_path
+    return onnx_io.load_network(path), str(path) if model_path is None else model_path
 
 
-def _load_spec(spec):
+def load_spec_arg(spec):
+    """A lowered :class:`~fearl.spec.property.Spec`, or the one loaded from path ``spec``."""
     from fearl.spec.property import Spec
 
     if isinstance(spec, Spec):

@@ -36,13 +36,13 @@ def check(
     engine: Optional[str] = typer.Option(None, "--engine", help="exact engine for proved boxes: milp or z3 (default: z3 if tiny)"),
 ) -> None:
     """Re-check CERT against MODEL and SPEC: digests, partition, witnesses, proofs, samples."""
-    from fearl.certify.api import _load_net, _load_spec
+    from fearl.certify.api import load_net, load_spec_arg
     from fearl.certify.certificate import Certificate
     from fearl.certify.recheck import recheck
 
     c = Certificate.load(cert)
-    net, _ = _load_net(model, None)
-    sp = _load_spec(spec)
+    net, _ = load_net(model, None)
+    sp = load_spec_arg(spec)
     rep = recheck(c, net, sp, seed=seed, timeout=timeout, samples=samples, engine=engine)
     if json_out:
         typer.echo(json.dumps(rep.to_json(), indent=1))

@@ -31,6 +31,8 @@ from pathlib import Path
 
 from fearl.resources import SPECS_DIR  # the shipped property files (package data)
 
+__all__ = ["ENV_IDS", "SPECS_DIR", "register_envs", "load_env_spec"]
+
 ENV_IDS: dict[str, dict] = {
     "fearl/Playground-v0": {"entry_point": "fearl.envs.playground:PlaygroundEnv", "max_episode_steps": 500},
     "fearl/IndoorNav-v0": {"entry_point": "fearl.envs.indoor:IndoorNavEnv", "max_episode_steps": 500},
