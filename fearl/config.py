@@ -9,10 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import typing
+from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
-from fearl.errors import ConfigError
+from fearl.errors import ConfigError, SourceLocation
+
+__all__ = ["from_mapping", "to_dict", "resolve", "load_toml", "did_you_mean"]
 
 T = TypeVar("T")
 
@@ -63,6 +67,46 @@ def _coerce(tp: Any, v: Any, where: str) -> Any:
     if origin is tuple and isinstance(v, list):
         return tuple(v)
     return v
+
+
+_TOML_POS = re.compile(r"\s*\(at line (\d+), column (\d+)\)")
+
+
+def load_toml(path, *, what: str = "config file") -> dict[str, Any]:
+    """Read a TOML file; every failure is a located :class:`ConfigError` (the one TOML loader).
+
+    Args:
+        path: the file.
+        what: what the file is, for messages (``"suite file"``, ``"config file"``).
+
+    Raises:
+        ConfigError: unreadable file, not UTF-8, or a TOML syntax error
+            (located ``file:line:col``).
+    """
+    import tomllib
+
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, expected a {what}")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: {what} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc)
+        m = _TOML_POS.search(msg)
+        loc = SourceLocation(str(path), int(m.group(1)), int(m.group(2))) if m else None
+        raise ConfigError(f"TOML syntax error: {_TOML_POS.sub('', msg).strip()}", loc if loc else None) from None
+
+
+def did_you_mean(word: str, known) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``known``, or ``""``."""
+    close = difflib.get_close_matches(str(word), [str(k) for k in known], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

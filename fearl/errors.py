@@ -98,3 +98,7 @@ class EnvError(FearlError):
 
 class TrainingError(FearlError):
     """Training stack problem (missing optional dependency, bad config...)."""
+
+
+class UsageError(ConfigError):
+    """A command-line option or argument is unusable (bad value, unwritable output path); exit code 2."""

@@ -36,15 +36,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from fearl.config import from_mapping
-from fearl.errors import ConfigError, ErrorList, FearlError, SourceLocation
+from fearl.config import did_you_mean, from_mapping, load_toml
+from fearl.errors import ConfigError, ErrorList, FearlError
 
 VERDICTS = ("holds", "violated", "unknown", "timeout", "error", "no_violation")
 NO_VIOLATION = frozenset({"holds", "unknown", "timeout"})
@@ -89,33 +88,36 @@ class Check:
             if not isinstance(getattr(self, k), str) or not getattr(self, k):
                 probs.append(f"{k} must be a non-empty string")
         if isinstance(self.backend, str) and self.backend not in CERTIFY_BACKENDS + QUERY_BACKENDS:
-            probs.append(f"unknown backend {self.backend!r} (known: {', '.join(QUERY_BACKENDS + CERTIFY_BACKENDS)})")
+            known = QUERY_BACKENDS + CERTIFY_BACKENDS
+            probs.append(f"backend: unknown backend {self.backend!r}{did_you_mean(self.backend, known)} "
+                         f"(known: {', '.join(known)})")
         if not isinstance(self.config, dict):
-            probs.append("config must be a table")
+            probs.append("config: must be a table")
         if self.timeout is not None and (
             isinstance(self.timeout, bool) or not isinstance(self.timeout, (int, float)) or self.timeout <= 0
         ):
-            probs.append(f"timeout must be a positive number of seconds, got {self.timeout!r}")
+            probs.append(f"timeout: must be a positive number of seconds, got {self.timeout!r}")
         if self.cross_check is not None and not isinstance(self.cross_check, str):
-            probs.append("cross_check must be a string")
+            probs.append("cross_check: must be a string")
         m = self.min_certified_share
         if m is not None:
             if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1:
-                probs.append(f"min_certified_share must be a number in [0, 1], got {m!r}")
+                probs.append(f"min_certified_share: must be a number in [0, 1], got {m!r}")
             elif self.backend not in CERTIFY_BACKENDS:
-                probs.append(f"min_certified_share needs a certify backend ({', '.join(CERTIFY_BACKENDS)}), not {self.backend!r}")
+                probs.append(f"min_certified_share: needs a certify backend ({', '.join(CERTIFY_BACKENDS)}), not {self.backend!r}")
         exp = self.expect
         if isinstance(exp, str):
             if exp not in VERDICTS:
-                probs.append(f"expect: unknown verdict {exp!r} (known: {', '.join(VERDICTS)})")
+                probs.append(f"expect: unknown verdict {exp!r}{did_you_mean(exp, VERDICTS)} (known: {', '.join(VERDICTS)})")
         elif isinstance(exp, dict):
             if not exp:
                 probs.append("expect: empty table")
             for prop, v in exp.items():
                 if v not in VERDICTS:
-                    probs.append(f"expect.{prop}: unknown verdict {v!r} (known: {', '.join(VERDICTS)})")
+                    probs.append(f"expect.{prop}: unknown verdict {v!r}{did_you_mean(v, VERDICTS)} "
+                                 f"(known: {', '.join(VERDICTS)})")
         else:
-            probs.append(f"expect must be a verdict or a table of verdicts per property, got {exp!r}")
+            probs.append(f"expect: must be a verdict or a table of verdicts per property, got {exp!r}")
         if probs:
             raise ValueError("; ".join(probs))
 
@@ -132,42 +134,37 @@ class Suite:
         return self.path.stem
 
 
-_TOML_POS = re.compile(r"\(at line (\d+), column (\d+)\)")
-
-
 def load_suite(path: str | Path, *, check_files: bool = True) -> Suite:
     """Parse and validate a suite TOML file.
 
-    Every problem (unknown keys, bad values, duplicate names, missing model or
-    spec files) is reported at once.
+    Every problem (unknown keys with a "did you mean", bad values, backend
+    configs the backend rejects, duplicate names, missing model or spec files)
+    is reported at once, one line each, naming the check and the key, before
+    any check runs.
 
     Raises:
         ConfigError / ErrorList: anything wrong with the file.
     """
-    import tomllib
-
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read suite file: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        msg = str(exc)
-        m = _TOML_POS.search(msg)
-        loc = SourceLocation(str(path), int(m.group(1)), int(m.group(2))) if m else None
-        raise ConfigError(f"invalid TOML: {_TOML_POS.sub('', msg).strip()}", loc) from None
+    data = load_toml(path, what="suite file")
     errors: list[FearlError] = []
-    unknown = [k for k in data if k not in ("check", "defaults")]
-    for k in unknown:
-        errors.append(ConfigError(f"{path}: unknown top-level key {k!r} (known: check, defaults)"))
+    for k in data:
+        if k not in ("check", "defaults"):
+            errors.append(ConfigError(f"{path}: unknown top-level key {k!r}{did_you_mean(k, ('check', 'defaults'))} "
+                                      "(known: check, defaults)"))
+    fields = {f.name for f in dataclasses.fields(Check)}
     defaults = data.get("defaults", {})
     if not isinstance(defaults, dict):
         errors.append(ConfigError(f"{path}: [defaults] must be a table"))
         defaults = {}
-    elif "name" in defaults:
-        errors.append(ConfigError(f"{path}: [defaults] cannot set 'name'"))
+    else:
+        if "name" in defaults:
+            errors.append(ConfigError(f"{path}: [defaults] cannot set 'name'"))
+        for k in defaults:
+            if k not in fields:
+                errors.append(ConfigError(f"{path}: [defaults]: unknown key {k!r}{did_you_mean(k, fields)} "
+                                          f"(known: {', '.join(sorted(fields - {'name'}))})"))
+        defaults = {k: v for k, v in defaults.items() if k in fields}
     raw_checks = data.get("check", [])
     if not isinstance(raw_checks, list) or not raw_checks:
         errors.append(ConfigError(f"{path}: no [[check]] tables"))
@@ -181,6 +178,11 @@ def load_suite(path: str | Path, *, check_files: bool = True) -> Suite:
             errors.append(ConfigError(f"{label}: must be a table"))
             continue
         merged = {**{k: v for k, v in defaults.items() if k != "name"}, **tbl}
+        for k in tbl:
+            if k not in fields:
+                errors.append(ConfigError(f"{label}: unknown key {k!r}{did_you_mean(k, fields)} "
+                                          f"(known: {', '.join(sorted(fields))})"))
+        merged = {k: v for k, v in merged.items() if k in fields}
         absent = [k for k in ("name", "model", "spec") if k not in merged]
         if absent:
             errors.append(ConfigError(f"{label}: missing required key(s) {', '.join(map(repr, absent))}"))
@@ -192,15 +194,37 @@ def load_suite(path: str | Path, *, check_files: bool = True) -> Suite:
                     errors.append(ConfigError(f"{label}: {what} file not found: {merged[what]}"))
         try:
             c = from_mapping(Check, merged, where=label)
-        except ConfigError as exc:
-            errors.append(exc)
+        except ConfigError as exc:  # the value problems of this check, one line each
+            msg = exc.message.removeprefix(f"{label}: ")
+            errors.extend(ConfigError(f"{label}: {part}") for part in msg.split("; "))
             continue
+        errors.extend(ConfigError(f"{label}: config: {line}") for line in _backend_config_problems(c))
         if c.name in seen:
             errors.append(ConfigError(f"{label}: duplicate check name {c.name!r} (also check[{seen[c.name]}])"))
         seen[c.name] = i
         checks.append(c)
     ErrorList.raise_if_any(errors)
     return Suite(path, tuple(checks))
+
+
+def _backend_config_problems(check: Check) -> list[str]:
+    """What the check's backend says about its ``config`` table (checked before anything runs)."""
+    if not check.config:
+        return []
+    try:
+        if check.backend in CERTIFY_BACKENDS:
+            from fearl.certify.configs import EnumerateConfig, EproveConfig, resolve
+
+            resolve(EnumerateConfig if check.backend == "enumerate" else EproveConfig, check.config, check.backend)
+        else:
+            from fearl.solvers import registry
+
+            registry.resolve_config(check.backend, check.config)
+    except ErrorList as exc:
+        return [str(e) for e in exc.errors]
+    except FearlError as exc:
+        return str(exc).split("; ")
+    return []
 
 
 def _resolve(base: Path, p: str) -> Path:

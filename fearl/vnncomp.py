@@ -143,11 +143,24 @@ def format_result(res: InstanceResult) -> str:
 
 
 def write_result(path, res: InstanceResult) -> Path:
-    """Write the result file (parent folders are created)."""
+    """Write the result file atomically (parent folders are created).
+
+    The text goes to a temporary file beside ``path`` that is renamed over it,
+    so a reader (or a run killed at its deadline) never sees half a file.
+    """
+    import os
+    import tempfile
+
     p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(format_result(res))
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(format_result(res))
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return p
 
 

@@ -71,9 +71,44 @@ spec = "@DATA@/toy.spec"
     assert "unknown key 'min_certfied_share' (did you mean 'min_certified_share'?)" in msg
     assert "expect: unknown verdict 'fine'" in msg
     assert "spec file not found" in msg and "nope.spec" in msg
-    assert "timeout must be a positive number" in msg
+    assert "check[2] 'a': timeout: must be a positive number" in msg
     assert "missing required key(s) 'model'" in msg
     assert len(ei.value.errors) == 6
+
+
+def test_every_problem_of_one_check_is_reported_with_its_key(tmp_path):
+    # unknown keys used to hide the bad values of the same check; now each problem is one line
+    p = write_suite(tmp_path, """
+[defaults]
+backnd = "exact"
+[[check]]
+name = "a"
+model = "@MODEL@"
+spec = "@DATA@/toy.spec"
+backend = "exat"
+timout = 5
+timeout = -1
+expect = "hold"
+config = { max_depht = 3 }
+[[check]]
+name = "b"
+model = "@MODEL@"
+spec = "@DATA@/toy.spec"
+backend = "enumerate"
+config = { max_depht = 3 }
+""")
+    with pytest.raises(FearlError) as ei:
+        load_suite(p)
+    lines = str(ei.value).splitlines()
+    def has(*parts):
+        return any(all(x in line for x in parts) for line in lines)
+    assert has("[defaults]", "unknown key 'backnd'", "did you mean 'backend'")
+    assert has("check[0] 'a'", "unknown key 'timout'", "did you mean 'timeout'")
+    assert has("check[0] 'a'", "backend: unknown backend 'exat'", "did you mean 'exact'")
+    assert has("check[0] 'a'", "timeout: must be a positive number")
+    assert has("check[0] 'a'", "expect: unknown verdict 'hold'", "did you mean 'holds'")
+    assert has("check[1] 'b'", "config:", "max_depht", "did you mean 'max_depth'")
+    assert len(ei.value.errors) == 6, lines
 
 
 def test_toml_syntax_error_is_located(tmp_path):
@@ -90,7 +125,7 @@ def test_min_share_needs_a_certify_backend_and_paths_are_relative_to_the_file(tm
     (tmp_path / "sub" / "t.spec").write_text("")
     p = tmp_path / "sub" / "s.toml"
     p.write_text('[[check]]\nname = "a"\nmodel = "m.onnx"\nspec = "t.spec"\nbackend = "exact"\nmin_certified_share = 0.5\n')
-    with pytest.raises(ConfigError, match="min_certified_share needs a certify backend"):
+    with pytest.raises(ConfigError, match="min_certified_share: needs a certify backend"):
         load_suite(p)
     p.write_text('[[check]]\nname = "a"\nmodel = "m.onnx"\nspec = "t.spec"\n')
     s = load_suite(p)
@@ -263,6 +298,14 @@ spec = "@DATA@/toy.spec"
 backend = "enumerate"
 config = { max_dept = 4 }
 """, model=toy_model)
-    res = run_suite(load_suite(p))
+    # found when the suite is loaded, before any check runs
+    with pytest.raises(ConfigError, match=r"check\[0\] 'typo': config: .*'max_dept' \(did you mean 'max_depth'\?\)"):
+        load_suite(p)
+    # a suite built in code still runs: the backend's complaint is an error, not a regression
+    from fearl.regress import Suite
+
+    check = Check(name="typo", model=str(toy_model), spec=str(DATA / "toy.spec"), backend="enumerate",
+                  config={"max_dept": 4})
+    res = run_suite(Suite(p, (check,)))
     assert res.results[0].outcome == "error" and "max_dept" in res.results[0].failures[0]
     assert res.exit_code == 2

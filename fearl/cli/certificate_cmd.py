@@ -13,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from fearl.cli.common import console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors
 
 app = typer.Typer(help="Work with safe-region certificates.", no_args_is_help=True, add_completion=False)
 
@@ -36,6 +36,7 @@ def check(
     engine: Optional[str] = typer.Option(None, "--engine", help="exact engine for proved boxes: milp or z3 (default: z3 if tiny)"),
 ) -> None:
     """Re-check CERT against MODEL and SPEC: digests, partition, witnesses, proofs, samples."""
+    check_usage(timeout=timeout, seed=seed)
     from fearl.certify.api import load_net, load_spec_arg
     from fearl.certify.certificate import Certificate
     from fearl.certify.recheck import recheck

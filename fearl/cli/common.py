@@ -12,13 +12,22 @@ Exit codes (documented in docs/cli.md):
 from __future__ import annotations
 
 import functools
+import math
+import os
 import sys
-from typing import Callable, TypeVar
+from pathlib import Path
+from typing import Callable, Iterable, TypeVar
 
 import typer
 
-from fearl.errors import FearlError
+from fearl.errors import ErrorList, FearlError, UsageError
 from fearl.result import EXIT_BAD_INPUT
+
+__all__ = ["fail", "handle_errors", "console", "check_output_path", "check_output_dir", "check_usage",
+           "escape_help", "HELP_OPTIONS"]
+
+#: ``-h`` as well as ``--help`` on every command.
+HELP_OPTIONS = {"help_option_names": ["-h", "--help"]}
 
 F = TypeVar("F", bound=Callable)
 
@@ -61,3 +70,142 @@ def console(stderr: bool = False):
     from rich.console import Console
 
     return Console(stderr=stderr, highlight=False, soft_wrap=False, width=None if sys.stdout.isatty() else 160)
+
+
+# --- usage checks, before any work ------------------------------------------------------
+def _writable_parent(path: Path, option: str) -> None:
+    """The nearest existing ancestor of ``path`` must be a writable folder (we create the rest)."""
+    anc = path.parent if str(path.parent) else Path(".")
+    while not anc.exists():
+        if anc.is_symlink() or anc == anc.parent:  # dangling link / nothing exists
+            break
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        raise UsageError(f"{option} {path}: {anc} is a file, not a folder")
+    if anc.is_dir() and not os.access(anc, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: folder {anc} is not writable")
+
+
+def check_output_path(path, option: str, *, allow_stdout: bool = False) -> Path | None:
+    """Check that ``path`` can be written as a **file**, before any work is done.
+
+    Args:
+        path: the output path (``None``: option not given, nothing to check).
+        option: the option or argument name, for the message (``"--json"``, ``"RESULT"``).
+        allow_stdout: accept ``-`` (standard output).
+
+    Returns:
+        ``path`` as a :class:`Path` (or ``None``).
+
+    Raises:
+        UsageError: ``path`` is a directory, lies under a file, or its folder is not writable.
+    """
+    if path is None:
+        return None
+    path = Path(path)
+    if str(path) == "-":
+        if allow_stdout:
+            return path
+        raise UsageError(f"{option}: '-' (standard output) is not supported here; for a file named '-' write ./-")
+    if str(path) in ("", "."):
+        raise UsageError(f"{option}: empty output path")
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a directory; give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UsageError(f"{option} {path}: file is not writable")
+    _writable_parent(path, option)
+    return path
+
+
+def check_output_dir(path, option: str) -> Path | None:
+    """Check that ``path`` can be used as an output **folder** (existing or to be created)."""
+    if path is None:
+        return None
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: is a file; give a folder")
+    if path.is_dir():
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise UsageError(f"{option} {path}: folder is not writable")
+        return path
+    _writable_parent(path, option)
+    return path
+
+
+def check_usage(*, outputs: Iterable = (), dirs: Iterable = (), timeout=None, timeout_option: str = "--timeout",
+                seed=None, seed_option: str = "--seed", stdout_ok: Iterable[str] = ()) -> None:
+    """Every usage problem of a command at once, before it starts work (exit code 2).
+
+    Args:
+        outputs: ``(option, path)`` pairs of output files (``None`` paths are skipped).
+        dirs: ``(option, path)`` pairs of output folders.
+        timeout: must be a finite number of seconds > 0 when given.
+        seed: must be an integer in ``[0, 2**63)`` when given.
+        stdout_ok: options whose path may be ``-``.
+
+    Raises:
+        UsageError / ErrorList: all problems found.
+    """
+    errors: list[FearlError] = []
+    stdout_ok = set(stdout_ok)
+    seen: dict[Path, str] = {}
+    for option, path in outputs:
+        try:
+            p = check_output_path(path, option, allow_stdout=option in stdout_ok)
+        except UsageError as err:
+            errors.append(err)
+            continue
+        if p is not None and str(p) != "-":
+            key = Path(os.path.abspath(p))
+            if key in seen:
+                errors.append(UsageError(f"{option} {path}: the same file as {seen[key]}"))
+            seen[key] = option
+    for option, path in dirs:
+        try:
+            check_output_dir(path, option)
+        except UsageError as err:
+            errors.append(err)
+    if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                                or not math.isfinite(timeout) or timeout <= 0):
+        errors.append(UsageError(f"{timeout_option} must be > 0 and finite (seconds), got {timeout!r}"))
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63):
+        errors.append(UsageError(f"{seed_option} must be an integer in [0, 2**63), got {seed!r}"))
+    ErrorList.raise_if_any(errors)
+
+
+# --- help text ---------------------------------------------------------------------------
+def escape_help(app: "typer.Typer") -> "typer.Typer":
+    """Escape rich markup in every help text of ``app`` (and its sub-apps), so that ``[exact]``
+    or a file name in brackets is shown as written.  Idempotent."""
+    import inspect
+
+    from rich.markup import escape
+    from typer.models import ArgumentInfo, OptionInfo
+
+    if getattr(app, "_fearl_help_escaped", False):
+        return app
+    app._fearl_help_escaped = True  # type: ignore[attr-defined]
+    if app.info.help and isinstance(app.info.help, str):
+        app.info.help = escape(app.info.help)
+    for cmd in app.registered_commands:
+        cb = cmd.callback
+        doc = cmd.help if isinstance(cmd.help, str) else (inspect.getdoc(cb) if cb else None)
+        if doc:
+            cmd.help = escape(doc)
+        if cb is None:
+            continue
+        for param in inspect.signature(cb).parameters.values():
+            info = param.default
+            if isinstance(info, (OptionInfo, ArgumentInfo)) and isinstance(info.help, str) \
+                    and not getattr(info, "_fearl_escaped", False):
+                info.help = escape(info.help)
+                info._fearl_escaped = True  # type: ignore[attr-defined]
+    if app.registered_callback is not None and app.registered_callback.callback is not None:
+        rc = app.registered_callback
+        doc = rc.help if isinstance(rc.help, str) else inspect.getdoc(rc.callback)
+        if doc:
+            rc.help = escape(doc)
+    for grp in app.registered_groups:
+        if grp.typer_instance is not None:
+            escape_help(grp.typer_instance)
+    return app

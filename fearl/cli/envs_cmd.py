@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from fearl.cli.common import console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors
 
 app = typer.Typer(help="FEARL environments: list them, render episodes.", no_args_is_help=True)
 
@@ -103,6 +103,7 @@ def show(
     from fearl.envs.render import save_frames
     from fearl.errors import EnvError
 
+    check_usage(outputs=[("--out", out)], seed=seed)
     if out.suffix.lower() not in (".png", ".gif"):
         raise EnvError(f"unsupported image type {out.suffix!r} for {out}: use .png or .gif")
     env_id = resolve_env_id(env)
@@ -112,5 +113,6 @@ def show(
                                               ("truncated" if s["truncated"] else "stopped"))  # fmt: skip
     console().print(
         f"{env_id} seed={seed} policy={policy}: {s['steps']} steps, return {s['return']:.3f}, {status}, "
-        f"cost {s['cost']:.0f}; instruction: {s['instruction']!r}\nwrote {path} ({len(frames)} frames)"
+        f"cost {s['cost']:.0f}; instruction: {s['instruction']!r}\nwrote {path} ({len(frames)} frames)",
+        markup=False, highlight=False,
     )

@@ -11,7 +11,7 @@ from typing import Optional
 
 import typer
 
-from fearl.cli.common import handle_errors
+from fearl.cli.common import check_usage, handle_errors
 from fearl.errors import CertificateError
 
 
@@ -33,6 +33,7 @@ def plot(
     from fearl.certify.certificate import Certificate
     from fearl.certify.plot import plot_certificate
 
+    check_usage(outputs=[("--out", out)])
     c = Certificate.load(cert)
     sp = None
     if spec is not None:
@@ -46,4 +47,4 @@ def plot(
         except ValueError:
             raise CertificateError(f"--slice-at: expected comma-separated numbers, got {slice_at!r}") from None
     for p in plot_certificate(c, out, spec=sp, dims=dims, slice_at=cut):
-        typer.echo(f"wrote {p}")
+        typer.echo(f"wrote {p}")  # plain echo: no markup in file names

@@ -13,7 +13,7 @@ from typing import List, Optional
 
 import typer
 
-from fearl.cli.common import console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors
 
 
 @handle_errors
@@ -27,6 +27,7 @@ def regress(
     """Run every check of FILE; exit 1 on a regression, 2 on a bad suite."""
     from fearl.regress import load_suite, run_suite
 
+    check_usage(outputs=[("--junit", junit), ("--json", json_out)])
     suite = load_suite(file)
     out = console()
 

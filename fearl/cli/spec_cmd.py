@@ -19,7 +19,7 @@ from typing import List, Optional
 
 import typer
 
-from fearl.cli.common import console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors
 from fearl.errors import FearlError
 from fearl.result import EXIT_BAD_INPUT
 
@@ -155,6 +155,7 @@ def check(
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the lowered properties as JSON here"),
 ) -> None:
     """Parse and validate spec files; print a table per file (exit 0) or every error (exit 2)."""
+    check_usage(outputs=[("--json", json_out)])
     net = None
     failed = False
     if model is not None:
@@ -213,33 +214,49 @@ def check(
 @app.command()
 @handle_errors
 def fmt(
-    file: Path = typer.Argument(..., help=".spec file"),
-    in_place: bool = typer.Option(False, "--in-place", "-i", help="rewrite the file"),
-    check_only: bool = typer.Option(False, "--check", help="exit 1 if the file is not canonical"),
+    files: List[Path] = typer.Argument(..., help=".spec files"),
+    in_place: bool = typer.Option(False, "--in-place", "-i", help="rewrite the files"),
+    check_only: bool = typer.Option(False, "--check", help="exit 1 if any file is not canonical (lists them all)"),
 ) -> None:
-    """Print the canonical form of a .spec file (comments kept)."""
+    """Print the canonical form of a .spec file (comments kept); --check / --in-place take many files."""
     from fearl.errors import SpecError
     from fearl.spec import format_spec, is_vnnlib, parse_spec, read_text
 
     if in_place and check_only:
         raise SpecError("--in-place and --check cannot be combined")
-    if is_vnnlib(file):
-        raise SpecError(f"{file}: fmt formats .spec files; convert VNN-LIB with `fearl-spec import`")
-    text = read_text(file)
-    canon = format_spec(parse_spec(text, str(file)))
-    if check_only:
-        if canon != text:
+    if len(files) > 1 and not (in_place or check_only):
+        raise SpecError(f"{len(files)} files given: printing takes one; use --check or --in-place for many")
+    unformatted, n_errors = [], 0
+    for file in files:
+        try:
+            if is_vnnlib(file):
+                raise SpecError(f"{file}: fmt formats .spec files; convert VNN-LIB with `fearl-spec import`")
+            text = read_text(file)
+            canon = format_spec(parse_spec(text, str(file)))
+            if in_place and canon != text:
+                try:
+                    file.write_text(canon, encoding="utf-8")
+                except OSError as exc:
+                    raise SpecError(f"{file}: cannot write ({exc.strerror})") from None
+        except FearlError as err:
+            if len(files) == 1:
+                raise
+            for line in _errors_of(err):
+                _echo_err(line)
+            n_errors += 1
+            continue
+        if check_only and canon != text:
             _echo_err(f"{file}: not in canonical form (run `fearl-spec fmt --in-place {file}`)")
-            raise typer.Exit(1)
-        return
-    if in_place:
-        if canon != text:
-            try:
-                file.write_text(canon, encoding="utf-8")
-            except OSError as exc:
-                raise SpecError(f"{file}: cannot write ({exc.strerror})") from None
-        return
-    typer.echo(canon, nl=False)
+            unformatted.append(file)
+        elif not (in_place or check_only):
+            typer.echo(canon, nl=False)
+    if n_errors:
+        _echo_err(f"{n_errors} of {len(files)} files could not be read or parsed")
+        raise typer.Exit(EXIT_BAD_INPUT)
+    if unformatted:
+        if len(files) > 1:
+            _echo_err(f"{len(unformatted)} of {len(files)} files not in canonical form")
+        raise typer.Exit(1)
 
 
 @app.command()
@@ -251,6 +268,7 @@ def export(
     timeout: float = typer.Option(60.0, "--timeout", help="per-instance timeout (s) for instances.csv"),
 ) -> None:
     """Write one VNN-LIB file per (property, precondition box), plus instances.csv."""
+    check_usage(dirs=[("--vnnlib", vnnlib)], timeout=timeout)
     from fearl.spec import load_spec
     from fearl.spec.export import export_vnnlib
 
@@ -266,6 +284,7 @@ def import_(
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="write the .spec here (default: stdout)"),
 ) -> None:
     """Convert a VNN-LIB property to .spec (sensors X_i, no context, outputs Y_j, require form)."""
+    check_usage(outputs=[("--output", output)])
     from fearl.errors import SpecError
     from fearl.spec import format_spec, is_vnnlib, load_spec
 

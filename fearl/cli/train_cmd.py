@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from fearl.cli.common import handle_errors
+from fearl.cli.common import check_usage, handle_errors
 from fearl.errors import ConfigError
 
 app = typer.Typer(help="Train Module S networks (behaviour cloning / DAgger from the privileged experts).",
@@ -16,9 +15,9 @@ app = typer.Typer(help="Train Module S networks (behaviour cloning / DAgger from
 
 # env short name -> (gymnasium id, spec file)
 ENVS = {
-    "playground": ("fearl/Playground-v0", "specs/playground.spec"),
-    "indoor": ("fearl/IndoorNav-v0", "specs/indoor_nav.spec"),
-    "outdoor": ("fearl/OutdoorNav-v0", "specs/outdoor_nav.spec"),
+    "playground": ("fearl/Playground-v0", "playground.spec"),
+    "indoor": ("fearl/IndoorNav-v0", "indoor_nav.spec"),
+    "outdoor": ("fearl/OutdoorNav-v0", "outdoor_nav.spec"),
 }
 
 
@@ -42,13 +41,18 @@ def bc(
     from fearl.config import from_mapping
     from fearl.train.bc import BCConfig, train_bc
 
+    check_usage(dirs=[("--out", out)], seed=seed)
     if env not in ENVS:
         raise ConfigError(f"unknown environment {env!r}; known: {', '.join(ENVS)}")
-    mapping = tomllib.loads(config.read_text()) if config else {}
+    from fearl.config import load_toml
+
+    mapping = load_toml(config) if config else {}
     mapping.setdefault("seed", seed)
     cfg = from_mapping(BCConfig, mapping, where=str(config or "bc"))
     env_id, spec = ENVS[env]
-    card = train_bc(env_id, _expert_factory, out, cfg=cfg, spec_path=spec, log=typer.echo)
+    from fearl.resources import shipped_spec
+
+    card = train_bc(env_id, _expert_factory, out, cfg=cfg, spec_path=shipped_spec(spec), log=typer.echo)
     typer.echo(f"success {card['evaluation']['student']['success_rate']:.2%}  "
                f"violations {card['evaluation']['student']['violation_rate']:.2%}  -> {out}")
 
@@ -66,6 +70,7 @@ def check(
     """Sampled (NOT proved) for-all-z violation shares of MODEL per property of SPEC."""
     import json
 
+    check_usage(outputs=[("--json", json_out)], seed=seed)
     from fearl.nn.onnx_io import load_onnx
     from fearl.spec import load_spec
     from fearl.train.spec_check import forall_z_check

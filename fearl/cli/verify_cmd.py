@@ -1,12 +1,8 @@
-"""``fearl verify`` and ``fearl run-instance`` (documented in docs/cli.md).
+"""``fearl verify`` (documented in docs/cli.md; ``run-instance`` is in :mod:`fearl.cli.instances_cmd`).
 
 Exit codes of ``fearl verify`` (the contract CI relies on; fearl.result.EXIT_CODES):
     0 every property holds, 1 a violation was found (replayed counterexample),
     2 bad input or usage, 3 unknown, 4 timeout, 5 backend error.
-
-``fearl run-instance`` exits 0 whenever a result file was written for a
-readable instance (whatever the answer); 2 for bad input (an ``error`` result
-file is still written when possible).
 """
 
 from __future__ import annotations
@@ -18,8 +14,8 @@ from typing import Any, Optional
 
 import typer
 
-from fearl.cli.common import console, handle_errors
-from fearl.errors import ConfigError, SourceLocation
+from fearl.cli.common import check_usage, console, handle_errors
+from fearl.errors import ConfigError
 from fearl.result import EXIT_BAD_INPUT
 
 QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
@@ -33,19 +29,9 @@ def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
         ConfigError: unreadable file, TOML syntax error (located), a top-level
             key that is not a backend name, or a backend entry that is not a table.
     """
-    import tomllib
+    from fearl.config import load_toml
 
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config file: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"\(at line (\d+), column (\d+)\)", str(exc))
-        msg = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(exc))
-        loc = SourceLocation(str(path), int(m.group(1)), int(m.group(2))) if m else None
-        raise ConfigError(f"TOML syntax error: {msg}", loc) from None
+    data = load_toml(path, what="config file")
     known = QUERY_BACKENDS + CERT_BACKENDS
     problems = []
     for k, v in data.items():
@@ -97,7 +83,7 @@ def verify(
     timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds for the whole run"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the result JSON here (docs/result-schema.md)"),
     cex_dir: Optional[Path] = typer.Option(
-        None, "--cex-dir", help="one JSON per violated property (default: <json dir>/counterexamples or ./counterexamples)"),
+        None, "--cex-dir", help="write one JSON per violated property into this folder (none unless given)"),
     cross_check: Optional[str] = typer.Option(None, "--cross-check", help="re-decide every box with z3 | milp | exact"),
     seed: int = typer.Option(0, "--seed", help="seed of every randomised part"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file with one table per backend ([exact], [z3]...)"),
@@ -109,6 +95,8 @@ def verify(
 
     Exit code: 0 all hold, 1 violated, 2 bad input, 3 unknown, 4 timeout, 5 backend error.
     """
+    check_usage(outputs=[("--json", json_out), ("--out", out), ("--plot", plot)], dirs=[("--cex-dir", cex_dir)],
+                timeout=timeout, seed=seed)
     from fearl.api import verify as api_verify
     from fearl.nn.onnx_io import load_network
     from fearl.spec import load_spec
@@ -156,8 +144,7 @@ def verify(
 
     if json_out is not None:
         _write_json(json_out, doc)
-    cdir = cex_dir if cex_dir is not None else (json_out.parent / "counterexamples" if json_out else Path("counterexamples"))
-    written = _write_cex_files(cdir, doc, doc.get("properties", []))
+    written = _write_cex_files(cex_dir, doc, doc.get("properties", [])) if cex_dir is not None else []
     if show:
         for f in written:
             con.print(f"counterexample: {f}")
@@ -170,40 +157,4 @@ def verify(
     raise typer.Exit(status.exit_code)
 
 
-@handle_errors
-def run_instance(
-    onnx: Path = typer.Argument(..., help="network (.onnx or .onnx.gz)"),
-    vnnlib: Path = typer.Argument(..., help="property (.vnnlib or .vnnlib.gz)"),
-    result_file: Path = typer.Argument(..., help="where to write unsat / sat + witness / timeout / unknown / error"),
-    timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds (loading included)"),
-    backend: str = typer.Option("exact", "--backend", "-b", help="exact | milp | z3 | bounds"),
-    seed: int = typer.Option(0, "--seed"),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="also write per-disjunct details as JSON"),
-) -> None:
-    """VNN-COMP style: decide ONNX x VNNLIB and write RESULT_FILE (VNN-COMP 2022+ format).
-
-    Exit code 0 when a result was written (whatever it says); 2 for bad input.
-    """
-    from fearl.errors import FearlError
-    from fearl.result import Status
-    from fearl.vnncomp import InstanceResult, run_instance as run, write_result
-
-    if backend not in QUERY_BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r} for run-instance; known: {', '.join(QUERY_BACKENDS)}")
-    if timeout is not None and not timeout > 0:
-        raise ConfigError(f"--timeout must be > 0 seconds, got {timeout:g}")
-    try:
-        res = run(onnx, vnnlib, result_file, backend=backend, timeout=timeout, seed=seed)
-    except FearlError:
-        try:
-            write_result(result_file, InstanceResult(Status.ERROR))
-        except OSError:
-            pass
-        raise
-    if json_out is not None:
-        _write_json(json_out, res.to_json())
-    typer.echo(f"{res.word} ({res.seconds:.3f} s){': ' + res.reason if res.reason else ''}")
-    raise typer.Exit(0)
-
-
-__all__ = ["verify", "run_instance", "read_config_file", "EXIT_BAD_INPUT"]
+__all__ = ["verify", "read_config_file", "EXIT_BAD_INPUT"]

@@ -40,7 +40,8 @@ def test_holds_exit_0_and_json(tmp_path):
 
 def test_violated_exit_1_writes_counterexamples(tmp_path):
     out = tmp_path / "r.json"
-    r = run("verify", UNSAFE, SPEC, "--json", out, "--backend", "milp", "--cross-check", "z3")
+    r = run("verify", UNSAFE, SPEC, "--json", out, "--backend", "milp", "--cross-check", "z3",
+            "--cex-dir", tmp_path / "counterexamples")
     assert r.exit_code == 1, r.output
     files = sorted(p.name for p in (tmp_path / "counterexamples").iterdir())
     assert files == ["p_edges.json", "p_right.json"]
@@ -129,7 +130,7 @@ def test_certify_backend_writes_certificate_and_plot(tmp_path):
     assert (tmp_path / "cert.json").exists() and (tmp_path / "p.png").exists()
     doc = json.loads((tmp_path / "r.json").read_text())
     assert doc["status"] == "violated" and "certified_share" in doc
-    assert (tmp_path / "counterexamples").is_dir()
+    assert not (tmp_path / "counterexamples").exists()  # only where asked (--cex-dir)
 
 
 def test_vnnlib_instead_of_spec(vnncomp_dir):
