@@ -37,7 +37,13 @@ from fearl.spec.property import UnsafeSet
 from fearl.solvers.query import Query
 
 __all__ = ["VNNCOMP_ATOL", "InstanceResult", "OrtModel", "ort_check", "solve_instance", "format_result",
-           "write_result", "run_instance"]
+           "write_result", "run_instance", "Instance", "read_instances_csv", "solve_instances", "RESULT_WORDS",
+           "RESULTS_CSV_HEADER", "write_results_csv"]
+
+#: The words of a VNN-COMP result file / results.csv, in summary order.
+RESULT_WORDS = ("sat", "unsat", "unknown", "timeout", "error")
+#: Columns of the ``results.csv`` written by :func:`solve_instances` (``fearl run-instances``).
+RESULTS_CSV_HEADER = ("onnx", "vnnlib", "timeout", "result", "seconds", "reason")
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,3 +176,143 @@ def run_instance(onnx_path, vnnlib_path, result_path, *, backend: str = "exact",
     res = solve_instance(onnx_path, vnnlib_path, backend=backend, timeout=timeout, config=config, seed=seed)
     write_result(result_path, res)
     return res
+
+
+# --- instances.csv --------------------------------------------------------------------
+@dataclass(frozen=True)
+class Instance:
+    """One line of a VNN-COMP ``instances.csv``: ``onnx,vnnlib,timeout``.
+
+    Attributes:
+        onnx: the network, resolved against the CSV's folder.
+        vnnlib: the property, resolved the same way.
+        timeout: seconds the competition gives the instance.
+        line: the CSV line (1-based), for messages.
+        onnx_text, vnnlib_text: the paths as written in the CSV.
+    """
+
+    onnx: Path
+    vnnlib: Path
+    timeout: float
+    line: int
+    onnx_text: str = ""
+    vnnlib_text: str = ""
+
+
+def read_instances_csv(path, *, check_files: bool = True) -> list[Instance]:
+    """Read a VNN-COMP ``instances.csv`` (no header; ``onnx,vnnlib,timeout`` per line).
+
+    Relative paths are relative to the CSV's folder (as in the competition's
+    benchmark folders).  Every problem is reported at once, located
+    ``file:line:col``: a wrong number of columns, a timeout that is not a
+    finite number > 0, a missing file.
+
+    Raises:
+        ConfigError / ErrorList: the problems.
+    """
+    import csv
+    import math
+
+    from fearl.errors import ConfigError, ErrorList, SourceLocation
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read instances file: {getattr(exc, 'strerror', None) or exc}") from None
+    base = path.parent
+    out: list[Instance] = []
+    errors = []
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
+            continue
+
+        def err(msg: str, col: int = 1) -> None:
+            errors.append(ConfigError(msg, SourceLocation(str(path), lineno, col)))
+
+        if len(row) != 3:
+            err(f"expected 3 columns onnx,vnnlib,timeout, got {len(row)}")
+            continue
+        onnx_s, vnnlib_s, t_s = (c.strip() for c in row)
+        col_t = len(row[0]) + len(row[1]) + 3
+        try:
+            timeout = float(t_s)
+        except ValueError:
+            err(f"timeout {t_s!r} is not a number", col_t)
+            continue
+        if not math.isfinite(timeout) or timeout <= 0:
+            err(f"timeout must be a finite number of seconds > 0, got {t_s}", col_t)
+            continue
+        onnx, vnnlib = (base / onnx_s), (base / vnnlib_s)
+        bad = False
+        for what, p, col in (("onnx", onnx, 1), ("vnnlib", vnnlib, len(row[0]) + 2)):
+            if check_files and not p.is_file():
+                err(f"{what} file not found: {p}", col)
+                bad = True
+        if not bad:
+            out.append(Instance(onnx, vnnlib, timeout, lineno, onnx_s, vnnlib_s))
+    ErrorList.raise_if_any(errors)
+    if not out:
+        raise ConfigError(f"{path}: no instances")
+    return out
+
+
+def solve_instances(instances, *, backend: str = "exact", timeout_scale: float = 1.0, config=None, seed: int = 0,
+                    results_dir=None, on_result=None) -> list[tuple[Instance, InstanceResult]]:
+    """Decide every instance with its own (scaled) timeout; a failing instance is an ``error`` row.
+
+    Args:
+        instances: from :func:`read_instances_csv`.
+        backend, config, seed: as for :func:`solve_instance`.
+        timeout_scale: each instance gets ``timeout * timeout_scale`` seconds.
+        results_dir: if given, one VNN-COMP result file per instance is written
+            there (``<line>_<onnx stem>_<vnnlib stem>.txt``).
+        on_result: called with ``(instance, result)`` after each instance.
+
+    Returns:
+        ``(instance, result)`` pairs in file order.
+    """
+    from fearl.errors import FearlError
+
+    rows = []
+    for inst in instances:
+        t0 = time.perf_counter()
+        try:
+            res = solve_instance(inst.onnx, inst.vnnlib, backend=backend, timeout=inst.timeout * timeout_scale,
+                                 config=config, seed=seed)
+        except FearlError as exc:
+            res = InstanceResult(Status.ERROR, reason=str(exc).splitlines()[0], seconds=time.perf_counter() - t0)
+        except Exception as exc:  # noqa: BLE001 - a bug on one instance must not lose the others' rows
+            res = InstanceResult(Status.ERROR, reason=f"internal error: {type(exc).__name__}: {exc}",
+                                 seconds=time.perf_counter() - t0)
+        if results_dir is not None:
+            name = f"{inst.line}_{_stem(inst.onnx)}_{_stem(inst.vnnlib)}.txt"
+            write_result(Path(results_dir) / name, res)
+        rows.append((inst, res))
+        if on_result is not None:
+            on_result(inst, res)
+    return rows
+
+
+def _stem(p: Path) -> str:
+    name = p.name
+    for suffix in (".gz", ".onnx", ".vnnlib"):
+        name = name.removesuffix(suffix)
+    return name
+
+
+def write_results_csv(path, rows) -> Path:
+    """``results.csv``: :data:`RESULTS_CSV_HEADER` then one row per instance (paths as in the input CSV)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RESULTS_CSV_HEADER)
+    for inst, res in rows:
+        w.writerow([inst.onnx_text or str(inst.onnx), inst.vnnlib_text or str(inst.vnnlib), f"{inst.timeout:g}",
+                    res.word, f"{res.seconds:.3f}", res.reason])
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(buf.getvalue())
+    return p

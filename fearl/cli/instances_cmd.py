@@ -1,4 +1,4 @@
-"""``fearl run-instance``: the VNN-COMP interface (docs/cli.md).
+"""``fearl run-instance`` and ``fearl run-instances``: the VNN-COMP interface (docs/cli.md).
 
 ``fearl run-instance ONNX VNNLIB RESULT`` decides one instance and writes the
 VNN-COMP result file; it is what ``vnncomp_scripts/run_instance.sh`` calls.
@@ -7,6 +7,11 @@ Exit code 0 whenever a result file was written for a readable instance
 still written when the inputs, not the output path, are at fault).  A result
 file from an earlier run is removed before any work, so a run that dies
 leaves no stale answer behind.
+
+``fearl run-instances instances.csv --out results.csv`` runs a whole
+benchmark folder's ``instances.csv`` (``onnx,vnnlib,timeout`` per line,
+relative to the CSV) and prints a summary table.  Exit code 0 when every
+instance ran (whatever the answers), 2 for a bad CSV or usage.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from fearl.errors import ConfigError
 
 QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
 
-__all__ = ["run_instance"]
+__all__ = ["run_instance", "run_instances", "summary_rows"]
 
 
 def _check_backend(backend: str, command: str) -> None:
@@ -65,4 +70,65 @@ def run_instance(
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(res.to_json(), indent=2) + "\n")
     typer.echo(f"{res.word} ({res.seconds:.3f} s){': ' + res.reason if res.reason else ''}")
+    raise typer.Exit(0)
+
+
+def summary_rows(rows) -> list[tuple[str, int, float]]:
+    """``(result word, count, total seconds)`` per result word that occurs, in :data:`RESULT_WORDS` order."""
+    from fearl.vnncomp import RESULT_WORDS
+
+    out = []
+    for word in RESULT_WORDS:
+        secs = [res.seconds for _, res in rows if res.word == word]
+        if secs:
+            out.append((word, len(secs), sum(secs)))
+    return out
+
+
+@handle_errors
+def run_instances(
+    instances: Path = typer.Argument(..., help="VNN-COMP instances.csv (onnx,vnnlib,timeout; paths relative to it)"),
+    out: Path = typer.Option(..., "--out", "-o", help="results CSV to write (onnx,vnnlib,timeout,result,seconds,reason)"),
+    timeout_scale: float = typer.Option(1.0, "--timeout-scale", help="multiply every instance's timeout by this"),
+    backend: str = typer.Option("exact", "--backend", "-b", help="exact | milp | z3 | bounds"),
+    seed: int = typer.Option(0, "--seed", help="seed of every randomised part (>= 0)"),
+    results_dir: Optional[Path] = typer.Option(
+        None, "--results-dir", help="also write one VNN-COMP result file (with the witness) per instance here"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no per-instance lines"),
+) -> None:
+    """Run every instance of INSTANCES (a VNN-COMP benchmark's instances.csv) and summarise.
+
+    Exit code 0 when every instance ran (whatever the answers); 2 for a bad CSV or usage.
+    """
+    from rich.markup import escape
+    from rich.table import Table
+
+    from fearl.vnncomp import read_instances_csv, solve_instances, write_results_csv
+
+    check_usage(outputs=[("--out", out)], dirs=[("--results-dir", results_dir)], seed=seed,
+                timeout=timeout_scale, timeout_option="--timeout-scale")
+    _check_backend(backend, "run-instances")
+    todo = read_instances_csv(instances)
+    con = console()
+    n = len(todo)
+
+    def progress(inst, res) -> None:
+        if not quiet:
+            con.print(f"[{inst.line:3d}] {inst.onnx_text} {inst.vnnlib_text}: {res.word} ({res.seconds:.2f} s)"
+                      + (f" {res.reason}" if res.reason and res.word != "unsat" else ""),
+                      markup=False, highlight=False)
+
+    rows = solve_instances(todo, backend=backend, timeout_scale=timeout_scale, seed=seed,
+                           results_dir=results_dir, on_result=progress)
+    write_results_csv(out, rows)
+    table = Table(title=f"{n} instances of {escape(instances.name)}, backend {backend}")
+    table.add_column("result")
+    table.add_column("instances", justify="right")
+    table.add_column("share", justify="right")
+    table.add_column("total s", justify="right")
+    for word, count, secs in summary_rows(rows):
+        table.add_row(word, str(count), f"{100 * count / n:.0f}%", f"{secs:.2f}")
+    table.add_row("all", str(n), "100%", f"{sum(r.seconds for _, r in rows):.2f}", style="bold")
+    con.print(table)
+    con.print(f"wrote {out}", markup=False, highlight=False)
     raise typer.Exit(0)

@@ -43,6 +43,7 @@ def _main(
 _COMMANDS = [
     ("fearl.cli.verify_cmd", "command", "verify"),
     ("fearl.cli.instances_cmd", "command", "run-instance"),
+    ("fearl.cli.instances_cmd", "command", "run-instances"),
     ("fearl.cli.certificate_cmd", "group", "certificate"),
     ("fearl.cli.plot_cmd", "command", "plot"),
     ("fearl.cli.regress_cmd", "command", "regress"),

@@ -264,7 +264,7 @@ def fmt(
 def export(
     file: Path = typer.Argument(..., help=".spec or .vnnlib file"),
     vnnlib: Path = typer.Option(..., "--vnnlib", help="output directory"),
-    model: Optional[Path] = typer.Option(None, "--model", help="ONNX path written into instances.csv"),
+    model: Optional[Path] = typer.Option(None, "--model", help="the ONNX network: named in instances.csv (copied into the folder)"),
     timeout: float = typer.Option(60.0, "--timeout", help="per-instance timeout (s) for instances.csv"),
 ) -> None:
     """Write one VNN-LIB file per (property, precondition box), plus instances.csv."""
@@ -274,7 +274,7 @@ def export(
 
     spec = load_spec(file)
     paths = export_vnnlib(spec, vnnlib, model=str(model) if model else None, timeout_s=timeout)
-    typer.echo(f"wrote {len(paths)} VNN-LIB files and instances.csv to {vnnlib}")
+    typer.echo(f"wrote {len(paths)} VNN-LIB files{' and instances.csv' if model else ' (no --model: no instances.csv)'} to {vnnlib}")
 
 
 @app.command("import")

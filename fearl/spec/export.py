@@ -81,33 +81,59 @@ def _safe(name: str) -> str:
 
 
 def export_vnnlib(spec, out_dir, model: str | None = None, timeout_s: float = 60.0) -> list[Path]:
-    """Write every (property, box) of ``spec`` as VNN-LIB plus ``instances.csv``.
+    """Write every (property, box) of ``spec`` as VNN-LIB, plus a VNN-COMP ``instances.csv``.
+
+    ``out_dir`` becomes a benchmark folder the competition's tools accept:
+    ``instances.csv`` has one ``onnx,vnnlib,timeout`` line per file, both
+    paths **relative to** ``out_dir`` (no absolute paths, no ``..``).  The
+    network is copied into ``out_dir/onnx/`` unless it already lies inside
+    ``out_dir``.
 
     Args:
         spec: a lowered Spec.
         out_dir: created if missing.
-        model: ONNX path for the ``instances.csv`` first column (written
-            relative to ``out_dir`` when possible; empty when ``None``).
-        timeout_s: third column of ``instances.csv`` (seconds).
+        model: the ONNX network (``.onnx`` / ``.onnx.gz``) the instances are
+            about.  Without it only the VNN-LIB files are written (an
+            ``instances.csv`` must name its network).
+        timeout_s: per-instance timeout, the third column (finite, > 0).
 
     Returns:
         The VNN-LIB paths written, in spec order.
 
     Raises:
-        SpecError: ``out_dir`` cannot be created or written.
+        SpecError: bad timeout, missing or non-ONNX model, or ``out_dir``
+            cannot be created or written.
     """
+    import math
+    import shutil
+
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) or not math.isfinite(timeout_s) \
+            or timeout_s <= 0:
+        raise SpecError(f"instances.csv timeout must be a finite number of seconds > 0, got {timeout_s!r}")
+    if model is not None:
+        model_path = Path(model)
+        if not (model_path.name.endswith(".onnx") or model_path.name.endswith(".onnx.gz")):
+            raise SpecError(f"{model_path}: instances.csv needs an ONNX network (.onnx or .onnx.gz)")
+        if not model_path.is_file():
+            raise SpecError(f"{model_path}: no such ONNX file (instances.csv must name an existing network)")
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise SpecError(f"{out}: cannot create export directory ({exc.strerror})") from None
-    stem = Path(spec.source).name.split(".")[0] if spec.source else "spec"
     onnx_rel = ""
     if model is not None:
         try:
-            onnx_rel = str(Path(model).resolve().relative_to(out.resolve()))
-        except ValueError:
-            onnx_rel = str(Path(model).resolve())
+            onnx_rel = model_path.resolve().relative_to(out.resolve()).as_posix()
+        except ValueError:  # outside the folder: ship a copy
+            dest = out / "onnx" / model_path.name
+            try:
+                dest.parent.mkdir(exist_ok=True)
+                shutil.copyfile(model_path, dest)
+            except OSError as exc:
+                raise SpecError(f"{dest}: cannot copy the network ({exc.strerror})") from None
+            onnx_rel = f"onnx/{model_path.name}"
+    stem = Path(spec.source).name.split(".")[0] if spec.source else "spec"
     paths, rows = [], []
     for prop in spec.properties:
         for k in range(len(prop.sensor_boxes)):
@@ -118,9 +144,13 @@ def export_vnnlib(spec, out_dir, model: str | None = None, timeout_s: float = 60
             except OSError as exc:
                 raise SpecError(f"{path}: cannot write ({exc.strerror})") from None
             paths.append(path)
-            rows.append(f"{onnx_rel},{name},{fmt_num(timeout_s)}")
+            rows.append(f"{onnx_rel},{name},{fmt_num(float(timeout_s))}")
+    csv = out / "instances.csv"
+    if model is None:
+        csv.unlink(missing_ok=True)  # an old one would name another network
+        return paths
     try:
-        (out / "instances.csv").write_text("\n".join(rows) + ("\n" if rows else ""), encoding="utf-8")
+        csv.write_text("\n".join(rows) + ("\n" if rows else ""), encoding="utf-8")
     except OSError as exc:
-        raise SpecError(f"{out / 'instances.csv'}: cannot write ({exc.strerror})") from None
+        raise SpecError(f"{csv}: cannot write ({exc.strerror})") from None
     return paths

@@ -126,7 +126,8 @@ def test_fmt(tmp_path):
 
 
 def test_export_and_import(tmp_path, vnncomp_dir):
-    r = run("export", ROOT / "specs" / "indoor_nav.spec", "--vnnlib", tmp_path / "v", "--model", tmp_path / "m.onnx")
+    r = run("export", ROOT / "specs" / "indoor_nav.spec", "--vnnlib", tmp_path / "v",
+            "--model", ROOT / "models" / "indoor" / "module_s.onnx")
     assert r.exit_code == 0, r.stderr
     files = sorted((tmp_path / "v").glob("*.vnnlib"))
     assert len(files) == 5 and (tmp_path / "v" / "instances.csv").read_text().count("\n") == 5

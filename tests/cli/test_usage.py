@@ -71,6 +71,7 @@ def test_check_usage_reports_everything_at_once(tmp_path):
     (["run-instance", VNN / "onnx/test_nano.onnx", VNN / "vnnlib/test_nano.vnnlib", "{d}"], "RESULT_FILE"),
     (["run-instance", VNN / "onnx/test_nano.onnx", VNN / "vnnlib/test_nano.vnnlib", "{d}/r.txt", "--json", "{d}"],
      "--json"),
+    (["run-instances", VNN / "instances.csv", "--out", "{d}"], "--out"),
     (["regress", DATA / "regress" / "none.toml", "--junit", "{d}"], "--junit"),
     (["regress", DATA / "regress" / "none.toml", "--json", "{d}"], "--json"),
     (["plot", "{d}/none.json", "--out", "{d}"], "--out"),
@@ -107,6 +108,7 @@ def test_spec_cli_output_paths(tmp_path):
      "--timeout"),
     (["run-instance", VNN / "onnx/test_nano.onnx", VNN / "vnnlib/test_nano.vnnlib", "{d}/r.txt", "--seed", "-1"],
      "--seed"),
+    (["run-instances", VNN / "instances.csv", "--out", "{d}/r.csv", "--timeout-scale", "0"], "--timeout-scale"),
 ])
 def test_bad_option_values_are_usage_errors(tmp_path, argv, option):
     # these were backend errors (exit 5) before
@@ -151,7 +153,7 @@ def test_version_and_short_help():
 
     r = run("--version")
     assert r.exit_code == 0 and r.stdout.strip() == f"fearl {__version__}"
-    for argv in (["-h"], ["verify", "-h"], ["certificate", "check", "-h"], ["envs", "show", "-h"]):
+    for argv in (["-h"], ["verify", "-h"], ["certificate", "check", "-h"], ["envs", "show", "-h"], ["run-instances", "-h"]):
         r = run(*argv)
         assert r.exit_code == 0 and "Usage" in r.stdout, (argv, r.output)
 

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fearl.errors import SpecError
 from fearl.spec import load_spec, lower, parse_spec
 from fearl.spec.export import export_vnnlib, property_to_vnnlib
 from fearl.spec.sexpr import SAtom, read
@@ -68,16 +69,62 @@ def _dense(a, n):
     return v
 
 
+MODELS = {"playground": "playground", "indoor_nav": "indoor", "outdoor_nav": "outdoor"}
+
+
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_export_writes_one_file_per_property_box(path, tmp_path):
     spec = load_spec(path)
-    files = export_vnnlib(spec, tmp_path / "out", model="m.onnx", timeout_s=30)
+    model = ROOT / "models" / MODELS[path.stem] / "module_s.onnx"
+    files = export_vnnlib(spec, tmp_path / "out", model=str(model), timeout_s=30)
     assert len(files) == sum(len(p.sensor_boxes) for p in spec.properties)
     rows = (tmp_path / "out" / "instances.csv").read_text().splitlines()
     assert len(rows) == len(files)
     for row, f in zip(rows, files):
         onnx, vnn, t = row.split(",")
-        assert vnn == f.name and t == "30" and onnx.endswith("m.onnx")
+        # relative to the folder, the network shipped inside it: what the competition scripts accept
+        assert vnn == f.name and t == "30" and onnx == "onnx/module_s.onnx"
+    assert (tmp_path / "out" / "onnx" / "module_s.onnx").read_bytes() == model.read_bytes()
+
+
+def test_exported_folder_is_a_valid_benchmark(tmp_path):
+    from fearl.vnncomp import read_instances_csv
+
+    out = tmp_path / "bench"
+    model = ROOT / "models" / "playground" / "module_s.onnx"
+    files = export_vnnlib(load_spec(ROOT / "specs" / "playground.spec"), out, model=str(model), timeout_s=12.5)
+    insts = read_instances_csv(out / "instances.csv")  # every path exists, relative to the CSV, timeout checked
+    assert [i.vnnlib for i in insts] == files and {i.timeout for i in insts} == {12.5}
+    assert all(not Path(i.onnx_text).is_absolute() and ".." not in i.onnx_text for i in insts)
+
+
+def test_export_model_inside_the_folder_is_not_copied(tmp_path):
+    out = tmp_path / "bench"
+    (out / "nets").mkdir(parents=True)
+    model = out / "nets" / "m.onnx"
+    model.write_bytes((ROOT / "models" / "playground" / "module_s.onnx").read_bytes())
+    export_vnnlib(load_spec(ROOT / "specs" / "playground.spec"), out, model=str(model))
+    assert {r.split(",")[0] for r in (out / "instances.csv").read_text().splitlines()} == {"nets/m.onnx"}
+    assert not (out / "onnx").exists()
+
+
+@pytest.mark.parametrize("timeout", [0, -1, float("inf"), float("nan"), True])
+def test_export_checks_the_timeout(tmp_path, timeout):
+    with pytest.raises(SpecError, match="timeout"):
+        export_vnnlib(load_spec(ROOT / "specs" / "playground.spec"), tmp_path, model=None, timeout_s=timeout)
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_export_names_an_existing_onnx_or_writes_no_csv(tmp_path):
+    spec = load_spec(ROOT / "specs" / "playground.spec")
+    with pytest.raises(SpecError, match="no such ONNX file"):
+        export_vnnlib(spec, tmp_path / "a", model=str(tmp_path / "missing.onnx"))
+    with pytest.raises(SpecError, match="needs an ONNX network"):
+        export_vnnlib(spec, tmp_path / "a", model=str(ROOT / "specs" / "playground.spec"))
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "instances.csv").write_text("old.onnx,x.vnnlib,1\n")
+    files = export_vnnlib(spec, tmp_path / "b")
+    assert files and not (tmp_path / "b" / "instances.csv").exists()  # no csv without its network
 
 
 @pytest.mark.parametrize("text_or_path", SHIPPED + [MIXED], ids=lambda p: getattr(p, "name", "mixed"))
