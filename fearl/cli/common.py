@@ -24,7 +24,7 @@ from fearl.errors import ErrorList, FearlError, UsageError
 from fearl.result import EXIT_BAD_INPUT
 
 __all__ = ["fail", "handle_errors", "console", "check_output_path", "check_output_dir", "check_usage",
-           "escape_help", "HELP_OPTIONS"]
+           "escape_help", "standard_app", "HELP_OPTIONS"]
 
 #: ``-h`` as well as ``--help`` on every command.
 HELP_OPTIONS = {"help_option_names": ["-h", "--help"]}
@@ -209,3 +209,26 @@ def escape_help(app: "typer.Typer") -> "typer.Typer":
         if grp.typer_instance is not None:
             escape_help(grp.typer_instance)
     return app
+
+
+def standard_app(app: "typer.Typer", prog: str) -> "typer.Typer":
+    """What every FEARL command line has: ``-h``, ``--version`` and help shown as written.
+
+    Call once, after the commands are registered (the end of the module).
+    """
+    app.info.context_settings = {**(app.info.context_settings or {}), **HELP_OPTIONS}
+    if app.registered_callback is None:
+        def _version(value: bool) -> None:
+            if value:
+                from fearl import __version__
+
+                typer.echo(f"{prog} {__version__}")
+                raise typer.Exit(0)
+
+        def _root(version: bool = typer.Option(False, "--version", "-V", callback=_version, is_eager=True,
+                                               help="print the FEARL version and exit")) -> None:
+            pass
+
+        _root.__doc__ = app.info.help if isinstance(app.info.help, str) else None
+        app.callback()(_root)
+    return escape_help(app)

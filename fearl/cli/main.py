@@ -11,7 +11,7 @@ import importlib
 
 import typer
 
-from fearl.cli.common import HELP_OPTIONS, escape_help
+from fearl.cli.common import standard_app
 
 app = typer.Typer(
     name="fearl",
@@ -19,24 +19,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
-    context_settings=HELP_OPTIONS,
 )
 
-
-def _version(value: bool) -> None:
-    if value:
-        from fearl import __version__
-
-        typer.echo(f"fearl {__version__}")
-        raise typer.Exit(0)
-
-
-@app.callback()
-def _main(
-    version: bool = typer.Option(False, "--version", "-V", callback=_version, is_eager=True,
-                                 help="print the FEARL version and exit"),
-) -> None:
-    """FEARL: verify Module S policies for every context z, certify safe regions, shield at run time."""
 
 # (module, kind, name): kind "command" registers module.<name> function as a command,
 # kind "group" adds module.app as a sub-command group named <name>.
@@ -62,7 +46,7 @@ def _register() -> None:
 
 
 _register()
-escape_help(app)
+standard_app(app, "fearl")
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ from typing import List, Optional
 
 import typer
 
-from fearl.cli.common import check_usage, console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors, standard_app
 from fearl.errors import FearlError
 from fearl.result import EXIT_BAD_INPUT
 
@@ -302,6 +302,9 @@ def import_(
     except OSError as exc:
         raise SpecError(f"{output}: cannot write ({exc.strerror})") from None
     typer.echo(f"wrote {output}")
+
+
+standard_app(app, "fearl-spec")
 
 
 def main() -> None:

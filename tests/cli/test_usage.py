@@ -156,6 +156,13 @@ def test_version_and_short_help():
     for argv in (["-h"], ["verify", "-h"], ["certificate", "check", "-h"], ["envs", "show", "-h"], ["run-instances", "-h"]):
         r = run(*argv)
         assert r.exit_code == 0 and "Usage" in r.stdout, (argv, r.output)
+    from fearl.cli.spec_cmd import app as spec_app
+
+    r = run("--version", application=spec_app)
+    assert r.exit_code == 0 and r.stdout.strip() == f"fearl-spec {__version__}"
+    for argv in (["-h"], ["fmt", "-h"], ["export", "-h"]):
+        r = run(*argv, application=spec_app)
+        assert r.exit_code == 0 and "Usage" in r.stdout, (argv, r.output)
 
 
 def _plain(text: str) -> str:
