@@ -38,27 +38,52 @@ def test_env_default_spec_comes_from_package_data():
     assert env_dir == SPECS_DIR
 
 
-def test_built_wheel_contains_specs(tmp_path):
-    src = tmp_path / "src"
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """A wheel built from this checkout (offline, no build isolation), in a temporary folder."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
     shutil.copytree(ROOT / "specs", src / "specs")
     shutil.copytree(ROOT / "fearl", src / "fearl", symlinks=True,
                     ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    out = tmp_path / "wheel"
+    out = tmp / "dist"
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
                            "--no-index", "-q", "-w", str(out), str(src)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     (whl,) = out.glob("fearl-*.whl")
-    names = set(zipfile.ZipFile(whl).namelist())
+    return whl
+
+
+def test_built_wheel_contains_specs(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
     for spec in shipped_specs():
         assert f"fearl/data/specs/{spec}" in names
     assert "fearl/py.typed" in names
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
-    text = zipfile.ZipFile(whl).read(meta).decode()
+    text = zipfile.ZipFile(wheel).read(meta).decode()
     assert "solvers-extra" not in text and "Provides-Extra: envs" in text
+
+
+@pytest.mark.slow
+def test_installed_wheel_finds_and_loads_the_specs(wheel, tmp_path):
+    # installed from the wheel (no checkout around it), the shipped specs are found and load
+    target = tmp_path / "site"
+    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
+                           str(target), str(wheel)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    code = ("import fearl, fearl.resources as r\n"
+            "from fearl.spec import load_spec\n"
+            f"assert fearl.__file__.startswith({str(target)!r}), fearl.__file__\n"
+            "assert r.shipped_specs() == " + repr(shipped_specs()) + "\n"
+            "print(load_spec(r.shipped_spec('playground')).d_s)\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(target)}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env=env)
+    assert proc.returncode == 0 and proc.stdout.strip() == "2", proc.stderr[-2000:]
 
 
 def test_no_unused_extras():
