@@ -222,3 +222,11 @@ def test_bad_toml_is_a_located_error_everywhere(tmp_path, argv):
     bad.write_text('[exact]\nsplit = "widest\n')
     r = run(*[str(a).replace("{bad}", str(bad)).replace("{d}", str(tmp_path)) for a in argv])
     usage_error(r, f"{bad}:2:", "TOML syntax error")
+
+
+def test_file_names_are_printed_as_written(tmp_path):
+    pytest.importorskip("gymnasium")
+    out = tmp_path / "[bold]ep.png"
+    r = run("envs", "show", "playground", "--out", out, "--steps", "2")
+    assert r.exit_code == 0, r.output
+    assert out.is_file() and "[bold]ep.png" in _plain(r.stdout)
