@@ -23,8 +23,6 @@ Result file (VNN-COMP 2022+ format)::
 
 from __future__ import annotations
 
-import gzip
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,13 +30,20 @@ from typing import Any
 
 import numpy as np
 
-from fearl.errors import NetworkError, VerificationError
+from fearl.errors import VerificationError
+from fearl.ort_replay import VNNCOMP_ATOL, OrtModel, ort_check
 from fearl.result import Result, Status, combine
 from fearl.spec.property import UnsafeSet
 from fearl.solvers.query import Query
 
-#: VNN-COMP counterexample tolerance (absolute, inputs and output constraints).
-VNNCOMP_ATOL = 1e-4
+__all__ = ["VNNCOMP_ATOL", "InstanceResult", "OrtModel", "ort_check", "solve_instance", "format_result",
+           "write_result", "run_instance", "Instance", "read_instances_csv", "solve_instances", "RESULT_WORDS",
+           "RESULTS_CSV_HEADER", "write_results_csv"]
+
+#: The words of a VNN-COMP result file / results.csv, in summary order.
+RESULT_WORDS = ("sat", "unsat", "unknown", "timeout", "error")
+#: Columns of the ``results.csv`` written by :func:`solve_instances` (``fearl run-instances``).
+RESULTS_CSV_HEADER = ("onnx", "vnnlib", "timeout", "result", "seconds", "reason")
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,75 +81,6 @@ class InstanceResult:
         d["disjuncts"] = [{"status": r.status.value, "seconds": round(r.seconds, 6), "reason": r.reason}
                           for r in self.results]
         return d
-
-
-# --- onnxruntime replay ---------------------------------------------------------------
-class OrtModel:
-    """The original ONNX file under onnxruntime, fed one flat input vector.
-
-    Symbolic (or 0) dimensions are set to 1; the declared element type is used
-    (float32 for almost every benchmark).
-    """
-
-    def __init__(self, path: str | os.PathLike):
-        import onnx
-        import onnxruntime as ort
-
-        path = Path(path)
-        try:
-            raw = path.read_bytes()
-            if raw[:2] == b"\x1f\x8b":
-                raw = gzip.decompress(raw)
-            model = onnx.load_from_string(raw)
-        except Exception as exc:  # noqa: BLE001
-            raise NetworkError(f"{path}: cannot read ONNX model: {exc}") from None
-        inits = {t.name for t in model.graph.initializer}
-        inputs = [i for i in model.graph.input if i.name not in inits]
-        if len(inputs) != 1:
-            raise NetworkError(f"{path}: expected one network input, found {len(inputs)}")
-        tt = inputs[0].type.tensor_type
-        self.input_name = inputs[0].name
-        self.shape = tuple(int(d.dim_value) if d.HasField("dim_value") and d.dim_value > 0 else 1
-                           for d in tt.shape.dim)
-        self.dtype = {1: np.float32, 10: np.float16, 11: np.float64}.get(tt.elem_type, np.float32)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        so.log_severity_level = 3
-        try:
-            self.session = ort.InferenceSession(raw, so, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # noqa: BLE001
-            raise NetworkError(f"{path}: onnxruntime cannot load the model: {exc}") from None
-        self.output_name = self.session.get_outputs()[0].name
-
-    def __call__(self, x) -> np.ndarray:
-        """Outputs (flattened, float64) for one flat input ``x``."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
-        feed = x.astype(self.dtype).reshape(self.shape if self.shape else x.shape)
-        out = self.session.run([self.output_name], {self.input_name: feed})[0]
-        return np.asarray(out, dtype=np.float64).reshape(-1)
-
-
-def ort_check(ort_model: OrtModel, query: Query, x, *, atol: float = VNNCOMP_ATOL) -> tuple[np.ndarray | None, str]:
-    """Replay witness ``x`` through onnxruntime with the VNN-COMP tolerance.
-
-    Returns:
-        ``(y_ort, "")`` if ``x`` is within ``atol`` of the box and ``y_ort`` is in
-        some unsafe polytope up to ``atol``; else ``(None, reason)``.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    if not query.box.contains(x, atol):
-        return None, "witness outside the input box by more than the VNN-COMP tolerance"
-    try:
-        y = ort_model(x)
-    except Exception as exc:  # noqa: BLE001
-        return None, f"onnxruntime failed on the witness: {exc}"
-    if y.shape != (query.unsafe.n_outputs,):
-        return None, f"onnxruntime gives {y.size} outputs, the property has {query.unsafe.n_outputs}"
-    if not query.unsafe.contains(y, atol):
-        worst = min(float(p.margin(y)) for p in query.polytopes)
-        return None, f"onnxruntime outputs miss every unsafe polytope (best margin {worst:.3g} > {atol:g})"
-    return y, ""
 
 
 # --- solving --------------------------------------------------------------------------
@@ -213,11 +149,24 @@ def format_result(res: InstanceResult) -> str:
 
 
 def write_result(path, res: InstanceResult) -> Path:
-    """Write the result file (parent folders are created)."""
+    """Write the result file atomically (parent folders are created).
+
+    The text goes to a temporary file beside ``path`` that is renamed over it,
+    so a reader (or a run killed at its deadline) never sees half a file.
+    """
+    import os
+    import tempfile
+
     p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(format_result(res))
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(format_result(res))
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return p
 
 
@@ -227,3 +176,143 @@ def run_instance(onnx_path, vnnlib_path, result_path, *, backend: str = "exact",
     res = solve_instance(onnx_path, vnnlib_path, backend=backend, timeout=timeout, config=config, seed=seed)
     write_result(result_path, res)
     return res
+
+
+# --- instances.csv --------------------------------------------------------------------
+@dataclass(frozen=True)
+class Instance:
+    """One line of a VNN-COMP ``instances.csv``: ``onnx,vnnlib,timeout``.
+
+    Attributes:
+        onnx: the network, resolved against the CSV's folder.
+        vnnlib: the property, resolved the same way.
+        timeout: seconds the competition gives the instance.
+        line: the CSV line (1-based), for messages.
+        onnx_text, vnnlib_text: the paths as written in the CSV.
+    """
+
+    onnx: Path
+    vnnlib: Path
+    timeout: float
+    line: int
+    onnx_text: str = ""
+    vnnlib_text: str = ""
+
+
+def read_instances_csv(path, *, check_files: bool = True) -> list[Instance]:
+    """Read a VNN-COMP ``instances.csv`` (no header; ``onnx,vnnlib,timeout`` per line).
+
+    Relative paths are relative to the CSV's folder (as in the competition's
+    benchmark folders).  Every problem is reported at once, located
+    ``file:line:col``: a wrong number of columns, a timeout that is not a
+    finite number > 0, a missing file.
+
+    Raises:
+        ConfigError / ErrorList: the problems.
+    """
+    import csv
+    import math
+
+    from fearl.errors import ConfigError, ErrorList, SourceLocation
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read instances file: {getattr(exc, 'strerror', None) or exc}") from None
+    base = path.parent
+    out: list[Instance] = []
+    errors = []
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
+            continue
+
+        def err(msg: str, col: int = 1) -> None:
+            errors.append(ConfigError(msg, SourceLocation(str(path), lineno, col)))
+
+        if len(row) != 3:
+            err(f"expected 3 columns onnx,vnnlib,timeout, got {len(row)}")
+            continue
+        onnx_s, vnnlib_s, t_s = (c.strip() for c in row)
+        col_t = len(row[0]) + len(row[1]) + 3
+        try:
+            timeout = float(t_s)
+        except ValueError:
+            err(f"timeout {t_s!r} is not a number", col_t)
+            continue
+        if not math.isfinite(timeout) or timeout <= 0:
+            err(f"timeout must be a finite number of seconds > 0, got {t_s}", col_t)
+            continue
+        onnx, vnnlib = (base / onnx_s), (base / vnnlib_s)
+        bad = False
+        for what, p, col in (("onnx", onnx, 1), ("vnnlib", vnnlib, len(row[0]) + 2)):
+            if check_files and not p.is_file():
+                err(f"{what} file not found: {p}", col)
+                bad = True
+        if not bad:
+            out.append(Instance(onnx, vnnlib, timeout, lineno, onnx_s, vnnlib_s))
+    ErrorList.raise_if_any(errors)
+    if not out:
+        raise ConfigError(f"{path}: no instances")
+    return out
+
+
+def solve_instances(instances, *, backend: str = "exact", timeout_scale: float = 1.0, config=None, seed: int = 0,
+                    results_dir=None, on_result=None) -> list[tuple[Instance, InstanceResult]]:
+    """Decide every instance with its own (scaled) timeout; a failing instance is an ``error`` row.
+
+    Args:
+        instances: from :func:`read_instances_csv`.
+        backend, config, seed: as for :func:`solve_instance`.
+        timeout_scale: each instance gets ``timeout * timeout_scale`` seconds.
+        results_dir: if given, one VNN-COMP result file per instance is written
+            there (``<line>_<onnx stem>_<vnnlib stem>.txt``).
+        on_result: called with ``(instance, result)`` after each instance.
+
+    Returns:
+        ``(instance, result)`` pairs in file order.
+    """
+    from fearl.errors import FearlError
+
+    rows = []
+    for inst in instances:
+        t0 = time.perf_counter()
+        try:
+            res = solve_instance(inst.onnx, inst.vnnlib, backend=backend, timeout=inst.timeout * timeout_scale,
+                                 config=config, seed=seed)
+        except FearlError as exc:
+            res = InstanceResult(Status.ERROR, reason=str(exc).splitlines()[0], seconds=time.perf_counter() - t0)
+        except Exception as exc:  # noqa: BLE001 - a bug on one instance must not lose the others' rows
+            res = InstanceResult(Status.ERROR, reason=f"internal error: {type(exc).__name__}: {exc}",
+                                 seconds=time.perf_counter() - t0)
+        if results_dir is not None:
+            name = f"{inst.line}_{_stem(inst.onnx)}_{_stem(inst.vnnlib)}.txt"
+            write_result(Path(results_dir) / name, res)
+        rows.append((inst, res))
+        if on_result is not None:
+            on_result(inst, res)
+    return rows
+
+
+def _stem(p: Path) -> str:
+    name = p.name
+    for suffix in (".gz", ".onnx", ".vnnlib"):
+        name = name.removesuffix(suffix)
+    return name
+
+
+def write_results_csv(path, rows) -> Path:
+    """``results.csv``: :data:`RESULTS_CSV_HEADER` then one row per instance (paths as in the input CSV)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RESULTS_CSV_HEADER)
+    for inst, res in rows:
+        w.writerow([inst.onnx_text or str(inst.onnx), inst.vnnlib_text or str(inst.vnnlib), f"{inst.timeout:g}",
+                    res.word, f"{res.seconds:.3f}", res.reason])
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(buf.getvalue())
+    return p

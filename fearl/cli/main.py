@@ -11,6 +11,8 @@ import importlib
 
 import typer
 
+from fearl.cli.common import standard_app
+
 app = typer.Typer(
     name="fearl",
     help="FEARL: verify Module S policies for every context z, certify safe regions, shield at run time.",
@@ -19,11 +21,13 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
 # (module, kind, name): kind "command" registers module.<name> function as a command,
 # kind "group" adds module.app as a sub-command group named <name>.
 _COMMANDS = [
     ("fearl.cli.verify_cmd", "command", "verify"),
-    ("fearl.cli.verify_cmd", "command", "run-instance"),
+    ("fearl.cli.instances_cmd", "command", "run-instance"),
+    ("fearl.cli.instances_cmd", "command", "run-instances"),
     ("fearl.cli.certificate_cmd", "group", "certificate"),
     ("fearl.cli.plot_cmd", "command", "plot"),
     ("fearl.cli.regress_cmd", "command", "regress"),
@@ -34,12 +38,7 @@ _COMMANDS = [
 
 def _register() -> None:
     for modname, kind, name in _COMMANDS:
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as exc:
-            if exc.name == modname:  # not written yet
-                continue
-            raise
+        mod = importlib.import_module(modname)
         if kind == "group":
             app.add_typer(mod.app, name=name)
         else:
@@ -47,6 +46,7 @@ def _register() -> None:
 
 
 _register()
+standard_app(app, "fearl")
 
 
 def main() -> None:
