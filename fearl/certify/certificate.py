@@ -10,9 +10,13 @@ precondition (a union of SENSOR boxes, dim ``d_s``) into boxes with a verdict:
   ``z`` in ``Z``) reaches the unsafe set;
 * ``undecided``: depth, time or box budget ran out.
 
-Volumes are measured over the dimensions in which a box has positive width
-(so a precondition that pins a sensor to a value still has a measure); shares
-are fractions of the property's ``region_volume`` and sum to 1.
+Shares are measured with the ``k``-dimensional measure of
+:mod:`fearl.certify.measure`, ``k`` being the most positive-width sides of any
+box (``d_s`` for a full-dimensional precondition, fewer when every box pins a
+sensor): boxes of lower dimension -- points, faces -- have measure zero and
+carry no share.  The boxes of a property partition its precondition (they
+overlap only in null sets), so the shares are exact union-measure ratios; they
+sum to 1.
 
 The JSON schema (``fearl-certificate/1``) is documented in
 ``docs/certificate-schema.md``.  :meth:`Certificate.load` validates a file and
@@ -43,7 +47,12 @@ PROOF_KINDS = (GuaranteeKind.EXACT, GuaranteeKind.SOUND_INCOMPLETE)
 
 
 def measure(box: Box) -> float:
-    """Volume over the dimensions where ``box`` has positive width (1.0 for a point)."""
+    """Intrinsic measure: volume over the sides of positive width (1.0 for a point).
+
+    Not the measure of shares: those use :func:`fearl.certify.measure.measure_in`
+    with the property's measure dimension, in which a lower-dimensional box
+    (a point inside a full-dimensional region) has measure zero.
+    """
     w = box.widths
     w = w[w > 0]
     return float(np.prod(w)) if w.size else 1.0
@@ -79,6 +88,7 @@ class BoxRecord:
 
     @property
     def volume(self) -> float:
+        """Intrinsic measure of the box (:func:`measure`); shares use :meth:`PropertyCertificate.measure_of`."""
         return measure(self.box)
 
     @property
@@ -104,7 +114,8 @@ class PropertyCertificate:
         status: VIOLATED if any refuted box; HOLDS only if 100 % certified with
             proofs (EXACT/SOUND); otherwise UNKNOWN (or TIMEOUT/ERROR when the
             run was cut short that way).
-        region_volume: measure of the precondition (sum over its sensor boxes).
+        region_volume: measure of the precondition: the ``measure_dim``-dimensional
+            measure of the UNION of its sensor boxes (overlaps counted once).
         certified, refuted, undecided: the boxes by verdict.
         certified_share, refuted_share, undecided_share: fractions of
             ``region_volume``; they sum to 1.
@@ -112,6 +123,8 @@ class PropertyCertificate:
         seconds: wall-clock time spent on this property.
         false_positive_check: cross-check summary (see
             :mod:`fearl.certify.crosscheck`) or ``None``.
+        measure_dim: dimension ``k`` of the measure of shares (derived: the
+            most positive-width sides of any box; ``-1`` without boxes).
     """
 
     name: str
@@ -126,6 +139,7 @@ class PropertyCertificate:
     n_boxes: int
     seconds: float
     false_positive_check: Mapping[str, Any] | None = None
+    measure_dim: int = -1
 
     @classmethod
     def build(
@@ -137,15 +151,26 @@ class PropertyCertificate:
         *,
         false_positive_check: Mapping[str, Any] | None = None,
         interrupted: Status | None = None,
+        measure_dim: int | None = None,
     ) -> "PropertyCertificate":
         """Sort ``records`` by verdict, compute shares and the status rule.
+
+        The records must partition the precondition (overlap only in null
+        sets; :func:`fearl.certify.recheck.recheck` verifies it): each share
+        is then the measure of the union of that verdict's boxes over the
+        measure of all boxes.
 
         Args:
             interrupted: ``Status.TIMEOUT``/``Status.ERROR`` if the run stopped
                 early; used instead of UNKNOWN when boxes remain undecided.
+            measure_dim: dimension of the measure (default: the most
+                positive-width sides of any record).
         """
+        from fearl.certify.measure import measure_dim as _mdim, measure_in
+
+        k = _mdim([r.box for r in records]) if measure_dim is None else int(measure_dim)
         by = {v: tuple(r for r in records if r.verdict == v) for v in VERDICTS}
-        vols = {v: math.fsum(r.volume for r in by[v]) for v in VERDICTS}
+        vols = {v: math.fsum(measure_in(r.box, k) for r in by[v]) for v in VERDICTS}
         total = math.fsum(vols.values())
         denom = total if total > 0 else 1.0
         shares = {v: vols[v] / denom for v in VERDICTS}
@@ -165,7 +190,14 @@ class PropertyCertificate:
             n_boxes=len(records),
             seconds=float(seconds),
             false_positive_check=false_positive_check,
+            measure_dim=k,
         )
+
+    def measure_of(self, box: Box) -> float:
+        """Measure of ``box`` in this property's share measure (0 for a lower-dimensional box)."""
+        from fearl.certify.measure import measure_in
+
+        return measure_in(box, self.measure_dim)
 
     @property
     def records(self) -> tuple[BoxRecord, ...]:

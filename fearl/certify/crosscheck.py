@@ -88,7 +88,7 @@ def cross_check_property(
         dl = now + cfg.box_timeout if deadline is None else min(deadline, now + cfg.box_timeout)
         q = Query(rec.box.concat(Z), prop.unsafe, name=prop.name, d_s=prop.d_s)
         res = decide(net, q, deadline=dl, seed=seed)
-        v = rec.volume
+        v = pc.measure_of(rec.box)
         if res.status is Status.HOLDS:
             n_hold += 1
             vol_checked += v

@@ -28,6 +28,7 @@ import numpy as np
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
 from fearl.certify.configs import EnumerateConfig
 from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
+from fearl.certify.measure import measure_dim, measure_in
 from fearl.nn.network import Network
 from fearl.result import EXACT, SOUND, Status
 from fearl.solvers.query import Query
@@ -158,6 +159,7 @@ def enumerate_property(
     if cfg.time_budget is not None:
         tb = t0 + cfg.time_budget
         deadline = tb if deadline is None else min(deadline, tb)
+    k_dim = measure_dim(prop.sensor_boxes)
     total_vol = region_volume(prop) or 1.0
     records: list[BoxRecord] = []
     acc = {"cert": 0.0, "done": 0.0}
@@ -165,7 +167,7 @@ def enumerate_property(
 
     def emit(rec: BoxRecord) -> None:
         records.append(rec)
-        v = rec.volume
+        v = measure_in(rec.box, k_dim)
         acc["done"] += v
         if rec.verdict == "certified":
             acc["cert"] += v
@@ -249,4 +251,6 @@ def enumerate_property(
             nxt.extend(kids)
             alive += 1  # one box became two
         level = nxt
-    return PropertyCertificate.build(prop.name, region_volume(prop), records, time.perf_counter() - t0, interrupted=interrupted)
+    return PropertyCertificate.build(
+        prop.name, region_volume(prop), records, time.perf_counter() - t0, interrupted=interrupted, measure_dim=k_dim
+    )

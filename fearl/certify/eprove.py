@@ -25,7 +25,6 @@ guarantee covers the joint (s, z) volume only, not "for all z".
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -33,7 +32,8 @@ from typing import Callable
 import numpy as np
 
 from fearl.box import Box
-from fearl.certify.certificate import BoxRecord, PropertyCertificate, measure
+from fearl.certify.certificate import BoxRecord, PropertyCertificate
+from fearl.certify.measure import disjoint_pieces, measure_dim, measure_in, union_measure
 from fearl.certify.configs import EproveConfig
 from fearl.certify.forall_z import decide_points, joint_points_safe, unsafe_margin
 from fearl.nn.network import Network
@@ -113,11 +113,25 @@ def _cut(node: Node, j: int, at: float) -> tuple[Node, Node]:
 
 
 def root_nodes(prop: Property) -> list[Node]:
-    return [Node(b.lo.copy(), b.hi.copy(), 0, b.widths.copy()) for b in prop.sensor_boxes if not b.is_empty]
+    """The refinement's roots: the precondition's boxes cut into pieces that overlap only in null sets.
+
+    Overlapping disjuncts of a DNF precondition are split
+    (:func:`fearl.certify.measure.disjoint_pieces`), so the records partition
+    the precondition and every point is decided in exactly one box (a point
+    or face inside another box disappears).  Each piece keeps its source
+    box's widths for normalised splits.
+    """
+    boxes = prop.sensor_boxes
+    return [Node(q.lo.copy(), q.hi.copy(), 0, boxes[i].widths.copy()) for i, q in disjoint_pieces(boxes)]
 
 
 def region_volume(prop: Property) -> float:
-    return math.fsum(measure(b) for b in prop.sensor_boxes if not b.is_empty)
+    """Measure of the precondition: the union of its sensor boxes, each overlap counted once.
+
+    In the property's measure dimension (:func:`fearl.certify.measure.measure_dim`):
+    a lower-dimensional disjunct (a point next to a box) adds nothing.
+    """
+    return union_measure([b for b in prop.sensor_boxes if not b.is_empty])
 
 
 # --------------------------------------------------------------------------- main loop
@@ -158,6 +172,7 @@ def eprove_property(
         deadline = tb if deadline is None else min(deadline, tb)
     kind_covers = COVERS_JOINT if cfg.joint_z else COVERS_FORALL_Z
     g_prob = Guarantee(GuaranteeKind.PROBABILISTIC, rho=cfg.rho, delta=cfg.delta, n=n, covers=kind_covers)
+    k_dim = measure_dim(prop.sensor_boxes)
     total_vol = region_volume(prop) or 1.0
     records: list[BoxRecord] = []
     cert_vol = 0.0
@@ -169,7 +184,7 @@ def eprove_property(
     def emit(rec: BoxRecord) -> None:
         nonlocal cert_vol, done_vol
         records.append(rec)
-        v = rec.volume
+        v = measure_in(rec.box, k_dim)
         done_vol += v
         if rec.verdict == "certified":
             cert_vol += v
@@ -226,7 +241,9 @@ def eprove_property(
         level = nxt
     tm.setdefault("sampled_boxes", 0)
     tm["sampled_boxes"] += sampled
-    pc = PropertyCertificate.build(prop.name, region_volume(prop), records, time.perf_counter() - t0, interrupted=interrupted)
+    pc = PropertyCertificate.build(
+        prop.name, region_volume(prop), records, time.perf_counter() - t0, interrupted=interrupted, measure_dim=k_dim
+    )
     return pc
 
 

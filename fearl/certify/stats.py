@@ -82,3 +82,39 @@ def run_confidence(rho: float, n: int, max_boxes: int) -> float:
 def reference_confidence(rho: float, n: int, k: int) -> float:
     """The reference eProVe's reported ``(1 - (1 - rho)^n)^k`` for ``k`` accepted boxes."""
     return (1.0 - box_failure_probability(rho, n)) ** k
+
+
+# --------------------------------------------------------------------------- re-testing a certificate
+def binomial_tail(v: int, m: int, p: float) -> float:
+    """``P(Bin(m, p) >= v)``: the one-sided p-value of ``v`` violations in ``m`` points when the share is ``p``.
+
+    >>> binomial_tail(0, 10, 0.5)
+    1.0
+    >>> round(binomial_tail(10, 10, 0.5), 6)
+    0.000977
+    """
+    if v <= 0:
+        return 1.0
+    if v > m:
+        return 0.0
+    from scipy.stats import binom
+
+    return float(min(1.0, max(0.0, binom.sf(v - 1, m, p))))
+
+
+def binomial_upper(v: int, m: int, confidence: float) -> float:
+    """One-sided Clopper-Pearson upper bound on a share from ``v`` hits in ``m`` draws.
+
+    With probability at least ``confidence`` the true share is at most this.
+
+    >>> round(binomial_upper(0, 3500, 0.9999), 6)
+    0.002628
+    """
+    if m <= 0:
+        return 1.0
+    v = min(max(int(v), 0), m)
+    if v >= m:
+        return 1.0
+    from scipy.stats import beta
+
+    return float(beta.ppf(confidence, v + 1, m - v))

@@ -5,6 +5,7 @@ import pytest
 
 from fearl.certify.api import certify
 from fearl.certify.certificate import Certificate
+from fearl.certify.eprove import COVERS_FORALL_Z
 from fearl.certify.recheck import recheck
 from fearl.errors import CertificateError
 
@@ -131,8 +132,23 @@ def test_probabilistic_box_resampled_with_fresh_seed():
     rep = recheck(cert, net, spec, seed=123)
     assert rep.accepted and rep.seed == 123 and rep.counts["points_resampled"] == 500
 
-    def as_forall(d):
+    def relabel_backend(d):
         d["backend"] = "eprove"
 
-    rep2 = recheck(_reload(cert, as_forall), net, spec)
-    assert not rep2.accepted and "re-sampling found a violation" in rep2.reasons[0]
+    rep2 = recheck(_reload(cert, relabel_backend), net, spec)
+    assert not rep2.accepted and any("does not match backend" in r for r in rep2.reasons)
+
+    def as_forall(d):  # a thorough forgery: backend, config and every box's guarantee say "for all z"
+        d["backend"] = "eprove"
+        d["config"]["joint_z"] = False
+        for p in d["properties"]:
+            for r in p["certified"]:
+                if r["guarantee"]["kind"] == "probabilistic":
+                    r["guarantee"]["covers"] = COVERS_FORALL_Z
+
+    rep3 = recheck(_reload(cert, as_forall), net, spec)
+    assert rep3.verdict == "rejected", rep3.reasons
+    assert all("inconsistent with the guarantee" in r for r in rep3.reasons)
+    box = [e for e in rep3.estimates if e["scope"] == "box"][0]
+    assert box["estimate"] > 0.3 and not box["consistent"]  # about half of the box is unsafe for some z
+    assert rep3.witnesses and rep3.witnesses[0]["kind"] == "probabilistic"
