@@ -7,8 +7,8 @@ from fearl.nn.network import Network
 from fearl.spec.property import Property, Spec, UnsafeSet
 
 
-def halfplane_net(d_c: int = 3) -> tuple[Network, Property]:
-    """Action 0 wins iff s_x < 0.5, whatever z (y0 - y1 = 0.5 - s_x); action 1 is forbidden on [0,1]^2."""
+def halfplane_net(d_c: int = 3, threshold: float = 0.5) -> tuple[Network, Property]:
+    """Action 0 wins iff s_x < threshold, whatever z (y0 - y1 = threshold - s_x); action 1 is forbidden on [0,1]^2."""
     n_in = 2 + d_c
     W1 = np.zeros((3, n_in))
     b1 = np.zeros(3)
@@ -17,7 +17,7 @@ def halfplane_net(d_c: int = 3) -> tuple[Network, Property]:
     b1[1] = 1.0
     W1[2, 1] = 1.0  # relu(s_y)
     W3 = np.array([[-1.0, 0.3, 0.2], [0.0, 0.3, 0.2]])
-    net = Network.from_layers([(W1, b1), (np.eye(3), np.zeros(3)), (W3, np.array([0.5, 0.0]))], name="halfplane")
+    net = Network.from_layers([(W1, b1), (np.eye(3), np.zeros(3)), (W3, np.array([threshold, 0.0]))], name="halfplane")
     prop = Property("half", (Box([0, 0], [1, 1]),), Box(-np.ones(d_c), np.ones(d_c)),
                     UnsafeSet.from_forbidden_actions([1], 2))
     return net, prop

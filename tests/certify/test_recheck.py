@@ -152,3 +152,187 @@ def test_probabilistic_box_resampled_with_fresh_seed():
     box = [e for e in rep3.estimates if e["scope"] == "box"][0]
     assert box["estimate"] > 0.3 and not box["consistent"]  # about half of the box is unsafe for some z
     assert rep3.witnesses and rep3.witnesses[0]["kind"] == "probabilistic"
+
+
+# --------------------------------------------------------------------------- issue 8, class 1: coverage and completeness
+def _cert_of(net, spec, backend, pcs, config=None):
+    from fearl.result import combine
+
+    return Certificate(
+        model={"path": None, "digest": net.digest, "input_dim": net.input_dim, "output_dim": net.output_dim},
+        spec={"path": "test.spec", "digest": spec.digest, "d_s": spec.d_s, "d_c": spec.d_c},
+        backend=backend, config=config or {}, seed=0, versions={}, timings={"total": 0.0},
+        properties=tuple(pcs), status=combine(p.status for p in pcs), guarantee_statement="",
+    )
+
+
+def _with_region(prop, *boxes):
+    import dataclasses
+
+    return dataclasses.replace(prop, sensor_boxes=tuple(boxes))
+
+
+def test_point_box_cannot_stand_in_for_a_refuted_region():
+    # the rest [0.4, 1.4] x [0, 1] (mostly unsafe) has volume 1, as much as a point box had under the old measure
+    from fearl.box import Box
+    from fearl.certify.certificate import BoxRecord, PropertyCertificate
+    from fearl.result import EXACT, Status
+
+    net, prop = halfplane_net()
+    prop = _with_region(prop, Box([0, 0], [1.4, 1]))
+    spec = spec_of(net, prop)
+    recs = [BoxRecord(Box([0, 0], [0.4, 1]), "certified", EXACT), BoxRecord(Box([0.25, 0.25], [0.25, 0.25]), "certified", EXACT)]
+    pc = PropertyCertificate.build("half", 1.4, recs, 0.0)
+    forged = Certificate.from_json(_cert_of(net, spec, "enumerate", [pc]).to_json())
+    assert forged.status is Status.HOLDS
+    rep = recheck(forged, net, spec)
+    assert rep.verdict == "rejected"
+    assert any("do not cover the precondition" in r for r in rep.reasons), rep.reasons
+    assert pc.measure_of(recs[1].box) == 0.0  # the point carries no share
+
+
+def _unknown_engine(monkeypatch):
+    from fearl.certify import recheck as rc
+    from fearl.result import Result, Status
+
+    monkeypatch.setattr(rc, "_engine", lambda name: (lambda net, q, deadline=None, seed=0: Result(Status.UNKNOWN, reason="gave up")))
+
+
+def test_timeout_or_unknown_engine_is_not_acceptance(enum_cert, monkeypatch):
+    net, spec, cert = enum_cert
+    rep = recheck(cert, net, spec, timeout=0.0)
+    assert rep.verdict == "incomplete" and not rep.accepted
+    assert rep.counts["proved_rechecked"] < rep.counts["proved_boxes"] and rep.unchecked
+    _unknown_engine(monkeypatch)
+    rep = recheck(cert, net, spec, timeout=60)
+    assert rep.verdict == "incomplete" and not rep.accepted
+    assert rep.counts["proved_engine_unknown"] == rep.counts["proved_boxes"] > 0
+    assert any("not re-decided" in u and "gave up" in u for u in rep.unchecked)
+
+
+def _relabel(d, frm, to, guarantee=None):
+    """Move the first box of ``frm`` to ``to`` and recompute the derived fields."""
+    p = d["properties"][0]
+    r = p[frm].pop(0)
+    r.pop("witness", None)
+    r.pop("guarantee", None)
+    if guarantee is not None:
+        r["guarantee"] = guarantee
+    p[to].append(r)
+    _rederive(d)
+    return r
+
+
+def _rederive(d):
+    for p in d["properties"]:
+        for k in ("certified_share", "refuted_share", "undecided_share", "status", "n_boxes"):
+            p.pop(k, None)
+    d.pop("status", None)
+    c = Certificate.from_json({**d, "status": "violated"})
+    for p, q in zip(d["properties"], c.properties):
+        p["certified_share"], p["refuted_share"], p["undecided_share"] = q.certified_share, q.refuted_share, q.undecided_share
+        p["status"], p["n_boxes"] = q.status.value, q.n_boxes
+    from fearl.result import combine
+
+    d["status"] = combine(q.status for q in c.properties).value
+
+
+def test_relabelled_violation_caught_without_the_engine(enum_cert, monkeypatch):
+    # refuted -> certified (sound): even when the engine cannot decide the box, re-sampling finds the violation
+    net, spec, cert = enum_cert
+    _unknown_engine(monkeypatch)
+    d = json.loads(cert.dumps())
+    p = d["properties"][0]
+    p["refuted"].sort(key=lambda r: -(r["hi"][0] - r["lo"][0]) * (r["hi"][1] - r["lo"][1]))  # the biggest one
+    _relabel(d, "refuted", "certified", {"kind": "sound-incomplete"})
+    rep = recheck(Certificate.from_json(d), net, spec)
+    assert rep.verdict == "rejected"
+    assert any("re-sampling finds a replayed violation" in r for r in rep.reasons), rep.reasons
+
+
+def test_violation_in_undecided_box_is_reported(enum_cert):
+    net, spec, cert = enum_cert
+    d = json.loads(cert.dumps())
+    d["properties"][0]["refuted"].sort(key=lambda r: -(r["hi"][0] - r["lo"][0]) * (r["hi"][1] - r["lo"][1]))
+    _relabel(d, "refuted", "undecided")
+    rep = recheck(Certificate.from_json(d), net, spec)
+    assert any(w["verdict"] == "undecided" and "property is violated" in w["note"] for w in rep.witnesses)
+
+
+# --------------------------------------------------------------------------- issue 8, class 9: probabilistic boxes
+def _prob_cert(threshold, n=300, rho=0.05, delta=0.99, g_edit=None):
+    """One probabilistic box over [0, 1]^2 of a net that is unsafe where s_x >= threshold."""
+    from fearl.box import Box
+    from fearl.certify import stats
+    from fearl.certify.certificate import BoxRecord, PropertyCertificate
+    from fearl.certify.configs import EproveConfig
+    from fearl.certify.eprove import COVERS_FORALL_Z
+    from fearl.result import Guarantee, GuaranteeKind
+
+    net, prop = halfplane_net(threshold=threshold)
+    spec = spec_of(net, prop)
+    g = {"rho": rho, "delta": delta, "n": n, "covers": COVERS_FORALL_Z, **(g_edit or {})}
+    rec = BoxRecord(Box([0, 0], [1, 1]), "certified", Guarantee(GuaranteeKind.PROBABILISTIC, **g))
+    pc = PropertyCertificate.build("half", 1.0, [rec], 0.0)
+    cfg = EproveConfig(rho=rho, delta=delta, n_points=n).resolved()
+    assert cfg["max_boxes"] == stats.max_boxes_covered(rho, delta, n)
+    return net, spec, Certificate.from_json(_cert_of(net, spec, "eprove", [pc], cfg).to_json())
+
+
+def test_probabilistic_box_with_a_small_violating_share_is_accepted_with_a_witness():
+    net, spec, cert = _prob_cert(threshold=0.98)  # 2 % of the box is unsafe, rho = 5 %
+    rep = recheck(cert, net, spec, seed=5)
+    assert rep.verdict == "accepted", rep.reasons
+    est = [e for e in rep.estimates if e["scope"] == "box"][0]
+    assert est["violations"] > 0 and est["consistent"] and 0 < est["estimate"] < 0.05
+    assert rep.witnesses and rep.witnesses[0]["s"][0] >= 0.98 - 1e-12
+
+
+def test_probabilistic_box_inconsistent_with_rho_is_rejected():
+    net, spec, cert = _prob_cert(threshold=0.7)  # 30 % unsafe, rho = 5 %
+    rep = recheck(cert, net, spec, seed=5)
+    assert rep.verdict == "rejected"
+    assert any("inconsistent with the guarantee" in r for r in rep.reasons)
+    est = [e for e in rep.estimates if e["scope"] == "box"][0]
+    assert est["estimate"] == pytest.approx(0.3, abs=0.1) and est["p_value"] < est["alpha"]
+
+
+@pytest.mark.parametrize("edit, frag", [
+    ({"rho": 0.2}, "states rho=0.2"),
+    ({"n": 3000}, "n=3000"),
+    ({"delta": 0.5}, "delta=0.5"),
+    ({"covers": "anything"}, "covers='anything'"),
+])
+def test_probabilistic_guarantee_must_match_the_config(edit, frag):
+    net, spec, cert = _prob_cert(threshold=1.5, g_edit=edit)  # the box is truly safe: only the stated numbers are wrong
+    rep = recheck(cert, net, spec)
+    assert rep.verdict == "rejected" and any(frag in r for r in rep.reasons), rep.reasons
+
+
+def test_config_must_back_its_confidence():
+    net, spec, cert = _prob_cert(threshold=1.5)
+    d = json.loads(cert.dumps())
+    d["config"]["max_boxes"] = 10 ** 9  # 300 points cannot cover that many boxes at rho 5 %, delta 99 %
+    rep = recheck(Certificate.from_json(d), net, spec)
+    assert rep.verdict == "rejected" and any("too few" in r or "fewer than" in r for r in rep.reasons), rep.reasons
+    d = json.loads(cert.dumps())
+    d["backend"] = "enumerate"
+    rep = recheck(Certificate.from_json(d), net, spec)
+    assert any("'enumerate' certificate holds 1 probabilistic" in r for r in rep.reasons)
+
+
+def test_indoor_eprove_certificate_accepted():
+    # the shipped Indoor model's own eprove certificate: its probabilistic boxes contain violating points
+    # (allowed up to rho); they are reported as witnesses, not rejected
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    from fearl.certify.api import _load_net, _load_spec
+
+    net, _ = _load_net(root / "models/indoor/module_s.onnx", None)
+    spec = _load_spec(root / "specs/indoor_nav.spec")
+    cert = certify(net, spec, "eprove", config={"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 6}, seed=0)
+    rep = recheck(cert, net, spec, timeout=120)
+    assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
+    assert rep.counts["probabilistic_with_violations"] > 0 and rep.witnesses
+    assert all(e["consistent"] for e in rep.estimates)

@@ -1,0 +1,141 @@
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from fearl.box import Box
+from fearl.certify.measure import check_partition, disjoint_pieces, measure_dim, measure_in, union_measure
+
+
+# --------------------------------------------------------------------------- a brute-force oracle
+def _candidates(target: Box, boxes):
+    """Per dim: every face inside the target and the midpoints between them (pinned dims: the value)."""
+    out = []
+    for j in range(target.dim):
+        a, b = target.lo[j], target.hi[j]
+        if a == b:
+            out.append(([a], []))
+            continue
+        v = sorted({a, b} | {x for bx in boxes for x in (bx.lo[j], bx.hi[j]) if a < x < b})
+        out.append((v, [(p + q) / 2 for p, q in zip(v, v[1:])]))
+    return out
+
+
+def _oracle(target: Box, boxes):
+    """(covered, positive-measure overlap pairs inside target, covered measure) by enumerating grid features."""
+    cand = _candidates(target, boxes)
+    pts = list(itertools.product(*[faces + mids for faces, mids in cand]))
+    covered = all(any(bx.contains(np.array(p)) for bx in boxes) for p in pts)
+    centres = list(itertools.product(*[mids if mids else faces for faces, mids in cand]))
+    pairs = set()
+    for c in centres:
+        inn = [i for i, bx in enumerate(boxes) if bx.contains(np.array(c))]
+        pairs |= {(i, j) for i, j in itertools.combinations(inn, 2)}
+    return covered, pairs
+
+
+coord = st.integers(0, 8).map(lambda i: i / 4)
+
+
+@st.composite
+def boxes2(draw, n_max=6, degenerate=True):
+    n = draw(st.integers(1, n_max))
+    out = []
+    for _ in range(n):
+        a, b = sorted(draw(st.tuples(coord, coord)))
+        c, d = sorted(draw(st.tuples(coord, coord)))
+        if not degenerate and (a == b or c == d):
+            b, d = max(b, a + 0.25), max(d, c + 0.25)
+        out.append(Box([a, c], [b, d]))
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(boxes2(), boxes2(n_max=1, degenerate=True))
+def test_check_partition_matches_brute_force(boxes, target):
+    target = target[0]
+    L = np.stack([b.lo for b in boxes])
+    H = np.stack([b.hi for b in boxes])
+    chk = check_partition(target, L, H, limit=100)
+    covered, pairs = _oracle(target, boxes)
+    assert (chk.gap is None) == covered
+    if chk.gap is not None:
+        assert target.contains(chk.gap) and not any(b.contains(chk.gap) for b in boxes)
+    # every reported pair really overlaps in positive measure inside the target; none missed entirely
+    assert set(chk.overlaps) <= pairs
+    if covered:
+        assert bool(chk.overlaps) == bool(pairs)
+
+
+@settings(max_examples=100, deadline=None)
+@given(boxes2())
+def test_disjoint_pieces_keep_the_union_and_overlap_in_null_sets(boxes):
+    pieces = disjoint_pieces(boxes)
+    P = [q for _, q in pieces]
+    for i, q in pieces:
+        assert np.all(q.lo >= boxes[i].lo) and np.all(q.hi <= boxes[i].hi)
+    for b in boxes:  # the union is unchanged
+        assert check_partition(b, np.stack([q.lo for q in P]), np.stack([q.hi for q in P]), overlaps=False).gap is None
+    k = measure_dim(boxes)
+    bb = Box(np.zeros(2), 2 * np.ones(2))
+    if k == 2:
+        _, pairs = _oracle(bb, P)
+        assert not pairs
+    assert union_measure(P, k) == pytest.approx(union_measure(boxes, k))
+    assert sum(measure_in(q, k) for q in P) == pytest.approx(union_measure(boxes, k))
+
+
+def test_measure_in_gives_lower_dimensional_boxes_no_measure():
+    assert measure_in(Box([0, 0], [2, 3]), 2) == 6.0
+    assert measure_in(Box([1, 1], [1, 1]), 2) == 0.0  # a point next to a box carries nothing
+    assert measure_in(Box([0.3, 0], [0.3, 2]), 2) == 0.0
+    assert measure_in(Box([0.3, 0], [0.3, 2]), 1) == 2.0  # every box pins s_x: measured over the free side
+    assert measure_in(Box([1, 1], [1, 1]), 0) == 1.0  # counting measure on points
+
+
+def test_union_measure_counts_overlaps_once():
+    a, b = Box([0, 0], [0.6, 1]), Box([0.4, 0], [1, 1])
+    assert union_measure([a, b]) == pytest.approx(1.0)  # the sum over disjuncts would say 1.2
+    assert union_measure([a, Box([0.9, 0.9], [0.9, 0.9])]) == pytest.approx(0.6)
+    # pinned boxes in different flats add, in the same flat they are united
+    assert union_measure([Box([0.3, 0], [0.3, 2]), Box([0.3, 1], [0.3, 3])]) == pytest.approx(3.0)
+    assert union_measure([Box([0.3, 0], [0.3, 2]), Box([0.4, 1], [0.4, 3])]) == pytest.approx(4.0)
+    assert union_measure([Box([1, 1], [1, 1]), Box([1, 1], [1, 1]), Box([2, 1], [2, 1])]) == 2.0
+
+
+def test_disjoint_pieces_leave_disjoint_boxes_alone_and_drop_contained_points():
+    a, b = Box([0, 0], [0.5, 1]), Box([0.5, 0], [1, 1])
+    assert [q for _, q in disjoint_pieces([a, b])] == [a, b]
+    pieces = disjoint_pieces([Box([0.2, 0.2], [0.2, 0.2]), Box([0, 0], [1, 1]), Box([2, 2], [2, 2])])
+    assert [i for i, _ in pieces] == [1, 2]
+    pieces = disjoint_pieces([Box([0, 0], [0.6, 1]), Box([0.4, 0], [1, 1])])
+    assert [q for _, q in pieces] == [Box([0, 0], [0.6, 1]), Box([0.6, 0], [1, 1])]
+
+
+def test_check_partition_retraces_a_large_split_tree_quickly():
+    rng = np.random.default_rng(0)
+
+    def split(lo, hi, depth):
+        if depth == 0 or rng.random() < 0.1:
+            return [(lo, hi)]
+        j = rng.integers(len(lo))
+        t = lo[j] + rng.random() * (hi[j] - lo[j])
+        h, l_ = hi.copy(), lo.copy()
+        h[j], l_[j] = t, t
+        return split(lo, h, depth - 1) + split(l_, hi, depth - 1)
+
+    leaves = split(np.zeros(6), np.ones(6), 11)
+    L = np.array([a for a, _ in leaves])
+    H = np.array([b for _, b in leaves])
+    T = Box(np.zeros(6), np.ones(6))
+    assert check_partition(T, L, H).gap is None and not check_partition(T, L, H).overlaps
+    i = int(np.flatnonzero((L[:, 0] > 0) & (L[:, 0] < H[:, 0]))[0])
+    L2 = L.copy()
+    L2[i, 0] = np.nextafter(L[i, 0], 2.0)  # one ulp of the real line left uncovered
+    assert check_partition(T, L2, H).gap is not None
+    i = int(np.flatnonzero(H[:, 0] < 1)[0])
+    H2 = H.copy()
+    H2[i, 0] += 1e-12  # grown into its neighbour
+    r = check_partition(T, L, H2)
+    assert r.gap is None and any(i in pair for pair in r.overlaps)
