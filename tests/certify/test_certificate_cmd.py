@@ -66,3 +66,18 @@ def test_check_malformed_certificate(files, tmp_path):
     bad.write_text('{"schema_version": "fearl-certificate/0"}')
     r = CliRunner().invoke(app, ["check", str(bad), "--model", str(model), "--spec", str(spec)])
     assert r.exit_code == 2 and "unsupported 'fearl-certificate/0'" in r.output and "problems found" in r.output
+
+
+def test_incomplete_recheck_exit_codes(files):
+    # issue 8: a re-check that reaches no proved box is NOT accepted; --partial reports it with exit 3
+    model, spec, cert = files
+    args = ["check", str(cert), "--model", str(model), "--spec", str(spec), "--timeout", "0"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 1 and "NOT ACCEPTED (incomplete" in r.output and "ACCEPTED\n" not in r.output
+    r = CliRunner().invoke(app, args + ["--partial"])
+    assert r.exit_code == 3 and "INCOMPLETE" in r.output, r.output
+    r = CliRunner().invoke(app, args + ["--partial", "--json"])
+    rep = json.loads(r.output)
+    assert r.exit_code == 3 and rep["verdict"] == "incomplete" and rep["exit_code"] == 3 and rep["unchecked"]
+    r = CliRunner().invoke(app, ["check", str(cert), "--model", str(model), "--spec", str(spec), "--partial"])
+    assert r.exit_code == 0 and "ACCEPTED" in r.output

@@ -1,5 +1,3 @@
-import itertools
-
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -7,32 +5,7 @@ from hypothesis import given, settings, strategies as st
 from fearl.box import Box
 from fearl.certify.measure import check_partition, disjoint_pieces, measure_dim, measure_in, union_measure
 
-
-# --------------------------------------------------------------------------- a brute-force oracle
-def _candidates(target: Box, boxes):
-    """Per dim: every face inside the target and the midpoints between them (pinned dims: the value)."""
-    out = []
-    for j in range(target.dim):
-        a, b = target.lo[j], target.hi[j]
-        if a == b:
-            out.append(([a], []))
-            continue
-        v = sorted({a, b} | {x for bx in boxes for x in (bx.lo[j], bx.hi[j]) if a < x < b})
-        out.append((v, [(p + q) / 2 for p, q in zip(v, v[1:])]))
-    return out
-
-
-def _oracle(target: Box, boxes):
-    """(covered, positive-measure overlap pairs inside target, covered measure) by enumerating grid features."""
-    cand = _candidates(target, boxes)
-    pts = list(itertools.product(*[faces + mids for faces, mids in cand]))
-    covered = all(any(bx.contains(np.array(p)) for bx in boxes) for p in pts)
-    centres = list(itertools.product(*[mids if mids else faces for faces, mids in cand]))
-    pairs = set()
-    for c in centres:
-        inn = [i for i, bx in enumerate(boxes) if bx.contains(np.array(c))]
-        pairs |= {(i, j) for i, j in itertools.combinations(inn, 2)}
-    return covered, pairs
+from box_oracle import partition_oracle as _oracle
 
 
 coord = st.integers(0, 8).map(lambda i: i / 4)
