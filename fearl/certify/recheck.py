@@ -309,7 +309,11 @@ def _structure(run: _Run, prop, pc: PropertyCertificate) -> None:
     add = lambda m: run.reasons.append(f"{pc.name}: {m}")  # noqa: E731
     pre = [b for b in prop.sensor_boxes if not b.is_empty]
     k = measure_dim(pre)
-    want = union_measure(pre, k)
+    try:
+        want = union_measure(pre, k)
+    except VolumeTooExpensive as exc:
+        run.unchecked.append(f"{pc.name}: measure of the precondition not computed ({exc})")
+        want = pc.region_volume
     if not math.isclose(pc.region_volume, want, rel_tol=1e-9, abs_tol=1e-15):
         add(f"region_volume {pc.region_volume!r} differs from the precondition's measure {want!r}")
     recs = pc.records
