@@ -336,7 +336,8 @@ def _structure(run: _Run, prop, pc: PropertyCertificate) -> None:
     for j, b in enumerate(pre):
         meet = np.flatnonzero(np.all((L <= b.hi) & (H >= b.lo), axis=1))
         try:
-            chk = check_partition(b, L[meet], H[meet], overlaps=free_count(b) == k)
+            # a split tree is retraced in about 2 steps per box; more means an arrangement FEARL never writes
+            chk = check_partition(b, L[meet], H[meet], overlaps=free_count(b) == k, max_steps=20 * len(meet) + 1000)
         except VolumeTooExpensive as exc:
             run.unchecked.append(f"{pc.name}: cover of precondition box {j} not checked ({exc})")
             continue
