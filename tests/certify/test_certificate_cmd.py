@@ -71,7 +71,7 @@ def test_check_malformed_certificate(files, tmp_path):
 def test_incomplete_recheck_exit_codes(files):
     # issue 8: a re-check that reaches no proved box is NOT accepted; --partial reports it with exit 3
     model, spec, cert = files
-    args = ["check", str(cert), "--model", str(model), "--spec", str(spec), "--timeout", "0"]
+    args = ["check", str(cert), "--model", str(model), "--spec", str(spec), "--timeout", "1e-9"]
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 1 and "NOT ACCEPTED (incomplete" in r.output and "ACCEPTED\n" not in r.output
     r = CliRunner().invoke(app, args + ["--partial"])
