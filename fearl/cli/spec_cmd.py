@@ -69,7 +69,7 @@ def _load(path: Path):
 
 
 def _row_text(a, b, names) -> str:
-    from fearl.spec.validate import fmt_num
+    from fearl.spec.text import fmt_num
 
     terms = []
     for j, c in enumerate(a):
@@ -143,7 +143,7 @@ def _shares(spec) -> tuple[list, object]:
 def _print_table(path: Path, spec, shares, total) -> None:
     from rich.table import Table
 
-    from fearl.spec.validate import box_text
+    from fearl.spec.text import box_text
 
     dom = spec.sensor_domain
     kind = "actions" if spec.discrete_actions else "outputs"

@@ -1,10 +1,17 @@
-"""FEARL property files: parse, validate, lower, print, export.
+"""FEARL property files: parse, resolve, validate, lower, print, export.
 
-Pipeline of pure stages, each raising :class:`fearl.errors.SpecError`
-(located ``file:line:col: message``; several at once as
-:class:`fearl.errors.ErrorList`)::
+Pipeline of pure stages, each run once per load, each raising or reporting
+:class:`fearl.errors.SpecError` (located ``file:line:col: message``; several
+at once as :class:`fearl.errors.ErrorList`)::
 
-    text --read/parse_spec--> SpecAST --validate--> [Diagnostic] --lower--> Spec
+    text --sexpr/parser--> SpecAST --resolve--> Resolved --validate--> Analysis --lower--> Spec
+                                     (dnf: normal forms)   (diagnostics only)
+
+Modules, one stage each: ``sexpr`` (reader), ``parser`` (forms -> AST),
+``dnf`` (normal forms of preconditions and requirements), ``resolve`` (names
+-> indices, boxes, unsafe polytopes; located errors, float64 overflow),
+``validate`` (whole-spec checks: vacuity, forbid-all, conflicts), ``lower``
+(the immutable :class:`~fearl.spec.property.Spec` and its digest).
 
 Public API::
 
@@ -14,6 +21,8 @@ Public API::
     lower(spec_ast) -> Spec
     format_spec(ast_or_spec) -> str         # canonical text
     check_text(text, filename) -> (SpecAST, list[Diagnostic])   # all problems, never raises
+    check_and_lower(text, filename) -> (Spec | None, list[Diagnostic])  # one analysis, never raises
+                                                                        # on spec errors
 
 The language is documented in ``docs/spec-language.md``.  Nothing here imports
 torch or gymnasium.
@@ -25,13 +34,14 @@ from pathlib import Path
 
 from fearl.errors import ErrorList, SpecError
 from fearl.spec.ast import SpecAST
-from fearl.spec.lower import lower
+from fearl.spec.diagnostic import Diagnostic
+from fearl.spec.lower import lower, lower_analysis
 from fearl.spec.parser import parse_partial, parse_spec
 from fearl.spec.printer import format_spec
-from fearl.spec.validate import Diagnostic, validate
+from fearl.spec.validate import Analysis, analyze, spec_vacuity, validate
 
 __all__ = [
-    "Diagnostic", "SpecAST", "check_text", "format_spec", "is_vnnlib", "load_spec", "lower",
+    "Diagnostic", "SpecAST", "check_and_lower", "check_text", "format_spec", "is_vnnlib", "load_spec", "lower",
     "parse_spec", "read_text", "validate",
 ]
 
@@ -63,17 +73,46 @@ def check_text(text: str, filename: str = "<string>") -> tuple[SpecAST, list[Dia
     When the text is not even well-bracketed only the syntax errors are returned
     (a partial tree would give misleading follow-up errors).
     """
+    ast, diags, _ = _check(text, filename)
+    return ast, diags
+
+
+def check_and_lower(text: str, filename: str = "<string>",
+                    source: str | None = None):
+    """:func:`check_text`, then the Spec from the same analysis when there is no error.
+
+    Args:
+        text: ``.spec`` source.
+        filename: used in locations.
+        source: path recorded in :attr:`Spec.source` (default: ``filename``
+            unless it is ``"<string>"``).
+
+    Returns:
+        ``(spec, diagnostics)``: ``spec`` is ``None`` when a diagnostic is an error.
+    """
+    _, diags, analysis = _check(text, filename)
+    if analysis is None or any(d.severity == "error" for d in diags):
+        return None, diags
+    if source is None and filename != "<string>":
+        source = filename
+    return lower_analysis(analysis, source), diags
+
+
+def _check(text: str, filename: str) -> tuple[SpecAST, list[Diagnostic], Analysis | None]:
+    """Syntax and semantic diagnostics, and the analysis (``None`` for unbalanced text)."""
     ast, syntax = parse_partial(text, filename)
     diags = [Diagnostic("error", e.location, e.message) for e in syntax]
     unbalanced = any(e.message.startswith("unbalanced") for e in syntax)
+    analysis = None
     if not unbalanced:
         # semantic problems of the forms that did parse; skip those a dropped form explains
-        sem = validate(ast)
+        analysis = analyze(ast)
+        sem = analysis.diagnostics
         if syntax:
             sem = [d for d in sem if not d.message.startswith(("undeclared", "no (actions", "spec declares no"))]
         diags += sem
     diags.sort(key=lambda d: (d.location.line, d.location.col) if d.location else (0, 0))
-    return ast, diags
+    return ast, diags, analysis
 
 
 def load_spec(path):
@@ -93,12 +132,9 @@ def load_spec(path):
     if is_vnnlib(path):
         from fearl.spec.vnnlib import read_vnnlib, vnnlib_to_spec
 
-        from fearl.spec.validate import spec_vacuity
-
         spec = vnnlib_to_spec(read_vnnlib(path), source=str(path))
         ErrorList.raise_if_any([d.to_error() for d in spec_vacuity(spec)])
         return spec
-    text = read_text(path)
-    ast, diags = check_text(text, str(path))
+    spec, diags = check_and_lower(read_text(path), str(path), source=str(path))
     ErrorList.raise_if_any([d.to_error() for d in diags if d.severity == "error"])
-    return lower(ast, source=str(path))
+    return spec

@@ -1,10 +1,10 @@
-"""Stage 4: validated AST -> immutable :class:`~fearl.spec.property.Spec`.
+"""Stage 5: a resolved, validated spec -> immutable :class:`~fearl.spec.property.Spec`.
 
 Lowering rules (documented in docs/spec-language.md):
 
-* Preconditions are normalised to DNF; every disjunct is one box over **all**
-  ``d_s`` sensors (a sensor a disjunct does not mention takes its declared
-  domain).
+* Preconditions are normalised to DNF (:mod:`fearl.spec.dnf`); every disjunct
+  is one box over **all** ``d_s`` sensors (a sensor a disjunct does not
+  mention takes its declared domain).
 * ``(forbid A...)`` -> :meth:`UnsafeSet.from_forbidden_actions` (ties unsafe).
 * ``(require F)`` -> the unsafe set is the DNF of ``not F`` where each negated
   atom is **non-strict**: ``not (e <= c)`` is lowered to ``e >= c``.  The
@@ -12,149 +12,26 @@ Lowering rules (documented in docs/spec-language.md):
   report a violation exactly on the boundary; it never misses one).
 * Several postconditions in one property must all hold: the unsafe sets are
   united.
+
+The boxes and polytopes are built by :func:`fearl.spec.resolve.resolve`;
+this stage only assembles them into the Spec and sets its digest.
 """
 
 from __future__ import annotations
 
 import hashlib
-import itertools
+from dataclasses import replace
 
-import numpy as np
-
+from fearl.box import Box
 from fearl.errors import ErrorList
 from fearl.spec import ast as A
+from fearl.spec.property import Polytope, Property, Spec, UnsafeSet
+from fearl.spec.resolve import Resolved
+from fearl.spec.validate import Analysis, analyze
 
-MAX_DISJUNCTS = 4096  # DNF blow-up guard (precondition boxes or unsafe polytopes)
-
-
-class DnfTooLarge(Exception):
-    """Internal: a DNF would exceed :data:`MAX_DISJUNCTS` (turned into a SpecError)."""
-
-
-# --- preconditions -------------------------------------------------------------------
-def pre_dnf(pre: A.Pre | None) -> list[list[A.Bound]]:
-    """Disjunctive normal form of a precondition: a list of conjunctions of bounds.
-
-    ``None`` / ``(and)`` give ``[[]]`` (one box: the whole domain).
-
-    Raises:
-        DnfTooLarge: more than :data:`MAX_DISJUNCTS` disjuncts.
-    """
-    if pre is None:
-        return [[]]
-    if isinstance(pre, A.Bound):
-        return [[pre]]
-    if isinstance(pre, A.PreOr):
-        out: list[list[A.Bound]] = []
-        for it in pre.items:
-            out.extend(pre_dnf(it))
-            if len(out) > MAX_DISJUNCTS:
-                raise DnfTooLarge()
-        return out
-    acc: list[list[A.Bound]] = [[]]
-    for it in pre.items:
-        sub = pre_dnf(it)
-        if len(acc) * len(sub) > MAX_DISJUNCTS:
-            raise DnfTooLarge()
-        acc = [a + b for a, b in itertools.product(acc, sub)]
-    return acc
+__all__ = ["lower", "lower_analysis", "spec_digest"]
 
 
-# --- linear expressions --------------------------------------------------------------
-class Nonlinear(Exception):
-    """Internal: a product of two variable terms (``node`` is the offending Mul)."""
-
-    def __init__(self, node):
-        self.node = node
-
-
-def linearize(e: A.Expr) -> tuple[dict[str, float], float]:
-    """``e`` as ``(coefficients by variable name, constant)``.
-
-    Raises:
-        Nonlinear: ``e`` multiplies two non-constant factors.
-    """
-    if isinstance(e, A.Num):
-        return {}, float(e.value)
-    if isinstance(e, A.Var):
-        return {e.name: 1.0}, 0.0
-    if isinstance(e, A.Add) or isinstance(e, A.Sub):
-        parts = [linearize(t) for t in e.terms]
-        if isinstance(e, A.Sub):
-            if len(parts) == 1:
-                parts = [({k: -v for k, v in parts[0][0].items()}, -parts[0][1])]
-            else:
-                parts = [parts[0]] + [({k: -v for k, v in c.items()}, -k0) for c, k0 in parts[1:]]
-        coef: dict[str, float] = {}
-        const = 0.0
-        for c, k0 in parts:
-            for k, v in c.items():
-                coef[k] = coef.get(k, 0.0) + v
-            const += k0
-        return coef, const
-    # Mul
-    coef, const = {}, 1.0
-    var_seen = False
-    for f in e.factors:
-        c, k0 = linearize(f)
-        if c:
-            if var_seen:
-                raise Nonlinear(e)
-            var_seen = True
-            coef = {k: v * const for k, v in c.items()}
-            const = k0 * const
-        else:
-            coef = {k: v * k0 for k, v in coef.items()}
-            const *= k0
-    return coef, const
-
-
-def atom_violation(atom: A.Atom, index: dict[str, int], n: int) -> tuple[np.ndarray, float]:
-    """The closed violation half-space ``{y : a y <= b}`` of a constraint that must hold.
-
-    ``(<= l r)`` is violated (non-strictly) where ``l >= r``, i.e.
-    ``(r - l)`` coefficients ``<= const(l) - const(r)``; ``(>= l r)`` where
-    ``l <= r``.
-    """
-    cl, kl = linearize(atom.lhs)
-    cr, kr = linearize(atom.rhs)
-    a = np.zeros(n)
-    if atom.op == "<=":
-        pos, neg, b = cr, cl, kl - kr
-    else:
-        pos, neg, b = cl, cr, kr - kl
-    for k, v in pos.items():
-        a[index[k]] += v
-    for k, v in neg.items():
-        a[index[k]] -= v
-    return a, float(b)
-
-
-def negate_dnf(f: A.Formula) -> list[list[A.Atom]]:
-    """DNF of ``not f`` as lists of atoms whose (closed) violations are intersected.
-
-    Raises:
-        DnfTooLarge: more than :data:`MAX_DISJUNCTS` disjuncts.
-    """
-    if isinstance(f, A.Atom):
-        return [[f]]
-    if isinstance(f, A.FAnd):  # not (a and b) = not a or not b
-        out: list[list[A.Atom]] = []
-        for it in f.items:
-            out.extend(negate_dnf(it))
-            if len(out) > MAX_DISJUNCTS:
-                raise DnfTooLarge()
-        return out
-    acc: list[list[A.Atom]] = [[]]  # not (a or b) = not a and not b
-    for it in f.items:
-        sub = negate_dnf(it)
-        if len(acc) * len(sub) > MAX_DISJUNCTS:
-            raise DnfTooLarge()
-        acc = [x + y for x, y in itertools.product(acc, sub)]
-    return acc
-
-
-# --- the Spec ----------------------------------------------------------------------
 def spec_digest(spec) -> str:
     """sha256 of the canonical printed text of the lowered spec (comments and sugar do not matter)."""
     from fearl.spec.printer import format_spec
@@ -162,8 +39,8 @@ def spec_digest(spec) -> str:
     return hashlib.sha256(format_spec(spec).encode("utf-8")).hexdigest()
 
 
-def lower(ast: A.SpecAST, source: str | None = None):
-    """Validate and lower a syntax tree.
+def lower(ast: A.SpecAST, source: str | None = None) -> Spec:
+    """Validate and lower a syntax tree (analysed once: see :func:`fearl.spec.validate.analyze`).
 
     Args:
         ast: from :func:`fearl.spec.parser.parse_spec`.
@@ -177,13 +54,46 @@ def lower(ast: A.SpecAST, source: str | None = None):
         SpecError / ErrorList: every error diagnostic of
         :func:`fearl.spec.validate.validate` (warnings do not raise).
     """
-    from dataclasses import replace
-
-    from fearl.spec.validate import analyze
-
-    r = analyze(ast)
-    ErrorList.raise_if_any([d.to_error() for d in r.errors])
     if source is None and ast.filename != "<string>":
         source = ast.filename
-    spec = r.to_spec(source)
+    return lower_analysis(analyze(ast), source)
+
+
+def lower_analysis(analysis: Analysis, source: str | None = None) -> Spec:
+    """The Spec of an :class:`~fearl.spec.validate.Analysis` (no check is re-run).
+
+    Args:
+        analysis: from :func:`fearl.spec.validate.analyze`.
+        source: path recorded in :attr:`Spec.source`.
+
+    Raises:
+        SpecError / ErrorList: the analysis has error diagnostics.
+    """
+    ErrorList.raise_if_any([d.to_error() for d in analysis.errors])
+    spec = _to_spec(analysis.resolved, source)
     return replace(spec, digest=spec_digest(spec))
+
+
+def _to_spec(r: Resolved, source: str | None) -> Spec:
+    n = len(r.output_names)
+    props = []
+    for p in r.properties:
+        if p.forbidden is not None and not p.polytopes:
+            unsafe = UnsafeSet.from_forbidden_actions(sorted(p.forbidden), n)
+        else:
+            polys = []
+            if p.forbidden:
+                polys.extend(UnsafeSet.from_forbidden_actions(sorted(p.forbidden), n).polytopes)
+            polys.extend(Polytope(Am, b) for Am, b in p.polytopes)
+            unsafe = UnsafeSet(tuple(polys), n, None)
+        boxes = tuple(Box(lo, hi) for lo, hi, _ in p.boxes)
+        props.append(Property(p.name, boxes, Box(p.z_lo, p.z_hi), unsafe, p.loc))
+    return Spec(
+        sensor_names=tuple(r.sensor_names),
+        sensor_domain=Box(r.sensor_lo, r.sensor_hi),
+        z_box=Box(r.z_lo, r.z_hi),
+        output_names=tuple(r.output_names),
+        discrete_actions=r.discrete,
+        properties=tuple(props),
+        source=source,
+    )

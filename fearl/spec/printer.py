@@ -16,7 +16,7 @@ import re
 import numpy as np
 
 from fearl.spec import ast as A
-from fearl.spec.validate import fmt_num
+from fearl.spec.text import fmt_num
 
 WIDTH = 100
 
@@ -261,7 +261,8 @@ def format_lowered(spec) -> str:
 def _needed_options(text: str) -> list[str]:
     """The options the text needs to lower: conflicts warn, allow-vacuous."""
     from fearl.spec.parser import parse_partial
-    from fearl.spec.validate import find_conflicts, resolve
+    from fearl.spec.resolve import resolve
+    from fearl.spec.validate import find_conflicts, vacuity
 
     ast, errors = parse_partial(text)
     if errors:
@@ -270,7 +271,7 @@ def _needed_options(text: str) -> list[str]:
     out = []
     if find_conflicts(r)[0]:
         out.append("(option conflicts warn)")
-    if any(d.kind == "vacuous" and d.severity == "error" for d in r.diagnostics):
+    if any(d.severity == "error" for d in vacuity(r)):
         out.append("(option allow-vacuous)")
     return out
 

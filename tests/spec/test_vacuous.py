@@ -279,7 +279,7 @@ def _unsafe_intervals(f):
     from fearl.spec.parser import parse_spec as ps
 
     ast = ps(f"(sensor s 0 1)\n(outputs (v 0))\n(property p (require {f}))")
-    from fearl.spec.lower import negate_dnf
+    from fearl.spec.dnf import negate_dnf
 
     (prop,) = [d for d in ast.decls() if hasattr(d, "posts")]
     out = []

@@ -1,0 +1,146 @@
+"""Normal forms: preconditions to DNF, requirements to the DNF of their negation, linear atoms.
+
+Pure helpers of :mod:`fearl.spec.resolve` (no diagnostics here: a too large
+DNF or a nonlinear term is an exception the resolver turns into a located
+finding).  The non-strict negation rule is documented in
+:mod:`fearl.spec.lower` and docs/spec-language.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from fearl.spec import ast as A
+
+__all__ = ["DnfTooLarge", "MAX_DISJUNCTS", "Nonlinear", "atom_violation", "linearize", "negate_dnf", "pre_dnf"]
+
+MAX_DISJUNCTS = 4096  # DNF blow-up guard (precondition boxes or unsafe polytopes)
+
+
+class DnfTooLarge(Exception):
+    """A DNF would exceed :data:`MAX_DISJUNCTS` (the resolver reports it as a located error)."""
+
+
+# --- preconditions -------------------------------------------------------------------
+def pre_dnf(pre: A.Pre | None) -> list[list[A.Bound]]:
+    """Disjunctive normal form of a precondition: a list of conjunctions of bounds.
+
+    ``None`` / ``(and)`` give ``[[]]`` (one box: the whole domain).
+
+    Raises:
+        DnfTooLarge: more than :data:`MAX_DISJUNCTS` disjuncts.
+    """
+    if pre is None:
+        return [[]]
+    if isinstance(pre, A.Bound):
+        return [[pre]]
+    if isinstance(pre, A.PreOr):
+        out: list[list[A.Bound]] = []
+        for it in pre.items:
+            out.extend(pre_dnf(it))
+            if len(out) > MAX_DISJUNCTS:
+                raise DnfTooLarge()
+        return out
+    acc: list[list[A.Bound]] = [[]]
+    for it in pre.items:
+        sub = pre_dnf(it)
+        if len(acc) * len(sub) > MAX_DISJUNCTS:
+            raise DnfTooLarge()
+        acc = [a + b for a, b in itertools.product(acc, sub)]
+    return acc
+
+
+# --- linear expressions --------------------------------------------------------------
+class Nonlinear(Exception):
+    """A product of two variable terms (``node`` is the offending Mul; the resolver reports it)."""
+
+    def __init__(self, node):
+        self.node = node
+
+
+def linearize(e: A.Expr) -> tuple[dict[str, float], float]:
+    """``e`` as ``(coefficients by variable name, constant)``.
+
+    Raises:
+        Nonlinear: ``e`` multiplies two non-constant factors.
+    """
+    if isinstance(e, A.Num):
+        return {}, float(e.value)
+    if isinstance(e, A.Var):
+        return {e.name: 1.0}, 0.0
+    if isinstance(e, A.Add) or isinstance(e, A.Sub):
+        parts = [linearize(t) for t in e.terms]
+        if isinstance(e, A.Sub):
+            if len(parts) == 1:
+                parts = [({k: -v for k, v in parts[0][0].items()}, -parts[0][1])]
+            else:
+                parts = [parts[0]] + [({k: -v for k, v in c.items()}, -k0) for c, k0 in parts[1:]]
+        coef: dict[str, float] = {}
+        const = 0.0
+        for c, k0 in parts:
+            for k, v in c.items():
+                coef[k] = coef.get(k, 0.0) + v
+            const += k0
+        return coef, const
+    # Mul
+    coef, const = {}, 1.0
+    var_seen = False
+    for f in e.factors:
+        c, k0 = linearize(f)
+        if c:
+            if var_seen:
+                raise Nonlinear(e)
+            var_seen = True
+            coef = {k: v * const for k, v in c.items()}
+            const = k0 * const
+        else:
+            coef = {k: v * k0 for k, v in coef.items()}
+            const *= k0
+    return coef, const
+
+
+def atom_violation(atom: A.Atom, index: dict[str, int], n: int) -> tuple[np.ndarray, float]:
+    """The closed violation half-space ``{y : a y <= b}`` of a constraint that must hold.
+
+    ``(<= l r)`` is violated (non-strictly) where ``l >= r``, i.e.
+    ``(r - l)`` coefficients ``<= const(l) - const(r)``; ``(>= l r)`` where
+    ``l <= r``.
+    """
+    cl, kl = linearize(atom.lhs)
+    cr, kr = linearize(atom.rhs)
+    a = np.zeros(n)
+    if atom.op == "<=":
+        pos, neg, b = cr, cl, kl - kr
+    else:
+        pos, neg, b = cl, cr, kr - kl
+    for k, v in pos.items():
+        a[index[k]] += v
+    for k, v in neg.items():
+        a[index[k]] -= v
+    return a, float(b)
+
+
+def negate_dnf(f: A.Formula) -> list[list[A.Atom]]:
+    """DNF of ``not f`` as lists of atoms whose (closed) violations are intersected.
+
+    Raises:
+        DnfTooLarge: more than :data:`MAX_DISJUNCTS` disjuncts.
+    """
+    if isinstance(f, A.Atom):
+        return [[f]]
+    if isinstance(f, A.FAnd):  # not (a and b) = not a or not b
+        out: list[list[A.Atom]] = []
+        for it in f.items:
+            out.extend(negate_dnf(it))
+            if len(out) > MAX_DISJUNCTS:
+                raise DnfTooLarge()
+        return out
+    acc: list[list[A.Atom]] = [[]]  # not (a or b) = not a and not b
+    for it in f.items:
+        sub = negate_dnf(it)
+        if len(acc) * len(sub) > MAX_DISJUNCTS:
+            raise DnfTooLarge()
+        acc = [x + y for x, y in itertools.product(acc, sub)]
+    return acc
