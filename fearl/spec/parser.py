@@ -2,8 +2,9 @@
 
 Checks the *shape* of every form (keywords, arity, numbers, identifiers) and
 collects every problem; name resolution and value checks are
-:mod:`fearl.spec.validate`'s job.  :func:`parse_partial` returns the tree it
-could build plus the errors, so a caller can still validate the rest.
+:mod:`fearl.spec.resolve`'s job, whole-spec checks :mod:`fearl.spec.validate`'s.
+:func:`parse_partial` returns the tree it could build plus the errors, so a
+caller can still validate the rest.
 """
 
 from __future__ import annotations

@@ -30,11 +30,11 @@ from fearl.spec.diagnostic import Diagnostic, add_diagnostic, sort_key
 from fearl.spec.resolve import Resolved, resolve
 from fearl.spec.text import box_text, fmt_num, interval_text
 
+# Diagnostic, resolve, fmt_num and box_text stay importable from here (their homes are
+# fearl.spec.diagnostic, .resolve and .text; fearl.spec.export and older callers import them here).
 __all__ = [
-    "Analysis", "Conflict", "Diagnostic", "MAX_CONFLICT_NODES", "MAX_CONFLICTS_REPORTED", "VACUOUS_HINT",
-    "analyze", "find_conflicts", "spec_vacuity", "validate", "vacuity",
-    # also importable from here (their home is fearl.spec.text / fearl.spec.resolve):
-    "box_text", "fmt_num", "resolve",
+    "Analysis", "Conflict", "MAX_CONFLICT_NODES", "MAX_CONFLICTS_REPORTED", "VACUOUS_HINT",
+    "analyze", "find_conflicts", "spec_vacuity", "vacuity", "validate",
 ]
 
 VACUOUS_HINT = "add (option allow-vacuous) to accept this"
