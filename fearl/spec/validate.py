@@ -192,7 +192,9 @@ def spec_vacuity(spec) -> list[Diagnostic]:
 def _polytope_nonempty(A_: np.ndarray, b: np.ndarray) -> bool:
     """Whether ``{y : A y <= b}`` has a point (up to a small relative tolerance).
 
-    Rows are scaled by their largest coefficient; a zero row is decided exactly (``0 <= b``);
+    Rows are scaled by their largest coefficient; a zero row is decided exactly (``0 <= b``),
+    a row whose scaled bound overflows is dropped (``+inf``) or decides "non-empty"
+    (``-inf``): both can only call a set non-empty, never vacuous;
     ``y = 0`` is tried first; otherwise the LP ``min t s.t. A y - t <= b``
     (HiGHS) gives the least uniform slack, and the set counts as empty only
     when that slack is clearly positive.  Deciding "non-empty" in doubt keeps a
@@ -204,7 +206,12 @@ def _polytope_nonempty(A_: np.ndarray, b: np.ndarray) -> bool:
     zero = norms == 0
     if np.any(zero & (b < 0)):
         return False
-    A_, b = A_[~zero] / norms[~zero, None], b[~zero] / norms[~zero]
+    with np.errstate(over="ignore"):  # a subnormal coefficient: b / norm overflows
+        A_, b = A_[~zero] / norms[~zero, None], b[~zero] / norms[~zero]
+    if np.any(b == -np.inf):
+        return True  # in doubt: not vacuous (a float64 LP cannot decide such a row)
+    keep = b < np.inf  # dropping a row only enlarges the set
+    A_, b = A_[keep], b[keep]
     if A_.shape[0] == 0 or np.all(b >= 0):
         return True
     from scipy.optimize import linprog

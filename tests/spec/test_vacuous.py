@@ -94,6 +94,19 @@ def test_empty_forbidden_set_of_a_require_property_is_an_error():
     assert errors(head + "(property p (require (>= (* 0 v) -1) (<= w 3)))") == []
 
 
+def test_subnormal_coefficient_does_not_crash_the_vacuity_lp():
+    """Scaling a row by a subnormal coefficient overflowed ``b`` to -inf and linprog raised
+    ValueError (found by hypothesis in test_lowered_print_is_exact_for_arbitrary_rows)."""
+    head = "(sensor s 0 1)\n(outputs (v 0) (w 1))\n"
+    # violated where 5e-324 v <= -1 (v <= -2e323): a non-empty set, so the property is not vacuous
+    assert errors(head + "(property p (require (>= (* 5e-324 v) -1)))") == []
+    # ... and together with v >= 0 it is empty; the overflowed row is decided "non-empty" in doubt
+    assert errors(head + "(property p (require (or (>= (* 5e-324 v) -1) (<= v 0))))") == []
+    # a subnormal row whose scaled bound overflows to +inf always holds: the others decide
+    (e,) = errors(head + "(property p (require (or (>= (* -5e-324 v) 1) (<= w 3) (>= w 2))))")
+    assert "property p forbids nothing" in e
+
+
 def test_spec_without_properties_is_an_error():
     assert errors("(sensor s 0 1)\n(actions (A 0) (B 1))\n") == [
         "t.spec:1:1: spec declares no properties: nothing would be verified "
