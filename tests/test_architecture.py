@@ -40,8 +40,8 @@ LAYERS: dict[str, int] = {
 #: The training side: never imported by the verifier (layers 0-5).
 TRAINING_SIDE = ("fearl.envs", "fearl.train", "fearl.policy")
 #: Cycles closed only by function-level imports that are known and owned elsewhere
-#: (issue 9 item 3 untangles the spec stages).  Remove an entry when it is fixed: the test says so.
-KNOWN_DEFERRED_CYCLES = [frozenset({"fearl.spec.lower", "fearl.spec.printer", "fearl.spec.validate"})]
+#: (issue 9 item 3 untangled the spec stages).  Remove an entry when it is fixed: the test says so.
+KNOWN_DEFERRED_CYCLES: list[frozenset[str]] = []
 #: Private names still imported across packages (owned by files other helpers edit this round).
 KNOWN_PRIVATE_IMPORTS = {
     ("fearl.api", "fearl.result", "_jsonable"),

@@ -25,6 +25,7 @@ from dataclasses import replace
 from fearl.box import Box
 from fearl.errors import ErrorList
 from fearl.spec import ast as A
+from fearl.spec.printer import format_spec
 from fearl.spec.property import Polytope, Property, Spec, UnsafeSet
 from fearl.spec.resolve import Resolved
 from fearl.spec.validate import Analysis, analyze
@@ -34,8 +35,6 @@ __all__ = ["lower", "lower_analysis", "spec_digest"]
 
 def spec_digest(spec) -> str:
     """sha256 of the canonical printed text of the lowered spec (comments and sugar do not matter)."""
-    from fearl.spec.printer import format_spec
-
     return hashlib.sha256(format_spec(spec).encode("utf-8")).hexdigest()
 
 

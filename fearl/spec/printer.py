@@ -16,7 +16,10 @@ import re
 import numpy as np
 
 from fearl.spec import ast as A
+from fearl.spec.parser import parse_partial
+from fearl.spec.resolve import resolve
 from fearl.spec.text import fmt_num
+from fearl.spec.validate import find_conflicts, vacuity
 
 WIDTH = 100
 
@@ -260,10 +263,6 @@ def format_lowered(spec) -> str:
 
 def _needed_options(text: str) -> list[str]:
     """The options the text needs to lower: conflicts warn, allow-vacuous."""
-    from fearl.spec.parser import parse_partial
-    from fearl.spec.resolve import resolve
-    from fearl.spec.validate import find_conflicts, vacuity
-
     ast, errors = parse_partial(text)
     if errors:
         return []
