@@ -51,19 +51,17 @@ def _errors_of(err: FearlError) -> list[str]:
 
 def _load(path: Path):
     """(spec, warnings, errors) for one file; never raises FearlError."""
-    from fearl.spec import check_text, is_vnnlib, lower, read_text
+    from fearl.spec import check_and_lower, is_vnnlib, read_text
 
     try:
         if is_vnnlib(path):
             from fearl.spec import load_spec
 
             return load_spec(path), [], []
-        ast, diags = check_text(read_text(path), str(path))
+        spec, diags = check_and_lower(read_text(path), str(path))  # one analysis per file
         errs = [str(d) for d in diags if d.severity == "error"]
         warns = [str(d) for d in diags if d.severity == "warning"]
-        if errs:
-            return None, warns, errs
-        return lower(ast, source=str(path)), warns, []
+        return (None if errs else spec), warns, errs
     except FearlError as err:
         return None, [], _errors_of(err)
 
