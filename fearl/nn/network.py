@@ -14,6 +14,33 @@ from typing import Sequence
 import numpy as np
 
 
+def _first_bad(a: np.ndarray) -> str:
+    idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+    return f"[{', '.join(map(str, idx))}] = {a[idx]}"
+
+
+def affine(h: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``h @ w.T + b`` for a batch ``h`` of shape ``(B, n_in)``, batch-invariant.
+
+    Every output element is computed by the same fixed sequence of IEEE float64
+    operations (``b_i + h_0 w_i0 + h_1 w_i1 + ...``, left to right, no BLAS),
+    so row ``r`` of the result is bitwise the same whatever the batch it sits
+    in.  BLAS ``gemm``/``gemv`` do not have this property (their summation
+    order depends on the matrix shape), which let the batched falsifier and
+    the one-vector replay disagree at ties.
+    """
+    out = np.empty((h.shape[0], w.shape[0]), dtype=np.float64)
+    out[...] = b
+    if w.shape[1] == 0 or h.shape[0] == 0:
+        return out
+    wt = np.ascontiguousarray(w.T)
+    tmp = np.empty_like(out)
+    for k in range(wt.shape[0]):
+        np.multiply(h[:, k : k + 1], wt[k], out=tmp)
+        out += tmp
+    return out
+
+
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=np.float64, copy=True)
     a.setflags(write=False)
@@ -45,6 +72,10 @@ class Network:
                 raise ValueError(f"layer {i}: weight {w.shape} and bias {b.shape} do not match")
             if i and ws[i - 1].shape[0] != w.shape[1]:
                 raise ValueError(f"layer {i}: expects {w.shape[1]} inputs, previous layer gives {ws[i-1].shape[0]}")
+        bad = [f"layer {i} {what}{_first_bad(a)}" for i, (w, b) in enumerate(zip(ws, bs))
+               for what, a in (("weight", w), ("bias", b)) if not np.all(np.isfinite(a))]
+        if bad:
+            raise ValueError("non-finite parameters (NaN or infinity): " + "; ".join(bad))
         object.__setattr__(self, "weights", ws)
         object.__setattr__(self, "biases", bs)
         h = hashlib.sha256()
@@ -78,25 +109,26 @@ class Network:
 
     # -- evaluation ---------------------------------------------------------
     def forward(self, x) -> np.ndarray:
-        """Outputs for inputs ``x`` of shape ``(n_in,)`` or ``(batch, n_in)`` (float64)."""
-        h = np.asarray(x, dtype=np.float64)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w.T + b
-            if i < last:
-                h = np.maximum(h, 0.0)
-        return h
+        """Outputs for inputs ``x`` of shape ``(n_in,)`` or ``(batch, n_in)`` (float64).
+
+        One code path for both shapes (:func:`affine`): ``forward(X)[i]`` is
+        bitwise equal to ``forward(X[i])``.
+        """
+        return self.pre_activations(x)[-1]
 
     __call__ = forward
 
     def pre_activations(self, x) -> list[np.ndarray]:
-        """Pre-ReLU values of every hidden layer, then the output (batched)."""
-        h = np.asarray(x, dtype=np.float64)
+        """Pre-ReLU values of every hidden layer, then the output (same shape rule as :meth:`forward`)."""
+        x = np.asarray(x, dtype=np.float64)
+        one = x.ndim == 1
+        h = x.reshape(1, -1) if one else x
         out = []
+        last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w.T + b
-            out.append(h)
-            if i < len(self.weights) - 1:
+            h = affine(h, w, b)
+            out.append(h[0] if one else h)
+            if i < last:
                 h = np.maximum(h, 0.0)
         return out
 

@@ -162,6 +162,17 @@ class _Converter:
 
         g = self.g
         consts: dict[str, np.ndarray] = {t.name: numpy_helper.to_array(t) for t in g.initializer}
+        bad = []
+        for name, a in consts.items():
+            if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+                idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+                n_bad = int(np.sum(~np.isfinite(a)))
+                bad.append(NetworkError(f"{self.fname}: initializer {name!r}: {n_bad} non-finite value(s), "
+                                        f"first at {list(idx)} = {a[idx]} (NaN/infinity weights are refused)"))
+        if len(bad) == 1:
+            raise bad[0]
+        if bad:
+            raise NetworkErrorList(bad)
         inputs = [i for i in g.input if i.name not in consts]
         if len(inputs) != 1:
             raise NetworkError(f"{self.fname}: expected exactly one (non-initializer) input, found "
@@ -216,7 +227,11 @@ class _Converter:
         v = vals[out]
         layers = list(v.layers) + [(v.W, v.b)]
         name = Path(self.fname).name
-        return Network.from_layers(layers, name=name), inp.name, in_shape, inp.type.tensor_type.elem_type
+        try:
+            net = Network.from_layers(layers, name=name)
+        except ValueError as e:  # e.g. weights that overflowed to infinity when folded
+            raise NetworkError(f"{self.fname}: {e}") from None
+        return net, inp.name, in_shape, inp.type.tensor_type.elem_type
 
     # -- one node -------------------------------------------------------------
     def step(self, node, consts: dict, vals: dict) -> None:

@@ -251,6 +251,12 @@ def decide(net: Network, query: Query, *, config=None, deadline: float | None = 
         if query.box.dim != net.input_dim:
             return Result(Status.ERROR, backend="exact", name=query.name, seed=seed,
                           reason=f"query box has {query.box.dim} inputs, network expects {net.input_dim}")
+        from fearl.solvers.numerics import check_query
+
+        why = check_query(net, query)
+        if why is not None:
+            return Result(Status.UNKNOWN, backend="exact", name=query.name, seed=seed,
+                          seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
         with bd.single_blas():
             status, cex, reason, stats = search(net, query, cfg, deadline, np.random.default_rng(seed))
     except FearlError:

@@ -12,14 +12,20 @@ ReLU relaxation of an unstable neuron ``l < 0 < u``: upper line
 ``h <= u (z - l) / (u - l)``; lower line ``h >= a z`` with the adaptive slope
 ``a = 1`` if ``u > -l`` else ``0``.
 
-Floating point soundness: every computed bound is moved outwards by
-``ROUND_REL * (1 + S)`` where ``S`` bounds the sum of absolute values of the
-terms that were added up (an a-priori bound on the float64 round-off of a
-dot product is ``n * eps * S``; ``ROUND_REL = 1e-11`` covers ``n`` up to
-~45,000 summands per dot product).  A disjunct ``A y <= b`` is proved
+Floating point soundness (docs/soundness.md): every computed bound is moved
+outwards by ``rel * (1 + S)`` (``rel`` = :func:`fearl.solvers.numerics.round_rel`,
+at least ``1e-11``) where ``S`` bounds the sum of absolute values of the terms
+*before any cancellation*.  In the back-substitution this includes, for every
+step, ``|Lambda_j| @ M_j`` where ``Lambda_j`` is the coefficient matrix over
+layer ``j`` and ``M_j >= |W_j| |h_{j-1}| + |b_j|`` bounds the summed
+magnitudes of that layer: the float64 product ``Lambda_j W_j`` may cancel
+(``1e6 - 1e6``) to a tiny matrix whose round-off is still relative to
+``|Lambda_j| |W_j|``.  The ReLU upper line's offset is rounded up so the line
+stays above the ReLU at both ends.  A disjunct ``A y <= b`` is proved
 infeasible only when some row's *sound* lower bound is strictly greater than
 ``b_i``, so ties (``A_i y == b_i``, e.g. equal action scores) are never
-"proved" safe.
+"proved" safe.  Boxes whose values could overflow
+(:func:`fearl.solvers.numerics.box_magnitudes`) are never proved.
 """
 
 from __future__ import annotations
@@ -31,9 +37,10 @@ import numpy as np
 
 from fearl.nn.network import Network
 from fearl.result import SOUND, Result, Status
+from fearl.solvers.numerics import MAX_MAGNITUDE, box_magnitudes, check_query, round_rel
 from fearl.spec.property import UnsafeSet
 
-#: Relative outward rounding allowance applied to every computed bound.
+#: Smallest relative outward rounding allowance (the per-network one is :func:`round_rel`).
 ROUND_REL = 1e-11
 
 Bounds = list[tuple[np.ndarray, np.ndarray]]
@@ -85,7 +92,7 @@ def _ibp(net: Network, lo: np.ndarray, hi: np.ndarray) -> Bounds:
         rad = r @ wa.T
         # |c| @ |W|^T + rad <= max_i(|c_i| + r_i) * rowsum|W|: a cheap bound on the summed magnitudes
         big = np.max(np.abs(c) + r, axis=1, keepdims=True)
-        slack = ROUND_REL * (1.0 + big * wa.sum(axis=1) + np.abs(b))
+        slack = round_rel(net) * (1.0 + big * wa.sum(axis=1) + np.abs(b))
         zl, zu = mid - rad - slack, mid + rad + slack
         out.append((zl, zu))
         if k < last:
@@ -125,11 +132,13 @@ def _relax(l: np.ndarray, u: np.ndarray):
     unstable = (l < 0.0) & (u > 0.0)
     denom = np.where(unstable, u - l, 1.0)
     s = np.where(unstable, u / denom, active.astype(np.float64))
-    t = np.where(unstable, -s * l, 0.0)
+    # offset rounded up: s l + t >= 0 and s u + t >= u hold for the float values used
+    t = np.where(unstable, -s * l + 8.0 * _U * (u - l), 0.0)
     a = np.where(unstable, (u > -l).astype(np.float64), active.astype(np.float64))
     return a, s, t
 
 
+_U = np.finfo(np.float64).eps / 2.0
 _TCACHE: dict = {}
 _GEMM_FIRST = True
 
@@ -173,6 +182,11 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
     """
     B = lo.shape[0]
     w, b = net.weights[k], net.biases[k]
+    M = _magnitudes(net, bounds, k, lo, hi)
+    if C.ndim == 2:
+        err = M[k] @ np.abs(C).T
+    else:
+        err = np.matmul(np.abs(C), M[k][:, :, None])[:, :, 0]
     if C.ndim == 2 and k >= 1 and _GEMM_FIRST:
         # first step as one GEMM over the batch (signs of C W_k are shared)
         m = C.shape[0]
@@ -182,6 +196,7 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
         lam = (As @ T).reshape(B, m, -1)
         const = (C @ b)[None, :] + t @ ln.T + As @ Tb
         cabs = (np.abs(C) @ np.abs(b))[None, :] + np.abs(t) @ np.abs(ln).T + As @ Tbabs
+        err = err + M[k - 1] @ np.abs(C @ net.weights[k]).T  # |lam| over layer k-1, before cancellation in As @ T
         j0 = k - 2
     else:
         if C.ndim == 2:
@@ -192,6 +207,7 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
         cabs = np.abs(C) @ np.abs(b)
         j0 = k - 1
     for j in range(j0, -1, -1):
+        err = err + np.matmul(np.abs(lam), M[j][:, :, None])[:, :, 0]
         a, s, t = _relax(*bounds[j])
         ln = np.minimum(lam, 0.0)
         const = const + np.matmul(ln, t[:, :, None])[:, :, 0]
@@ -210,9 +226,28 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
     la = np.abs(lam)
     lin = np.einsum("bmn,bn->bm", lam, c)
     rad = np.einsum("bmn,bn->bm", la, r)
-    mag = cabs + np.abs(const) + np.einsum("bmn,bn->bm", la, np.abs(c)) + rad
-    lb = const + lin - rad - ROUND_REL * (1.0 + mag)
+    mag = cabs + np.abs(const) + np.einsum("bmn,bn->bm", la, np.abs(c)) + rad + err
+    lb = const + lin - rad - round_rel(net) * (1.0 + mag)
+    lb = np.where(np.isfinite(lb), lb, -np.inf)  # a non-finite bound proves nothing
     return lb, lam
+
+
+def _magnitudes(net: Network, bounds: Bounds, k: int, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
+    """``M_j (B, n_j)`` for ``j <= k``: bounds on ``|W_j| |h_{j-1}| + |b_j|`` and on ``|z_j|``.
+
+    These are the magnitudes *before cancellation* that the round-off of every
+    back-substitution step is relative to (``h_{-1}`` is the input).
+    """
+    hm = np.maximum(np.abs(lo), np.abs(hi))
+    out = []
+    for j in range(k + 1):
+        m = hm @ np.abs(net.weights[j]).T + np.abs(net.biases[j])
+        if j < k:
+            l, u = bounds[j]
+            m = np.maximum(m, np.maximum(np.abs(l), np.abs(u)))
+            hm = np.maximum(u, 0.0)
+        out.append(m)
+    return out
 
 
 def _ibp_step(w: np.ndarray, b: np.ndarray, l: np.ndarray, u: np.ndarray):
@@ -222,7 +257,8 @@ def _ibp_step(w: np.ndarray, b: np.ndarray, l: np.ndarray, u: np.ndarray):
     wa = np.abs(w)
     mid, rad = c @ w.T + b, r @ wa.T
     big = np.max(np.abs(c) + r, axis=1, keepdims=True)
-    slack = ROUND_REL * (1.0 + big * wa.sum(axis=1) + np.abs(b))
+    n = max(w.shape) + 4
+    slack = max(ROUND_REL, 8.0 * n * _U) * (1.0 + big * wa.sum(axis=1) + np.abs(b))
     return mid - rad - slack, mid + rad + slack
 
 
@@ -334,7 +370,8 @@ def _interval_row_lb(A: np.ndarray, yl: np.ndarray, yu: np.ndarray) -> np.ndarra
     Ap, An = np.maximum(A, 0.0), np.minimum(A, 0.0)
     lb = yl @ Ap.T + yu @ An.T
     mag = np.abs(yl) @ Ap.T - np.abs(yu) @ An.T
-    return lb - ROUND_REL * (1.0 + mag)
+    lb = lb - max(ROUND_REL, 8.0 * (A.shape[1] + 4) * _U) * (1.0 + mag)
+    return np.where(np.isfinite(lb), lb, -np.inf)
 
 
 def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str):
@@ -393,11 +430,19 @@ def margins(net: Network, lo, hi, unsafe: UnsafeSet, *, method: Method = "crown"
     """
     lo, hi = _batch(lo, hi)
     A, b, sl = _rows(unsafe)
-    with single_blas():
-        out = [_margins_chunk(net, lo[i : i + chunk], hi[i : i + chunk], A, b, sl, method)[0] for i in range(0, lo.shape[0], chunk)]
-    res = np.concatenate(out) if out else np.zeros((0, len(sl)))
+    res = np.full((lo.shape[0], len(sl)), -np.inf)  # not proved
     empty = np.any(lo > hi, axis=1)
     res[empty] = np.inf  # an empty box reaches nothing
+    # boxes whose values could overflow float64 are never proved (and never computed on)
+    fine = (~empty) & (box_magnitudes(net, lo, hi) <= MAX_MAGNITUDE)
+    if np.all(np.isfinite(A)) and np.all(np.isfinite(b)) and fine.any():
+        idx = np.flatnonzero(fine)
+        lo, hi = lo[idx], hi[idx]
+        with single_blas():
+            out = [_margins_chunk(net, lo[i : i + chunk], hi[i : i + chunk], A, b, sl, method)[0]
+                   for i in range(0, lo.shape[0], chunk)]
+        m = np.concatenate(out)
+        res[idx] = np.where(np.isnan(m), -np.inf, m)
     return res
 
 
@@ -431,6 +476,10 @@ def decide(net: Network, query, *, config=None, deadline: float | None = None, s
         cfg = resolve(BoundsConfig, config, "bounds")
         if deadline is not None and time.perf_counter() >= deadline:
             return Result(Status.TIMEOUT, backend="bounds", name=query.name, seed=seed, reason="deadline passed before start")
+        why = check_query(net, query)
+        if why is not None:
+            return Result(Status.UNKNOWN, backend="bounds", name=query.name, seed=seed,
+                          seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
         m = margins(net, query.box.lo, query.box.hi, query.unsafe, method=cfg.method, chunk=cfg.chunk)[0]
         dt = time.perf_counter() - t0
         stats = {"method": cfg.method, "margins": [float(v) for v in m]}

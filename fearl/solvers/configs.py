@@ -56,6 +56,15 @@ class MilpConfig:
         presolve: HiGHS presolve ``"on"``, ``"off"`` or ``"auto"`` (off for
             models with at most 24 binaries, where presolve costs more than it
             saves: measured ~30 ms vs ~8 ms on a 16-binary model).
+        margin_rel: soundness margin.  HiGHS decides feasibility only up to its
+            tolerances, so ``HOLDS`` needs the unsafe set *enlarged* by
+            ``margin_rel * (1 + S_i)`` per row (``S_i`` bounds ``|A_i| |y| + |b_i|``
+            on the box) to be infeasible.  A point found only in the enlarged
+            set (within the margin of the unsafe set) is replayed; if that
+            fails the box is re-decided by ``recheck``.
+        recheck: ``"z3"`` (exact rational SMT on the box) or ``"none"``
+            (``UNKNOWN``) for answers inside the margin.
+        recheck_timeout: seconds for one exact re-check.
     """
 
     bounds: str = "crown"
@@ -63,6 +72,9 @@ class MilpConfig:
     primal_feasibility_tolerance: float = 1e-9
     threads: int = 1
     presolve: str = "auto"
+    margin_rel: float = 1e-6
+    recheck: str = "z3"
+    recheck_timeout: float = 10.0
 
     def __post_init__(self) -> None:
         if self.bounds not in ("crown", "ibp"):
@@ -73,6 +85,13 @@ class MilpConfig:
             raise ValueError("threads must be >= 1")
         if self.presolve not in ("auto", "on", "off"):
             raise ValueError(f"presolve must be 'auto', 'on' or 'off', got {self.presolve!r}")
+        if not (999.0 * max(self.mip_feasibility_tolerance, self.primal_feasibility_tolerance)
+                <= self.margin_rel < 1.0):
+            raise ValueError("margin_rel must be in [1000 x the HiGHS tolerances, 1)")
+        if self.recheck not in ("z3", "none"):
+            raise ValueError(f"recheck must be 'z3' or 'none', got {self.recheck!r}")
+        if not self.recheck_timeout > 0:
+            raise ValueError("recheck_timeout must be > 0")
 
 
 @dataclass(frozen=True)

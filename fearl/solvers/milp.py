@@ -13,12 +13,18 @@ Encoding (one MILP per unsafe disjunct not already excluded by bounds):
 
 The constraint matrix is built with numpy and passed to HiGHS in one
 ``passModel`` call.  Tolerances: HiGHS works with primal feasibility and
-integrality tolerances (``MilpConfig``, default 1e-9); "infeasible" is
-therefore a decision up to those tolerances (as for every MILP-based
-verifier).  A feasible point is never trusted: its ``x`` is replayed through
-the float64 network; if the replay misses the closed polytope (round-off at
-a tie), an LP over the activation pattern of ``x`` looks for the point
-deepest inside the polytope, which is then replayed.  No replay, no VIOLATED.
+integrality tolerances (``MilpConfig``, default 1e-9), so its "infeasible" is
+a decision only up to those tolerances.  To keep ``HOLDS`` sound the MILP is
+asked about the unsafe set *enlarged* by a margin ``tau_i = margin_rel (1 +
+S_i)`` per row (``S_i`` bounds the row's magnitudes on the box, default
+``margin_rel = 1e-6``, 1000x the tolerances): infeasible means every output
+keeps a margin of ``tau`` from the unsafe set.  A feasible point is never
+trusted: its ``x`` is replayed through the float64 network; if the replay
+misses the closed polytope, an LP over the activation pattern of ``x`` looks
+for the point deepest inside the polytope, which is then replayed.  No
+replay, no VIOLATED.  A point that replays to neither answer lies within the
+margin: the box is then re-decided exactly in rational arithmetic by z3
+(``MilpConfig.recheck``) or reported ``UNKNOWN``.  See docs/soundness.md.
 """
 
 from __future__ import annotations
@@ -310,12 +316,17 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
     args = bld.arrays()
     stats = {"unstable": st["unstable"], "milps": 0, "milp_nodes": 0}
     reasons = []
+    near: list[str] = []
+    # magnitudes of the outputs on the box: the margin is relative to them
+    hmax = np.maximum(layer_bounds[-2][1], 0.0) if net.n_layers > 1 else np.maximum(np.abs(lo), np.abs(hi))
+    ymag = np.abs(net.weights[-1]) @ hmax + np.abs(net.biases[-1])
     for k in disjuncts:
         tl = None if deadline is None else deadline - time.perf_counter()
         if tl is not None and tl <= 0:
             return Status.TIMEOUT, None, "deadline reached in the MILP", stats
         P = query.polytopes[k]
-        res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b, cfg, tl)
+        tau = cfg.margin_rel * (1.0 + np.abs(P.A) @ ymag + np.abs(P.b)) if P.A.shape[0] else np.zeros(0)
+        res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl)
         stats["milps"] += 1
         stats["milp_nodes"] += nodes
         if res == "infeasible":
@@ -328,10 +339,29 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         cex, why = confirm(net, query, x, k)
         if cex is not None:
             return Status.VIOLATED, cex, "", stats
-        reasons.append(f"disjunct {k}: MILP point failed replay ({why})")
+        near.append(f"disjunct {k}: a MILP point within the margin failed replay ({why})")
     if reasons:
-        return Status.UNKNOWN, None, "; ".join(reasons), stats
+        return Status.UNKNOWN, None, "; ".join(reasons + near), stats
+    if near:
+        return _recheck(net, query, cfg, deadline, stats, "; ".join(near))
     return Status.HOLDS, None, "", stats
+
+
+def _recheck(net: Network, query: Query, cfg, deadline: float | None, stats: dict, why: str):
+    """Re-decide a box whose MILP answer fell inside the soundness margin, exactly (z3) or UNKNOWN."""
+    stats["recheck"] = cfg.recheck
+    if cfg.recheck == "none":
+        return Status.UNKNOWN, None, f"answer within the MILP soundness margin: {why}", stats
+    from fearl.solvers import smt
+
+    limit = cfg.recheck_timeout if deadline is None else min(cfg.recheck_timeout, deadline - time.perf_counter())
+    if limit <= 0:
+        return Status.TIMEOUT, None, "deadline reached before the exact re-check", stats
+    r = smt.decide(net, query, config={"presample": 0}, deadline=time.perf_counter() + limit)
+    stats["recheck_status"] = r.status.value
+    if r.status in (Status.HOLDS, Status.VIOLATED):
+        return r.status, r.counterexample, "", stats
+    return Status.UNKNOWN, None, f"{why}; exact re-check (z3) {r.status.value}: {r.reason}", stats
 
 
 def decide(net: Network, query: Query, *, config=None, deadline: float | None = None, seed: int = 0) -> Result:
@@ -358,6 +388,12 @@ def decide(net: Network, query: Query, *, config=None, deadline: float | None = 
         if query.box.is_empty:
             return Result(Status.HOLDS, EXACT, backend="milp", name=query.name, seed=seed, reason="empty input box")
         from fearl.solvers.bounds import single_blas
+        from fearl.solvers.numerics import check_query
+
+        why = check_query(net, query)
+        if why is not None:
+            return Result(Status.UNKNOWN, backend="milp", name=query.name, seed=seed,
+                          seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
 
         with single_blas():
             status, cex, reason, stats = decide_box(net, query, cfg, deadline)
