@@ -388,7 +388,14 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
             are passed), ``ort_replay`` (``None``: automatic -- witnesses of a
             VNN-LIB spec on an ONNX model are also replayed through
             onnxruntime with the VNN-COMP tolerance 1e-4, see
-            :mod:`fearl.vnncomp`; ``True`` / ``False`` force it on / off).
+            :mod:`fearl.vnncomp`; ``True`` / ``False`` force it on / off),
+            ``semantics`` (``"real"``, the default: the network in real
+            arithmetic over the stored weights; ``"float32"`` / ``"float64"``:
+            a HOLDS also survives evaluation in that format, whatever the
+            summation order -- every unsafe row is enlarged by a sound bound
+            on the rounding error and a witness must violate when evaluated in
+            that format; see docs/soundness.md and
+            :mod:`fearl.solvers.semantics`).
 
     Returns:
         :class:`VerificationReport` (query backends) or
@@ -402,7 +409,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     from fearl.solvers import registry
 
     t_start = time.perf_counter()
-    allowed_kw = {"cross_check_config", "model_path", "spec_path", "ort_replay"}
+    allowed_kw = {"cross_check_config", "model_path", "spec_path", "ort_replay", "semantics"}
     bad = sorted(set(kw) - allowed_kw)
     if bad:
         raise ConfigError(f"verify: unknown keyword argument(s) {', '.join(bad)}; known: {', '.join(sorted(allowed_kw))}")
@@ -412,6 +419,14 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         raise ConfigError(f"unknown backend {backend!r}; known backends: "
                           f"{', '.join(list(registry.BACKENDS) + list(CERTIFY_BACKENDS))}")
 
+    from fearl.solvers.semantics import SEMANTICS
+
+    semantics = kw.get("semantics") or "real"
+    if semantics not in SEMANTICS:
+        raise ConfigError(f"verify: semantics must be one of {', '.join(SEMANTICS)}, got {semantics!r}")
+    if semantics != "real" and backend in CERTIFY_BACKENDS:
+        raise ConfigError(f"verify: semantics={semantics!r} is only supported by the query backends "
+                          f"({', '.join(registry.BACKENDS)})")
     net, model_path = load_model(model)
     spec_obj, spec_path = load_spec_obj(spec)
     model_path = kw.get("model_path") or model_path
@@ -456,14 +471,20 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                     r, r2 = _timeout_result(backend, q, seed), None
                     units_left -= per_query
                 else:
-                    r = safe_decide(decide, backend, net, q, config=cfg, deadline=slot(), seed=seed)
+                    qd, why = _semantic_query(net, q, semantics)
+                    r = (safe_decide(decide, backend, net, qd, config=cfg, deadline=slot(), seed=seed)
+                         if why is None else _range_result(backend, q, seed, why))
+                    r = _in_semantics(net, q, r, semantics)
                     units_left -= 1
                     r2 = None
                     if decide2 is not None:
                         if deadline_all is not None and time.perf_counter() >= deadline_all:
                             r2 = _timeout_result(cross_check, q, seed)
+                        elif why is not None:
+                            r2 = _range_result(cross_check, q, seed, why)
                         else:
-                            r2 = safe_decide(decide2, cross_check, net, q, config=cfg2, deadline=slot(), seed=seed)
+                            r2 = safe_decide(decide2, cross_check, net, qd, config=cfg2, deadline=slot(), seed=seed)
+                            r2 = _in_semantics(net, q, r2, semantics)
                         units_left -= 1
                         r = reconcile(r, r2)
                     if ort_model is not None and r.status is Status.VIOLATED:
@@ -480,7 +501,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         if bar is not None:
             bar.close()
 
-    resolved: dict[str, Any] = {"timeout": timeout, backend: _cfg_dict(cfg)}
+    resolved: dict[str, Any] = {"timeout": timeout, "semantics": semantics, backend: _cfg_dict(cfg)}
     if cross_check:
         resolved[f"cross_check.{cross_check}"] = _cfg_dict(cfg2)
     return VerificationReport(
@@ -495,6 +516,52 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         cross_check=cross_check,
         output_names=tuple(spec_obj.output_names),
     )
+
+
+def _semantic_query(net: Network, q: Query, semantics: str) -> tuple[Query, str | None]:
+    """The query a backend decides for ``semantics`` (unsafe rows enlarged), or a reason it cannot."""
+    if semantics == "real":
+        return q, None
+    from fearl.solvers.semantics import SemanticsRangeError, enlarge, evaluation_error_bound
+
+    try:
+        err = evaluation_error_bound(net, q.box.lo, q.box.hi, semantics)
+    except SemanticsRangeError as exc:
+        return q, str(exc)
+    return enlarge(q, err), None
+
+
+def _range_result(backend: str, q: Query, seed: int, why: str) -> Result:
+    return Result(Status.UNKNOWN, backend=backend, name=q.name, seed=seed, reason=f"numeric range: {why}")
+
+
+def _in_semantics(net: Network, q: Query, r: Result, semantics: str) -> Result:
+    """Under a floating-point semantics a witness must violate when evaluated in that format."""
+    if semantics == "real":
+        return r
+    stats = dict(r.stats)
+    stats["semantics"] = semantics
+    if r.status is not Status.VIOLATED:
+        return Result(r.status, r.guarantee, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed,
+                      reason=r.reason, stats=stats, versions=r.versions)
+    import numpy as np
+
+    from fearl.solvers.semantics import forward_in
+
+    x = r.counterexample.x
+    y = forward_in(net, x, semantics)
+    margins = [float(p.margin(y)) for p in q.polytopes]
+    k = int(np.argmin(margins))
+    if not margins[k] <= 0.0:
+        return Result(Status.UNKNOWN, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed, stats=stats,
+                      reason=(f"a witness within the {semantics} rounding margin does not violate when evaluated "
+                              f"in {semantics} (best margin {margins[k]:.3g}); rounding could still hide or "
+                              "cause a violation"))
+    action = int(np.argmax(y)) if q.unsafe.forbidden_actions is not None else None
+    cex = Counterexample(x=np.asarray(x, dtype=np.float64), outputs=y, d_s=q.d_s, action=action, disjunct=k,
+                         margin=margins[k])
+    return Result(Status.VIOLATED, backend=r.backend, counterexample=cex, name=r.name, seconds=r.seconds,
+                  seed=r.seed, reason=r.reason, stats=stats, versions=r.versions)
 
 
 def _ort_model(flag, model_path, spec_path):

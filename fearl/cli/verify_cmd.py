@@ -104,6 +104,10 @@ def verify(
     out: Optional[Path] = typer.Option(None, "--out", help="certificate JSON (eprove/enumerate only)"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="PNG of the certified regions (eprove/enumerate only)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no table, no progress bar"),
+    semantics: str = typer.Option(
+        "real", "--semantics",
+        help="real (network in real arithmetic over the file's weights) | float32 | float64: a holds that also "
+             "survives evaluation in that format (docs/soundness.md)"),
 ) -> None:
     """Verify every property of SPEC on MODEL for every context z.
 
@@ -121,6 +125,10 @@ def verify(
         raise ConfigError("--out and --plot need a certification backend (eprove, eprove-joint-z, enumerate)")
     if timeout is not None and not timeout > 0:
         raise ConfigError(f"--timeout must be > 0 seconds, got {timeout:g}")
+    if semantics not in ("real", "float32", "float64"):
+        raise ConfigError(f"--semantics must be real, float32 or float64, got {semantics!r}")
+    if semantics != "real" and backend in CERT_BACKENDS:
+        raise ConfigError(f"--semantics {semantics} needs a query backend ({', '.join(QUERY_BACKENDS)})")
     tables = read_config_file(config) if config is not None else {}
     net = load_network(model)
     sp = load_spec(spec)
@@ -128,6 +136,8 @@ def verify(
     con = console()
 
     kw: dict[str, Any] = {}
+    if semantics != "real":
+        kw["semantics"] = semantics
     if backend in QUERY_BACKENDS and cross_check:
         kw["cross_check_config"] = tables.get(cross_check)
     result = api_verify(net, sp, backend=backend, timeout=timeout, config=tables.get(backend), seed=seed,

@@ -282,6 +282,11 @@ def decide(
                 f"network has {net.input_dim} / {net.output_dim}"))
         if deadline is not None and time.perf_counter() >= deadline:
             return done(Status.TIMEOUT, reason="deadline already passed")
+        from fearl.solvers.numerics import check_query
+
+        why = check_query(net, query)
+        if why is not None:  # the encoding itself is rational, but its float64 pre-fixing and replay are not
+            return done(Status.UNKNOWN, reason=f"numeric range: {why}")
         if cfg.presample > 0:
             cex = _presample(net, query, cfg.presample, seed)
             if cex is not None:
