@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
 
 from fearl.box import Box
 from fearl.nn.network import Network
@@ -32,6 +33,8 @@ from fearl.solvers import registry
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 from fearl.spec.property import Polytope, UnsafeSet
+
+import soundness  # tests/solvers is on sys.path (pytest rootdir import mode)
 
 EXACT = registry.EXACT_BACKENDS
 ALL = tuple(registry.BACKENDS)
@@ -227,3 +230,13 @@ class BackendConformance:
         assert a.status is b.status
         if a.status is Status.VIOLATED:
             assert np.array_equal(a.counterexample.x, b.counterexample.x)
+
+    @settings(max_examples=12, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.differing_executors])
+    @given(inst=soundness.instances())
+    def test_soundness_property_based(self, inst) -> None:
+        """Extreme weights, cancellations, ties, degenerate / huge / tiny boxes: every HOLDS is
+        confirmed in exact rationals, every VIOLATED replays (tests/solvers/soundness.py)."""
+        net, q = inst
+        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+            soundness.check_sound(self.backend, net, q, config=self.config)
