@@ -212,3 +212,49 @@ def test_committed_models_match_their_script():
     assert load_onnx(SAFE).digest == mod.tiny_safe().digest
     assert load_onnx(UNSAFE).digest == mod.tiny_unsafe().digest
     assert SPEC.read_text() == mod.SPEC
+
+
+# --- issue 8, class 8: which arithmetic is verified -------------------------------------------
+def _f32_tie_model(tmp_path):
+    """float32 ONNX: y0 = x + 2^-26, y1 = x on x in [0.5, 1]; in float32 the two scores tie."""
+    from fearl.nn.onnx_io import load_network, save_onnx
+
+    net = Network.from_layers([(np.array([[1.0], [0.0]]), np.zeros(2)),
+                               (np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([2.0**-26, 0.0]))])
+    path = save_onnx(net, tmp_path / "tie.onnx", dtype="float32")
+    spec = Spec(("s0",), Box([0.0], [1.0]), Box(np.zeros(0), np.zeros(0)), ("a0", "a1"), True,
+                (Property("no_a1", (Box([0.5], [1.0]),), Box(np.zeros(0), np.zeros(0)),
+                          UnsafeSet.from_forbidden_actions([1], 2)),), digest="t")
+    return load_network(path), spec, path
+
+
+@pytest.mark.parametrize("backend", ["bounds", "milp", "exact", "z3"])
+def test_float32_semantics_does_not_prove_a_float32_tie(tmp_path, backend):
+    import onnxruntime as ort
+
+    net, spec, path = _f32_tie_model(tmp_path)
+    y = ort.InferenceSession(str(path)).run(None, {"x": np.array([[0.75]], dtype=np.float32)})[0][0]
+    assert y[0] == y[1]  # onnxruntime: a tie, the forbidden action a1 counts as taken
+    assert verify(net, spec, backend=backend, timeout=20).status is Status.HOLDS  # real arithmetic: 2^-26 apart
+    rep = verify(net, spec, backend=backend, timeout=20, semantics="float32")
+    assert rep.status is not Status.HOLDS
+    assert rep.config["semantics"] == "float32"
+    if rep.status is Status.VIOLATED:
+        cex = rep.properties[0].counterexample
+        assert cex.outputs[1] >= cex.outputs[0]  # evaluated in float32
+
+
+def test_float32_semantics_keeps_a_robust_holds():
+    net = _z_net()
+    spec = _spec(boxes=((0.5, 1.0),), forbid=(0,))
+    # z in [-1, 1], s in [0.5, 1]: forbidding action 0 is violated for large z; forbid 1 instead on small z
+    spec2 = Spec(spec.sensor_names, spec.sensor_domain, Box([-1.0], [0.0]), spec.output_names, True,
+                 (Property("p", (Box([0.5], [1.0]),), Box([-1.0], [0.0]), UnsafeSet.from_forbidden_actions([0], 2)),),
+                 digest="t2")
+    for sem in ("real", "float32", "float64"):
+        assert verify(net, spec2, backend="exact", semantics=sem).status is Status.HOLDS, sem
+
+
+def test_semantics_is_validated():
+    with pytest.raises(ConfigError, match="semantics"):
+        verify(_z_net(), _spec(), backend="exact", semantics="float16")

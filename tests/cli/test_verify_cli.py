@@ -164,3 +164,22 @@ def test_verify_does_not_import_torch():
             "assert r.exit_code == 0, r.output; "
             "bad = [m for m in ('torch', 'gymnasium', 'mujoco') if m in sys.modules]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_semantics_float32_option(tmp_path):
+    """issue 8 class 8: a float32 model whose two scores differ by 2^-26 holds in real arithmetic only."""
+    from fearl.nn.onnx_io import save_onnx
+
+    net = Network.from_layers([(np.array([[1.0], [0.0]]), np.zeros(2)),
+                               (np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([2.0**-26, 0.0]))])
+    model = save_onnx(net, tmp_path / "tie.onnx")
+    spec = tmp_path / "tie.spec"
+    spec.write_text("(sensor s 0 1)\n(actions (A 0) (B 1))\n(property no_b (when (in s 0.5 1)) (forbid B))\n")
+    r = run("verify", model, spec, "-q", "--json", tmp_path / "real.json")
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "real.json").read_text())["config"]["semantics"] == "real"
+    r = run("verify", model, spec, "-q", "--semantics", "float32", "--json", tmp_path / "f32.json")
+    assert r.exit_code in (1, 3), r.output
+    assert json.loads((tmp_path / "f32.json").read_text())["config"]["semantics"] == "float32"
+    r = run("verify", model, spec, "--semantics", "float16")
+    assert r.exit_code == 2 and "semantics" in r.output

@@ -360,3 +360,18 @@ def test_graph_shape_errors(tmp_path):
     p = _save(tmp_path, _model(nodes, {"shp": np.array([1, 3], np.int64)}, [1, 4], [1, 3]), "r.onnx")
     with pytest.raises(NetworkError, match="bad_reshape.*cannot reshape"):
         load_onnx(p)
+
+
+def test_non_finite_initializer_is_refused_with_its_name(tmp_path):
+    net = Network.from_layers([(np.ones((2, 1)), np.zeros(2)), (np.ones((2, 2)), np.zeros(2))])
+    path = save_onnx(net, tmp_path / "ok.onnx")
+    m = onnx.load(str(path))
+    for t in m.graph.initializer:
+        if t.name == "layer1.bias":
+            a = numpy_helper.to_array(t).copy()
+            a[1] = np.nan
+            t.CopyFrom(numpy_helper.from_array(a, t.name))
+    bad = tmp_path / "nan.onnx"
+    onnx.save(m, str(bad))
+    with pytest.raises(NetworkError, match=r"nan.onnx: initializer 'layer1.bias': 1 non-finite value\(s\), first at \[1\]"):
+        load_network(bad)
