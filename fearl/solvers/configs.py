@@ -65,6 +65,12 @@ class MilpConfig:
         recheck: ``"z3"`` (exact rational SMT on the box) or ``"none"``
             (``UNKNOWN``) for answers inside the margin.
         recheck_timeout: seconds for one exact re-check.
+        trust_scale: HiGHS's "infeasible" is trusted only while every value of
+            the model (inputs, neuron bounds / big-M constants, output
+            magnitudes) is at most this in absolute value; beyond it the
+            tolerances are too coarse relative to the numbers (a 5e8 big-M
+            model with a real violation was measured "infeasible") and a
+            ``HOLDS`` is re-decided by ``recheck`` (``UNKNOWN`` if it cannot).
     """
 
     bounds: str = "crown"
@@ -75,6 +81,7 @@ class MilpConfig:
     margin_rel: float = 1e-6
     recheck: str = "z3"
     recheck_timeout: float = 10.0
+    trust_scale: float = 1e6
 
     def __post_init__(self) -> None:
         if self.bounds not in ("crown", "ibp"):
@@ -92,6 +99,8 @@ class MilpConfig:
             raise ValueError(f"recheck must be 'z3' or 'none', got {self.recheck!r}")
         if not self.recheck_timeout > 0:
             raise ValueError("recheck_timeout must be > 0")
+        if not self.trust_scale > 0:
+            raise ValueError("trust_scale must be > 0")
 
 
 @dataclass(frozen=True)

@@ -344,6 +344,13 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         return Status.UNKNOWN, None, "; ".join(reasons + near), stats
     if near:
         return _recheck(net, query, cfg, deadline, stats, "; ".join(near))
+    scale = max([float(np.max(np.abs(lo), initial=0.0)), float(np.max(np.abs(hi), initial=0.0)),
+                 float(np.max(ymag, initial=0.0))]
+                + [float(max(np.max(np.abs(l), initial=0.0), np.max(np.abs(u), initial=0.0))) for l, u in layer_bounds[:-1]])
+    if disjuncts and stats["milps"] and scale > cfg.trust_scale:
+        return _recheck(net, query, cfg, deadline, stats,
+                        f"values up to {scale:.3g} exceed trust_scale={cfg.trust_scale:g}: HiGHS's infeasibility "
+                        "is not trusted at this scale")
     return Status.HOLDS, None, "", stats
 
 

@@ -172,3 +172,15 @@ def test_referee_decides_hand_cases():
     for c in hand_cases():
         want = "unsat" if c.expected is Status.HOLDS else "sat"
         assert soundness.rational_referee(c.net, c.query) == want, c.name
+
+
+@pytest.mark.parametrize("backend", ["milp", "exact"])
+def test_large_scale_milp_infeasibility_is_not_trusted(backend):
+    # found by the long soundness profile: a 5e8 big-M model; HiGHS says "infeasible" although
+    # x0 = 5e5 is unsafe (y0 == y1 and y0 - y2 = 1.5e8 > 0); before the fix: HOLDS with guarantee EXACT
+    net = Network((np.array([[1.0, 0], [0, 1], [1000, 0]]), np.array([[1, 1, 1], [1, 1, 1], [1, 1e4, 0.5]])),
+                  (np.array([1, 1e4, 1]), np.array([1, 1, 0.0])))
+    q = Query(Box([-5e5, 0], [5e5, 0]), UnsafeSet.from_forbidden_actions([0], 3))
+    assert soundness.rational_referee(net, q) == "sat"
+    r = _decide(backend, net, q)
+    assert r.status is Status.VIOLATED, (r.status, r.reason)
