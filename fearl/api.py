@@ -25,6 +25,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+import numpy as np
+
 from fearl.box import Box
 from fearl.config import to_dict
 from fearl.errors import ConfigError, ErrorList, FearlError, VerificationError
@@ -449,6 +451,10 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     cfg2 = registry.resolve_config(cross_check, kw.get("cross_check_config")) if cross_check else None
 
     ort_model = _ort_model(kw.get("ort_replay"), model_path, spec_path)
+    # under float32 semantics a witness is also evaluated by onnxruntime (the deployment runtime) when possible
+    sem_eval = _ort_model(True, model_path, None) if semantics == "float32" else None
+    if sem_eval is not None and sem_eval.dtype is not np.float32:
+        sem_eval = None
     work = [(p, lower_queries(p)) for p in spec_obj.properties]
     per_query = 2 if cross_check else 1
     units_left = per_query * sum(len(qs) for _, qs in work)
@@ -474,7 +480,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                     qd, why = _semantic_query(net, q, semantics)
                     r = (safe_decide(decide, backend, net, qd, config=cfg, deadline=slot(), seed=seed)
                          if why is None else _range_result(backend, q, seed, why))
-                    r = _in_semantics(net, q, r, semantics)
+                    r = _in_semantics(net, q, r, semantics, sem_eval)
                     units_left -= 1
                     r2 = None
                     if decide2 is not None:
@@ -484,7 +490,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                             r2 = _range_result(cross_check, q, seed, why)
                         else:
                             r2 = safe_decide(decide2, cross_check, net, qd, config=cfg2, deadline=slot(), seed=seed)
-                            r2 = _in_semantics(net, q, r2, semantics)
+                            r2 = _in_semantics(net, q, r2, semantics, sem_eval)
                         units_left -= 1
                         r = reconcile(r, r2)
                     if ort_model is not None and r.status is Status.VIOLATED:
@@ -535,8 +541,13 @@ def _range_result(backend: str, q: Query, seed: int, why: str) -> Result:
     return Result(Status.UNKNOWN, backend=backend, name=q.name, seed=seed, reason=f"numeric range: {why}")
 
 
-def _in_semantics(net: Network, q: Query, r: Result, semantics: str) -> Result:
-    """Under a floating-point semantics a witness must violate when evaluated in that format."""
+def _in_semantics(net: Network, q: Query, r: Result, semantics: str, runtime=None) -> Result:
+    """Under a floating-point semantics a witness must violate when evaluated in that format.
+
+    The evaluations tried: onnxruntime on the model file (``runtime``, float32
+    models only), then numpy layer by layer in the format; the first one that
+    lands in the unsafe set is the reported output.
+    """
     if semantics == "real":
         return r
     stats = dict(r.stats)
@@ -544,14 +555,24 @@ def _in_semantics(net: Network, q: Query, r: Result, semantics: str) -> Result:
     if r.status is not Status.VIOLATED:
         return Result(r.status, r.guarantee, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed,
                       reason=r.reason, stats=stats, versions=r.versions)
-    import numpy as np
-
     from fearl.solvers.semantics import forward_in
 
     x = r.counterexample.x
-    y = forward_in(net, x, semantics)
-    margins = [float(p.margin(y)) for p in q.polytopes]
-    k = int(np.argmin(margins))
+    evals = []
+    if runtime is not None:
+        try:
+            evals.append(("onnxruntime", np.asarray(runtime(x), dtype=np.float64).reshape(-1)))
+        except Exception:  # noqa: BLE001 -- the numpy evaluation below still decides
+            pass
+    evals.append(("numpy", forward_in(net, x, semantics)))
+    for who, y in evals:
+        if y.shape != (q.unsafe.n_outputs,):
+            continue
+        margins = [float(p.margin(y)) for p in q.polytopes]
+        k = int(np.argmin(margins))
+        if margins[k] <= 0.0:
+            stats["witness_evaluated_by"] = who
+            break
     if not margins[k] <= 0.0:
         return Result(Status.UNKNOWN, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed, stats=stats,
                       reason=(f"a witness within the {semantics} rounding margin does not violate when evaluated "

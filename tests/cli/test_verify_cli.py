@@ -180,6 +180,12 @@ def test_semantics_float32_option(tmp_path):
     assert json.loads((tmp_path / "real.json").read_text())["config"]["semantics"] == "real"
     r = run("verify", model, spec, "-q", "--semantics", "float32", "--json", tmp_path / "f32.json")
     assert r.exit_code in (1, 3), r.output
-    assert json.loads((tmp_path / "f32.json").read_text())["config"]["semantics"] == "float32"
+    doc = json.loads((tmp_path / "f32.json").read_text())
+    assert doc["config"]["semantics"] == "float32"
+    if doc["status"] == "violated":  # the witness is confirmed by onnxruntime, the deployment runtime
+        box = doc["properties"][0]["boxes"][0]
+        assert box["stats"]["witness_evaluated_by"] == "onnxruntime"
+        y = box["counterexample"]["outputs"]
+        assert y[1] >= y[0]
     r = run("verify", model, spec, "--semantics", "float16")
     assert r.exit_code == 2 and "semantics" in r.output
