@@ -216,15 +216,15 @@ def test_committed_models_match_their_script():
 
 # --- issue 8, class 8: which arithmetic is verified -------------------------------------------
 def _f32_tie_model(tmp_path):
-    """float32 ONNX: y0 = x + 2^-26, y1 = x on x in [0.5, 1]; in float32 the two scores tie."""
+    """float32 ONNX: y0 = x, y1 = x + 2^-26 on x in [0.5, 1]; in float32 the two scores tie (argmax: a0)."""
     from fearl.nn.onnx_io import load_network, save_onnx
 
     net = Network.from_layers([(np.array([[1.0], [0.0]]), np.zeros(2)),
-                               (np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([2.0**-26, 0.0]))])
+                               (np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([0.0, 2.0**-26]))])
     path = save_onnx(net, tmp_path / "tie.onnx", dtype="float32")
     spec = Spec(("s0",), Box([0.0], [1.0]), Box(np.zeros(0), np.zeros(0)), ("a0", "a1"), True,
-                (Property("no_a1", (Box([0.5], [1.0]),), Box(np.zeros(0), np.zeros(0)),
-                          UnsafeSet.from_forbidden_actions([1], 2)),), digest="t")
+                (Property("no_a0", (Box([0.5], [1.0]),), Box(np.zeros(0), np.zeros(0)),
+                          UnsafeSet.from_forbidden_actions([0], 2)),), digest="t")
     return load_network(path), spec, path
 
 
@@ -234,20 +234,20 @@ def test_float32_semantics_does_not_prove_a_float32_tie(tmp_path, backend):
 
     net, spec, path = _f32_tie_model(tmp_path)
     y = ort.InferenceSession(str(path)).run(None, {"x": np.array([[0.75]], dtype=np.float32)})[0][0]
-    assert y[0] == y[1]  # onnxruntime: a tie, the forbidden action a1 counts as taken
+    assert y[0] == y[1] and int(np.argmax(y)) == 0  # onnxruntime: a tie, argmax picks the forbidden a0
     assert verify(net, spec, backend=backend, timeout=20).status is Status.HOLDS  # real arithmetic: 2^-26 apart
     rep = verify(net, spec, backend=backend, timeout=20, semantics="float32")
     assert rep.status is not Status.HOLDS
     assert rep.config["semantics"] == "float32"
     if rep.status is Status.VIOLATED:
         cex = rep.properties[0].counterexample
-        assert cex.outputs[1] >= cex.outputs[0]  # evaluated in float32
+        assert cex.outputs[0] >= cex.outputs[1] and cex.action == 0  # evaluated in float32
 
 
 def test_float32_semantics_keeps_a_robust_holds():
     net = _z_net()
     spec = _spec(boxes=((0.5, 1.0),), forbid=(0,))
-    # z in [-1, 1], s in [0.5, 1]: forbidding action 0 is violated for large z; forbid 1 instead on small z
+    # z in [-1, 0], s in [0.5, 1]: y0 = -s < 0 = y1, action 0 is never taken (margin 0.5)
     spec2 = Spec(spec.sensor_names, spec.sensor_domain, Box([-1.0], [0.0]), spec.output_names, True,
                  (Property("p", (Box([0.5], [1.0]),), Box([-1.0], [0.0]), UnsafeSet.from_forbidden_actions([0], 2)),),
                  digest="t2")

@@ -167,14 +167,15 @@ def test_verify_does_not_import_torch():
 
 
 def test_semantics_float32_option(tmp_path):
-    """issue 8 class 8: a float32 model whose two scores differ by 2^-26 holds in real arithmetic only."""
+    """issue 8 class 8: a float32 model whose two scores differ by 2^-26 holds in real arithmetic only
+    (onnxruntime rounds them to a tie and its argmax picks the forbidden action A)."""
     from fearl.nn.onnx_io import save_onnx
 
     net = Network.from_layers([(np.array([[1.0], [0.0]]), np.zeros(2)),
-                               (np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([2.0**-26, 0.0]))])
+                               (np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([0.0, 2.0**-26]))])
     model = save_onnx(net, tmp_path / "tie.onnx")
     spec = tmp_path / "tie.spec"
-    spec.write_text("(sensor s 0 1)\n(actions (A 0) (B 1))\n(property no_b (when (in s 0.5 1)) (forbid B))\n")
+    spec.write_text("(sensor s 0 1)\n(actions (A 0) (B 1))\n(property no_a (when (in s 0.5 1)) (forbid A))\n")
     r = run("verify", model, spec, "-q", "--json", tmp_path / "real.json")
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "real.json").read_text())["config"]["semantics"] == "real"
@@ -186,6 +187,6 @@ def test_semantics_float32_option(tmp_path):
         box = doc["properties"][0]["boxes"][0]
         assert box["stats"]["witness_evaluated_by"] == "onnxruntime"
         y = box["counterexample"]["outputs"]
-        assert y[1] >= y[0]
+        assert y[0] >= y[1] and box["counterexample"]["action"] == 0
     r = run("verify", model, spec, "--semantics", "float16")
     assert r.exit_code == 2 and "semantics" in r.output
