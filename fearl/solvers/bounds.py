@@ -114,9 +114,23 @@ def interval_bounds(net: Network, lo, hi, *, chunk: int = 8192) -> Bounds:
         the box.
     """
     lo, hi = _batch(lo, hi)
+    return _guarded(net, lo, hi, lambda l, h: _cat([_ibp(net, l[i : i + chunk], h[i : i + chunk])
+                                                    for i in range(0, l.shape[0], chunk)], net.n_layers))
+
+
+def _guarded(net: Network, lo: np.ndarray, hi: np.ndarray, compute) -> Bounds:
+    """``compute(lo, hi)`` on the boxes whose values stay in range; ``(-inf, inf)`` bounds for the others."""
+    fine = box_magnitudes(net, lo, hi) <= MAX_MAGNITUDE
     with single_blas():
-        parts = [_ibp(net, lo[i : i + chunk], hi[i : i + chunk]) for i in range(0, lo.shape[0], chunk)]
-    return _cat(parts, net.n_layers)
+        if fine.all():
+            return compute(lo, hi)
+        out = [(np.full((lo.shape[0], w.shape[0]), -np.inf), np.full((lo.shape[0], w.shape[0]), np.inf))
+               for w in net.weights]
+        idx = np.flatnonzero(fine)
+        if idx.size:
+            for (l, u), (pl, pu) in zip(out, compute(lo[idx], hi[idx])):
+                l[idx], u[idx] = pl, pu
+        return out
 
 
 def _cat(parts: list[Bounds], n: int) -> Bounds:
@@ -306,9 +320,8 @@ def crown_layer_bounds(net: Network, lo, hi, *, chunk: int = 4096) -> Bounds:
         ``[(l_k, u_k)]`` per layer (hidden layers then output), each ``(B, n_k)``.
     """
     lo, hi = _batch(lo, hi)
-    with single_blas():
-        parts = [_crown_chunk(net, lo[i : i + chunk], hi[i : i + chunk]) for i in range(0, lo.shape[0], chunk)]
-    return _cat(parts, net.n_layers)
+    return _guarded(net, lo, hi, lambda l, h: _cat([_crown_chunk(net, l[i : i + chunk], h[i : i + chunk])
+                                                    for i in range(0, l.shape[0], chunk)], net.n_layers))
 
 
 def linear_lower_bounds(net: Network, lo, hi, C, *, layer_bounds: Bounds | None = None, chunk: int = 4096) -> np.ndarray:
@@ -328,6 +341,15 @@ def linear_lower_bounds(net: Network, lo, hi, C, *, layer_bounds: Bounds | None 
     """
     lo, hi = _batch(lo, hi)
     C = np.asarray(C, dtype=np.float64)
+    fine = box_magnitudes(net, lo, hi) <= MAX_MAGNITUDE
+    if not fine.all():  # out-of-range boxes: the trivial bound -inf (never computed on)
+        res = np.full((lo.shape[0], C.shape[-2]), -np.inf)
+        idx = np.flatnonzero(fine)
+        if idx.size:
+            res[idx] = linear_lower_bounds(
+                net, lo[idx], hi[idx], C if C.ndim == 2 else C[idx], chunk=chunk,
+                layer_bounds=None if layer_bounds is None else [(p[idx], q[idx]) for p, q in layer_bounds])
+        return res
     out = []
     with single_blas():
         for i in range(0, lo.shape[0], chunk):

@@ -184,3 +184,15 @@ def test_large_scale_milp_infeasibility_is_not_trusted(backend):
     assert soundness.rational_referee(net, q) == "sat"
     r = _decide(backend, net, q)
     assert r.status is Status.VIOLATED, (r.status, r.reason)
+
+
+def test_public_bound_functions_give_trivial_bounds_out_of_range():
+    from fearl.solvers.bounds import crown_layer_bounds, interval_bounds, linear_lower_bounds
+
+    lo, hi = np.array([[-1e308], [-1.0]]), np.array([[1e308], [-0.5]])
+    for fn in (interval_bounds, crown_layer_bounds):
+        b = fn(_abs_net(), lo, hi)
+        assert np.all(b[-1][0][0] == -np.inf) and np.all(b[-1][1][0] == np.inf)
+        assert np.all(np.isfinite(b[-1][0][1])) and b[-1][0][1][0] <= -0.5 <= b[-1][1][1][0]
+    lb = linear_lower_bounds(_abs_net(), lo, hi, np.array([[1.0, 0.0]]))
+    assert lb[0, 0] == -np.inf and lb[1, 0] <= -0.5
