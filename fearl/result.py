@@ -54,6 +54,14 @@ def combine(statuses) -> Status:
 
 
 class GuaranteeKind(str, enum.Enum):
+    """Strength of a ``HOLDS``; what each promises is stated in docs/soundness.md.
+
+    Every kind is about the network in *real* arithmetic over the stored
+    weights (unless ``fearl verify --semantics float32|float64`` asked for a
+    verdict that survives evaluation in that format; the result's stats then
+    record ``"semantics"``).
+    """
+
     EXACT = "exact"  # complete & sound decision (MILP/SMT/BaB)
     SOUND_INCOMPLETE = "sound-incomplete"  # bound propagation proved it; "unknown" otherwise
     PROBABILISTIC = "probabilistic"  # sampling; never a proof
