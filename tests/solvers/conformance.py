@@ -231,7 +231,7 @@ class BackendConformance:
         if a.status is Status.VIOLATED:
             assert np.array_equal(a.counterexample.x, b.counterexample.x)
 
-    @settings(max_examples=12, deadline=None, derandomize=True,
+    @settings(max_examples=30, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.differing_executors])
     @given(inst=soundness.instances())
     def test_soundness_property_based(self, inst) -> None:
