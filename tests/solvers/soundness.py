@@ -110,6 +110,21 @@ def instances(draw):
         hi.append(c + width / 2)
     n_out = sizes[-1]
     forb = draw(st.lists(st.integers(0, n_out - 1), min_size=1, max_size=n_out - 1, unique=True))
+    if draw(st.booleans()):
+        # near-tie: move another action's score so the best sampled gap to a forbidden one is +-tiny
+        # (decision boundary at the edge of the box: stresses every round-off allowance)
+        f = forb[0]
+        j = next(i for i in range(n_out) if i not in forb)
+        rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+        X = rng.uniform(lo, hi, size=(256, n_in))
+        gap = net.forward(X)[:, f] - net.forward(X)[:, j]
+        g = float(np.max(gap))
+        scale = max(1.0, float(np.max(np.abs(net.forward(X)))))
+        tiny = draw(st.sampled_from([0.0, 1e-12, -1e-12, 1e-9, -1e-9, 1e-6, -1e-6])) * scale
+        b = net.biases[-1].copy()
+        b[j] += g - tiny
+        if np.isfinite(b[j]):
+            net = Network(net.weights, net.biases[:-1] + (b,), name="hyp-near-tie")
     return net, Query(Box(lo, hi), UnsafeSet.from_forbidden_actions(sorted(forb), n_out), name="hyp")
 
 
