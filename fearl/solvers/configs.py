@@ -71,6 +71,11 @@ class MilpConfig:
             tolerances are too coarse relative to the numbers (a 5e8 big-M
             model with a real violation was measured "infeasible") and a
             ``HOLDS`` is re-decided by ``recheck`` (``UNKNOWN`` if it cannot).
+        trust_small: likewise when a nonzero coefficient or neuron bound of the
+            model is below this in absolute value: HiGHS drops matrix entries
+            below its ``small_matrix_value`` (1e-9) and cannot tell values near
+            its tolerances from zero (a neuron with bounds +-5e-10 was measured
+            "infeasible" on a violated query).
     """
 
     bounds: str = "crown"
@@ -82,6 +87,7 @@ class MilpConfig:
     recheck: str = "z3"
     recheck_timeout: float = 10.0
     trust_scale: float = 1e6
+    trust_small: float = 1e-7
 
     def __post_init__(self) -> None:
         if self.bounds not in ("crown", "ibp"):
@@ -101,6 +107,8 @@ class MilpConfig:
             raise ValueError("recheck_timeout must be > 0")
         if not self.trust_scale > 0:
             raise ValueError("trust_scale must be > 0")
+        if not 0 <= self.trust_small < 1:
+            raise ValueError("trust_small must be in [0, 1)")
 
 
 @dataclass(frozen=True)

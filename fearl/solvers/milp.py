@@ -351,7 +351,25 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         return _recheck(net, query, cfg, deadline, stats,
                         f"values up to {scale:.3g} exceed trust_scale={cfg.trust_scale:g}: HiGHS's infeasibility "
                         "is not trusted at this scale")
+    small = _smallest_nonzero([args[6], args[0], args[1], args[2], args[3]]
+                              + [query.polytopes[k].A.reshape(-1) for k in disjuncts]
+                              + [(query.polytopes[k].A @ net.weights[-1]).reshape(-1) for k in disjuncts])
+    if disjuncts and stats["milps"] and small < cfg.trust_small:
+        return _recheck(net, query, cfg, deadline, stats,
+                        f"a model value of {small:.3g} is below trust_small={cfg.trust_small:g}: HiGHS's "
+                        "infeasibility is not trusted near its tolerances")
     return Status.HOLDS, None, "", stats
+
+
+def _smallest_nonzero(arrays) -> float:
+    """Smallest nonzero finite ``|value|`` over the arrays (``inf`` if none)."""
+    best = np.inf
+    for a in arrays:
+        a = np.abs(np.asarray(a, dtype=np.float64).reshape(-1))
+        a = a[(a > 0) & np.isfinite(a)]
+        if a.size:
+            best = min(best, float(a.min()))
+    return best
 
 
 def _recheck(net: Network, query: Query, cfg, deadline: float | None, stats: dict, why: str):

@@ -196,3 +196,16 @@ def test_public_bound_functions_give_trivial_bounds_out_of_range():
         assert np.all(np.isfinite(b[-1][0][1])) and b[-1][0][1][0] <= -0.5 <= b[-1][1][1][0]
     lb = linear_lower_bounds(_abs_net(), lo, hi, np.array([[1.0, 0.0]]))
     assert lb[0, 0] == -np.inf and lb[1, 0] <= -0.5
+
+
+@pytest.mark.parametrize("backend", ["milp", "exact"])
+def test_tiny_big_m_milp_infeasibility_is_not_trusted(backend):
+    # found by the long soundness profile (near-tie strategy): a neuron unstable by +-5e-10 on a
+    # degenerate box; HiGHS drops the tiny big-M entries and says "infeasible" -> was HOLDS (EXACT)
+    net = Network((np.array([[1e-06, -10000.0], [1.0, 1.0], [-1.0, 1.0]]),
+                   np.array([[0.0, 1.0, 1.0], [1.0, 1.0, 1.0]]), np.array([[1.0, 1.0], [1.0, 0.0], [1.0, 1.0]])),
+                  (np.ones(3), np.ones(2), np.ones(3)))
+    q = Query(Box([-1.0, -5e-10], [-1.0, 5e-10]), UnsafeSet.from_forbidden_actions([0], 3))
+    assert soundness.rational_referee(net, q) == "sat"
+    r = _decide(backend, net, q)
+    assert r.status is not Status.HOLDS, (r.status, r.reason)
