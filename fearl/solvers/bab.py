@@ -19,8 +19,11 @@ Loop over a stack of open sub-boxes, ``batch`` at a time:
    more than the least-split one; ``"widest"`` the widest side.
 
 Complete: depth is capped and every leaf at the cap goes to the MILP, so
-the search ends with HOLDS or VIOLATED (or UNKNOWN if a MILP witness fails
-replay, or TIMEOUT at the deadline).  Deterministic for a given seed.
+the search ends with HOLDS or VIOLATED (or UNKNOWN if a leaf's answer lies
+within the MILP's soundness margin and its exact re-check cannot decide it,
+see :mod:`fearl.solvers.milp` and docs/soundness.md, or TIMEOUT at the
+deadline).  Queries whose values could overflow float64 are UNKNOWN
+(:mod:`fearl.solvers.numerics`).  Deterministic for a given seed.
 """
 
 from __future__ import annotations

@@ -9,10 +9,13 @@ so ``import fearl.solvers.registry`` stays cheap.
 name       module                       guarantee of ``HOLDS``
 =========  ===========================  ==================================
 exact      :mod:`fearl.solvers.bab`     exact (branch and bound + MILP)
-milp       :mod:`fearl.solvers.milp`    exact (big-M MILP, HiGHS)
+milp       :mod:`fearl.solvers.milp`    exact (big-M MILP, HiGHS, margin + z3)
 z3         :mod:`fearl.solvers.smt`     exact (SMT, rational arithmetic)
 bounds     :mod:`fearl.solvers.bounds`  sound, incomplete (else UNKNOWN)
 =========  ===========================  ==================================
+
+All guarantees are about the network in real arithmetic over the stored
+weights; the margins and tolerances behind each are in docs/soundness.md.
 """
 
 from __future__ import annotations
