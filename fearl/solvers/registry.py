@@ -9,7 +9,7 @@ so ``import fearl.solvers.registry`` stays cheap.
 name       module                       guarantee of ``HOLDS``
 =========  ===========================  ==================================
 exact      :mod:`fearl.solvers.bab`     exact (branch and bound + MILP)
-milp       :mod:`fearl.solvers.milp`    exact (big-M MILP, HiGHS, margin + z3)
+milp       :mod:`fearl.solvers.milp`    exact (MILP, HiGHS; margin, z3)
 z3         :mod:`fearl.solvers.smt`     exact (SMT, rational arithmetic)
 bounds     :mod:`fearl.solvers.bounds`  sound, incomplete (else UNKNOWN)
 =========  ===========================  ==================================
