@@ -8,7 +8,8 @@ Public API (lazily imported)::
 
     fearl.load_spec(path)        -> fearl.spec.property.Spec
     fearl.load_network(path)     -> fearl.nn.Network
-    fearl.verify(model, spec, backend="exact", ...) -> report
+    fearl.verify(model, spec, backend="exact", ...)    -> fearl.api.VerificationReport
+    fearl.certify.certify(model, spec, backend="eprove", ...) -> fearl.certify.certificate.Certificate
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from __future__ import annotations
 from fearl.errors import FearlError
 
 __version__ = "0.1.0"
-__all__ = ["FearlError", "load_spec", "load_network", "verify", "__version__"]
+__all__ = ["FearlError", "load_spec", "load_network", "verify", "certify", "__version__"]
 
 
 def load_spec(path, **kwargs):
@@ -38,7 +39,18 @@ def load_network(path, **kwargs):
 
 
 def verify(model, spec, backend: str = "exact", **kwargs):
-    """Verify every property of ``spec`` on ``model`` (see :mod:`fearl.api`)."""
+    """Verify every property of ``spec`` on ``model``: a :class:`~fearl.api.VerificationReport` (see :mod:`fearl.api`)."""
     from fearl.api import verify as _verify
 
     return _verify(model, spec, backend=backend, **kwargs)
+
+
+
+def __getattr__(name: str):
+    # ``fearl.certify`` is the certification package (its entry point: ``fearl.certify.certify``),
+    # imported on first use so ``import fearl`` stays light
+    if name == "certify":
+        import importlib
+
+        return importlib.import_module("fearl.certify")
+    raise AttributeError(f"module 'fearl' has no attribute {name!r}")

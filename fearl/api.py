@@ -13,14 +13,17 @@ are decided in spec order; each gets a fair share of what is left,
 so time a quick query does not use passes to later ones.  Queries not started
 before the limit are reported ``TIMEOUT``.
 
-For ``backend in ("eprove", "eprove-joint-z", "enumerate")`` the call is
-handed to :func:`fearl.certify.api.certify` and returns its
-:class:`~fearl.certify.certificate.Certificate` instead.
+The loop itself (loading, dimension checks, fair deadlines, the backend
+contract, reconciling two engines, the onnxruntime replay, progress,
+metadata) is :mod:`fearl.pipeline`, shared with :mod:`fearl.vnncomp` and
+:func:`fearl.certify.api.certify`.  ``verify`` always returns a
+:class:`VerificationReport`; certification backends (``eprove``,
+``enumerate``...) have their own entry point, :func:`fearl.certify.certify`, which
+returns a Certificate.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -29,8 +32,22 @@ import numpy as np
 
 from fearl.box import Box
 from fearl.config import to_dict
-from fearl.errors import ConfigError, ErrorList, FearlError, VerificationError
+from fearl.errors import ConfigError
 from fearl.nn.network import Network
+from fearl.pipeline import (
+    FairDeadline,
+    ProgressBar,
+    check_dims,
+    fmt_vector,
+    load_model,
+    load_spec,
+    model_meta,
+    ort_replay,
+    reconcile,
+    safe_decide,
+    spec_meta,
+    timeout_result,
+)
 from fearl.result import (
     EXACT,
     NO_GUARANTEE,
@@ -43,13 +60,13 @@ from fearl.result import (
     _jsonable,
     combine,
 )
+from fearl.solvers import registry
 from fearl.solvers.query import Query
-from fearl.solvers.replay import replay
-from fearl.spec.property import Property, Spec
+from fearl.spec.property import Property
 from fearl.versions import versions
 
-#: Backends answered by :func:`fearl.certify.api.certify` (a Certificate, not a report).
-CERTIFY_BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
+__all__ = ["verify", "VerificationReport", "PropertyReport", "BoxReport", "lower_queries", "safe_decide",
+           "reconcile", "check_dims"]
 
 _DECIDED = (Status.HOLDS, Status.VIOLATED)
 
@@ -207,21 +224,16 @@ class VerificationReport:
 def _summary(p: PropertyReport, names: tuple[str, ...]) -> str:
     if p.counterexample is not None:
         c = p.counterexample
-        parts = [f"s={_fmt(c.s)}"]
+        parts = [f"s={fmt_vector(c.s)}"]
         if c.z.size:
-            parts.append(f"z={_fmt(c.z, 4)}")
+            parts.append(f"z={fmt_vector(c.z, 4)}")
         if c.action is not None:
             parts.append(f"action={names[c.action] if c.action < len(names) else c.action}")
         else:
-            parts.append(f"y={_fmt(c.outputs)}")
+            parts.append(f"y={fmt_vector(c.outputs)}")
         return " ".join(parts)
     reasons = [b.result.reason for b in p.boxes if b.result.status not in _DECIDED and b.result.reason]
     return reasons[0][:80] if reasons else ""
-
-
-def _fmt(v, n: int = 6) -> str:
-    vals = [f"{x:.4g}" for x in list(v)[:n]]
-    return "[" + ", ".join(vals) + (", ..." if len(v) > n else "") + "]"
 
 
 def _cex_json(c: Counterexample, names: tuple[str, ...]) -> dict:
@@ -247,56 +259,6 @@ def _result_json(r: Result, names: tuple[str, ...]) -> dict:
 
 
 # --- stages ----------------------------------------------------------------------
-def load_model(model) -> tuple[Network, str | None]:
-    """A :class:`Network` and the path it came from (``None`` for an object)."""
-    if isinstance(model, Network):
-        return model, None
-    if isinstance(model, (str, os.PathLike)):
-        from fearl.nn.onnx_io import load_network
-
-        return load_network(model), os.fspath(model)
-    raise VerificationError(f"model must be a path or a fearl.nn.Network, got {type(model).__name__}")
-
-
-def load_spec_obj(spec) -> tuple[Spec, str | None]:
-    """A :class:`Spec` and the path it came from (``None`` for an object)."""
-    if isinstance(spec, Spec):
-        return spec, spec.source
-    if isinstance(spec, (str, os.PathLike)):
-        from fearl.spec import load_spec
-
-        return load_spec(os.fspath(spec)), os.fspath(spec)
-    raise VerificationError(f"spec must be a path or a fearl.spec.property.Spec, got {type(spec).__name__}")
-
-
-def check_dims(net: Network, spec: Spec) -> None:
-    """Network inputs must be ``d_s + d_c`` and outputs the number of actions/outputs.
-
-    Raises:
-        VerificationError / ErrorList: every mismatch at once.
-    """
-    errs: list[FearlError] = []
-    if net.input_dim != spec.n_inputs:
-        errs.append(VerificationError(
-            f"network has {net.input_dim} inputs but the spec needs d_s + d_c = {spec.d_s} + {spec.d_c} = "
-            f"{spec.n_inputs}"))
-    if net.output_dim != spec.n_outputs:
-        errs.append(VerificationError(
-            f"network has {net.output_dim} outputs but the spec declares {spec.n_outputs} "
-            f"({'actions' if spec.discrete_actions else 'outputs'}: {', '.join(spec.output_names)})"))
-    if not errs:  # per-property checks only when the spec as a whole fits
-        for p in spec.properties:
-            n_in = p.d_s + p.d_c
-            if p.sensor_boxes and n_in != net.input_dim:
-                errs.append(VerificationError(
-                    f"property {p.name!r}: boxes have {n_in} inputs, network has {net.input_dim}", p.location))
-            if p.unsafe.n_outputs != net.output_dim:
-                errs.append(VerificationError(
-                    f"property {p.name!r}: unsafe set is over {p.unsafe.n_outputs} outputs, network has "
-                    f"{net.output_dim}", p.location))
-    ErrorList.raise_if_any(errs)
-
-
 def lower_queries(prop: Property) -> tuple[Query, ...]:
     """One :class:`Query` per precondition box ``R_k x Z`` (named ``<prop>[k]``)."""
     out = []
@@ -304,52 +266,6 @@ def lower_queries(prop: Property) -> tuple[Query, ...]:
         q = Query.from_property(prop, k)
         out.append(Query(q.box, q.unsafe, name=f"{prop.name}[{k}]", d_s=q.d_s))
     return tuple(out)
-
-
-def safe_decide(decide, backend: str, net: Network, query: Query, *, config=None,
-                deadline: float | None = None, seed: int = 0) -> Result:
-    """Call a backend and enforce the result contract.
-
-    Any exception becomes ``ERROR`` (never ``HOLDS``); a ``VIOLATED`` witness
-    is replayed again here in float64 and downgraded to ``UNKNOWN`` with the
-    reason if that fails; a non-``Result`` return value is ``ERROR``.
-    """
-    t0 = time.perf_counter()
-    try:
-        r = decide(net, query, config=config, deadline=deadline, seed=seed)
-    except Exception as exc:  # noqa: BLE001 -- a backend crash is an ERROR result
-        return Result(Status.ERROR, backend=backend, name=query.name, seconds=time.perf_counter() - t0,
-                      seed=seed, reason=f"{backend} raised {type(exc).__name__}: {exc}")
-    if not isinstance(r, Result):
-        return Result(Status.ERROR, backend=backend, name=query.name, seconds=time.perf_counter() - t0,
-                      seed=seed, reason=f"{backend} returned {type(r).__name__}, not a Result")
-    if r.status is Status.VIOLATED:
-        cex, why = replay(net, query, r.counterexample.x)
-        if cex is None:
-            return Result(Status.UNKNOWN, backend=r.backend or backend, name=query.name, seconds=r.seconds,
-                          seed=seed, stats=r.stats, reason=f"witness failed float64 re-replay: {why}")
-        r = Result(Status.VIOLATED, backend=r.backend or backend, counterexample=cex, name=query.name,
-                   seconds=r.seconds, seed=r.seed, reason=r.reason, stats=r.stats, versions=r.versions)
-    return r
-
-
-def reconcile(primary: Result, second: Result) -> Result:
-    """``primary``, or ``ERROR`` with both answers when the two engines disagree.
-
-    Only decided answers (``HOLDS`` / ``VIOLATED``) can disagree; an undecided
-    second opinion leaves the primary result as it is.
-    """
-    if primary.status in _DECIDED and second.status in _DECIDED and primary.status is not second.status:
-        def say(r: Result) -> str:
-            s = f"{r.backend} says {r.status.value}"
-            if r.counterexample is not None:
-                s += f" (witness x={_fmt(r.counterexample.x, 8)})"
-            return s
-
-        return Result(Status.ERROR, backend=primary.backend, name=primary.name,
-                      seconds=primary.seconds + second.seconds, seed=primary.seed, stats=primary.stats,
-                      reason=f"backends disagree: {say(primary)}, {say(second)}")
-    return primary
 
 
 def _guarantee(results) -> Guarantee:
@@ -361,11 +277,6 @@ def _guarantee(results) -> Guarantee:
     return NO_GUARANTEE
 
 
-def _timeout_result(backend: str, q: Query, seed: int) -> Result:
-    return Result(Status.TIMEOUT, backend=backend, name=q.name, seed=seed,
-                  reason="global timeout reached before this box was started")
-
-
 # --- the entry point ---------------------------------------------------------------
 def verify(model, spec, backend: str = "exact", *, timeout: float | None = None, config=None, seed: int = 0,
            cross_check: str | None = None, progress: bool = False, **kw):
@@ -375,9 +286,9 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         model: ONNX/``.npz`` path or a :class:`~fearl.nn.network.Network`
             (inputs ``[s; z]``, ``d_s + d_c``; outputs: one score per action).
         spec: ``.spec`` / ``.vnnlib`` path or a lowered :class:`Spec`.
-        backend: ``"exact"`` (default), ``"milp"``, ``"z3"``, ``"bounds"``, or a
-            certification backend (``"eprove"``, ``"eprove-joint-z"``,
-            ``"enumerate"``; then a Certificate is returned).
+        backend: a query backend of :mod:`fearl.solvers.registry`:
+            ``"exact"`` (default), ``"milp"``, ``"z3"``, ``"bounds"``
+            (certification backends: :func:`fearl.certify.certify`).
         timeout: wall-clock seconds for the whole call (``None``: no limit).
         config: the backend's config dataclass or a mapping of its fields.
         seed: passed to every backend call (same seed, same answers).
@@ -400,16 +311,13 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
             :mod:`fearl.solvers.semantics`).
 
     Returns:
-        :class:`VerificationReport` (query backends) or
-        :class:`fearl.certify.certificate.Certificate` (certification backends).
+        :class:`VerificationReport`.
 
     Raises:
-        ConfigError: unknown backend, bad config or unknown keyword.
+        ConfigError: unknown or certification backend, bad config or unknown keyword.
         NetworkError / SpecError: the inputs cannot be loaded.
         VerificationError: network and spec dimensions disagree.
     """
-    from fearl.solvers import registry
-
     t_start = time.perf_counter()
     allowed_kw = {"cross_check_config", "model_path", "spec_path", "ort_replay", "semantics"}
     bad = sorted(set(kw) - allowed_kw)
@@ -417,34 +325,24 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         raise ConfigError(f"verify: unknown keyword argument(s) {', '.join(bad)}; known: {', '.join(sorted(allowed_kw))}")
     if timeout is not None and not timeout > 0:
         raise ConfigError(f"verify: timeout must be > 0 seconds, got {timeout!r}")
-    if backend not in registry.BACKENDS and backend not in CERTIFY_BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r}; known backends: "
-                          f"{', '.join(list(registry.BACKENDS) + list(CERTIFY_BACKENDS))}")
+    if backend in registry.CERTIFY_BACKENDS:
+        raise ConfigError(f"verify: {backend!r} is a certification backend; call fearl.certify.certify(model, spec, "
+                          f"backend={backend!r}) (it returns a Certificate)")
+    registry.check_backend(backend, "query")
 
     from fearl.solvers.semantics import SEMANTICS
 
     semantics = kw.get("semantics") or "real"
     if semantics not in SEMANTICS:
         raise ConfigError(f"verify: semantics must be one of {', '.join(SEMANTICS)}, got {semantics!r}")
-    if semantics != "real" and backend in CERTIFY_BACKENDS:
-        raise ConfigError(f"verify: semantics={semantics!r} is only supported by the query backends "
-                          f"({', '.join(registry.BACKENDS)})")
-    net, model_path = load_model(model)
-    spec_obj, spec_path = load_spec_obj(spec)
-    model_path = kw.get("model_path") or model_path
-    spec_path = kw.get("spec_path") or spec_path
+    net, model_path = load_model(model, kw.get("model_path"))
+    spec_obj, spec_path = load_spec(spec, kw.get("spec_path"))
+    if isinstance(model, Network) and kw.get("model_path") is None:
+        model_path = None  # a network object has no path (its name is not one)
     check_dims(net, spec_obj)
 
-    if backend in CERTIFY_BACKENDS:
-        try:
-            from fearl.certify.api import certify
-        except ImportError as exc:
-            raise ConfigError(f"backend {backend!r} needs fearl.certify.api, which is not available: {exc}") from None
-        return certify(net, spec_obj, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check,
-                       progress=progress, model_path=model_path)
-
-    if cross_check is not None and cross_check not in registry.BACKENDS:
-        raise ConfigError(f"unknown cross-check backend {cross_check!r}; known: {', '.join(registry.BACKENDS)}")
+    if cross_check is not None:
+        registry.check_backend(cross_check, "query", what="cross-check backend")
     decide = registry.get_backend(backend)
     cfg = registry.resolve_config(backend, config)
     decide2 = registry.get_backend(cross_check) if cross_check else None
@@ -456,56 +354,50 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     if sem_eval is not None and sem_eval.dtype is not np.float32:
         sem_eval = None
     work = [(p, lower_queries(p)) for p in spec_obj.properties]
-    per_query = 2 if cross_check else 1
-    units_left = per_query * sum(len(qs) for _, qs in work)
-    deadline_all = None if timeout is None else t_start + float(timeout)
+    n_boxes = sum(len(qs) for _, qs in work)
+    clock = FairDeadline(timeout, (2 if cross_check else 1) * n_boxes, start=t_start)
 
-    def slot() -> float | None:
-        if deadline_all is None:
-            return None
-        now = time.perf_counter()
-        return now + max(deadline_all - now, 0.0) / max(units_left, 1)
-
-    bar = _Progress(units_left // per_query) if progress else None
+    bar = ProgressBar(progress)
+    advance = bar.task("verifying", n_boxes)
     reports = []
     try:
         for prop, queries in work:
             tp = time.perf_counter()
             boxes = []
             for k, q in enumerate(queries):
-                if deadline_all is not None and time.perf_counter() >= deadline_all:
-                    r, r2 = _timeout_result(backend, q, seed), None
-                    units_left -= per_query
+                if clock.expired():
+                    r, r2 = timeout_result(backend, q, seed), None
+                    clock.done(2 if cross_check else 1)
                 else:
                     qd, why = _semantic_query(net, q, semantics)
-                    r = (safe_decide(decide, backend, net, qd, config=cfg, deadline=slot(), seed=seed)
+                    r = (safe_decide(decide, backend, net, qd, config=cfg, deadline=clock.slot(), seed=seed)
                          if why is None else _range_result(backend, q, seed, why))
                     r = _in_semantics(net, q, r, semantics, sem_eval)
-                    units_left -= 1
+                    clock.done()
                     r2 = None
                     if decide2 is not None:
-                        if deadline_all is not None and time.perf_counter() >= deadline_all:
-                            r2 = _timeout_result(cross_check, q, seed)
+                        if clock.expired():
+                            r2 = timeout_result(cross_check, q, seed)
                         elif why is not None:
                             r2 = _range_result(cross_check, q, seed, why)
                         else:
-                            r2 = safe_decide(decide2, cross_check, net, qd, config=cfg2, deadline=slot(), seed=seed)
+                            r2 = safe_decide(decide2, cross_check, net, qd, config=cfg2, deadline=clock.slot(),
+                                             seed=seed)
                             r2 = _in_semantics(net, q, r2, semantics, sem_eval)
-                        units_left -= 1
+                        clock.done()
                         r = reconcile(r, r2)
-                    if ort_model is not None and r.status is Status.VIOLATED:
-                        r = _ort_replay(ort_model, q, r)
+                    if ort_model is not None:
+                        r = ort_replay(ort_model, q, r)
                 boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2))
-                if bar is not None:
-                    bar.advance(prop.name)
+                if advance is not None:
+                    advance()
             status = combine(b.result.status for b in boxes)
             cex = next((b.result.counterexample for b in boxes if b.result.status is Status.VIOLATED), None)
             reports.append(PropertyReport(
                 prop.name, status, time.perf_counter() - tp, tuple(boxes), cex,
                 _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE))
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
 
     resolved: dict[str, Any] = {"timeout": timeout, "semantics": semantics, backend: _cfg_dict(cfg)}
     if cross_check:
@@ -513,8 +405,8 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     return VerificationReport(
         status=combine(p.status for p in reports),
         backend=backend,
-        model={"path": model_path, "digest": net.digest, "input_dim": net.input_dim, "output_dim": net.output_dim},
-        spec={"path": spec_path, "digest": spec_obj.digest, "d_s": spec_obj.d_s, "d_c": spec_obj.d_c},
+        model=model_meta(net, model_path),
+        spec=spec_meta(spec_obj, spec_path),
         seconds=time.perf_counter() - t_start,
         seed=seed,
         config=resolved,
@@ -595,19 +487,9 @@ def _ort_model(flag, model_path, spec_path):
 
     if flag is False or not is_onnx(model_path) or (flag is None and not is_vnnlib(spec_path)):
         return None
-    from fearl.ort_replay import OrtModel
+    from fearl.nn.ort import OrtModel
 
     return OrtModel(model_path)
-
-
-def _ort_replay(ort_model, q: Query, r: Result) -> Result:
-    from fearl.ort_replay import ort_check
-
-    y, why = ort_check(ort_model, q, r.counterexample.x)
-    if y is not None:
-        return r
-    return Result(Status.UNKNOWN, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed, stats=r.stats,
-                  reason=f"witness failed the onnxruntime replay: {why}")
 
 
 def _cfg_dict(cfg) -> Any:
@@ -617,24 +499,3 @@ def _cfg_dict(cfg) -> Any:
         return to_dict(cfg)
     except TypeError:
         return dict(cfg) if isinstance(cfg, Mapping) else repr(cfg)
-
-
-class _Progress:
-    def __init__(self, total: int) -> None:
-        from rich.progress import Progress
-
-        self._p = Progress(transient=True, console=_stderr_console())
-        self._p.start()
-        self._task = self._p.add_task("verifying", total=total)
-
-    def advance(self, name: str) -> None:
-        self._p.update(self._task, advance=1, description=name)
-
-    def close(self) -> None:
-        self._p.stop()
-
-
-def _stderr_console():
-    from rich.console import Console
-
-    return Console(stderr=True)

@@ -84,6 +84,10 @@ class VerificationError(FearlError):
     """The verification stage was asked something inconsistent (dims mismatch...)."""
 
 
+class VerificationErrorList(ErrorList, VerificationError):
+    """Several :class:`VerificationError` at once: both an :class:`ErrorList` and a ``VerificationError``."""
+
+
 class CertificateError(FearlError):
     """A certificate is malformed, does not match the model/spec, or fails re-checking."""
 

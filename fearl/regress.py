@@ -44,11 +44,10 @@ from typing import Any, Callable, Mapping
 
 from fearl.config import did_you_mean, from_mapping, load_toml
 from fearl.errors import ConfigError, ErrorList, FearlError
+from fearl.solvers.registry import ALL_BACKENDS, CERTIFY_BACKENDS, REGISTRY
 
 VERDICTS = ("holds", "violated", "unknown", "timeout", "error", "no_violation")
 NO_VIOLATION = frozenset({"holds", "unknown", "timeout"})
-CERTIFY_BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
-QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
 #: A check running longer than ``timeout * factor + slack`` fails (the library ignored its budget).
 TIMEOUT_FACTOR, TIMEOUT_SLACK_S = 1.5, 10.0
 
@@ -87,8 +86,8 @@ class Check:
         for k in ("name", "model", "spec", "backend"):
             if not isinstance(getattr(self, k), str) or not getattr(self, k):
                 probs.append(f"{k} must be a non-empty string")
-        if isinstance(self.backend, str) and self.backend not in CERTIFY_BACKENDS + QUERY_BACKENDS:
-            known = QUERY_BACKENDS + CERTIFY_BACKENDS
+        if isinstance(self.backend, str) and self.backend not in ALL_BACKENDS:
+            known = ALL_BACKENDS
             probs.append(f"backend: unknown backend {self.backend!r}{did_you_mean(self.backend, known)} "
                          f"(known: {', '.join(known)})")
         if not isinstance(self.config, dict):
@@ -212,14 +211,9 @@ def _backend_config_problems(check: Check) -> list[str]:
     if not check.config:
         return []
     try:
-        if check.backend in CERTIFY_BACKENDS:
-            from fearl.certify.configs import EnumerateConfig, EproveConfig, resolve
+        from fearl.solvers import registry
 
-            resolve(EnumerateConfig if check.backend == "enumerate" else EproveConfig, check.config, check.backend)
-        else:
-            from fearl.solvers import registry
-
-            registry.resolve_config(check.backend, check.config)
+        registry.resolve_config(check.backend, check.config)
     except ErrorList as exc:
         return [str(e) for e in exc.errors]
     except FearlError as exc:
@@ -272,7 +266,11 @@ Verifier = Callable[..., Any]
 
 
 def _default_verify(model, spec, *, backend, **kw):
-    """:func:`fearl.api.verify`."""
+    """The library entry point of the backend's mode: :func:`fearl.api.verify` or :func:`fearl.certify.api.certify`."""
+    if REGISTRY[backend].mode == "certify":
+        from fearl.certify.api import certify
+
+        return certify(model, spec, backend=backend, **kw)
     from fearl.api import verify
 
     return verify(model, spec, backend=backend, **kw)

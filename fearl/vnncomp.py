@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from fearl.errors import VerificationError
-from fearl.ort_replay import VNNCOMP_ATOL, OrtModel, ort_check
+from fearl.nn.ort import OrtModel
+from fearl.pipeline import VNNCOMP_ATOL, FairDeadline, check_io, ort_check, safe_decide
 from fearl.result import Result, Status, combine
+from fearl.solvers import registry
 from fearl.spec.property import UnsafeSet
 from fearl.solvers.query import Query
 
@@ -99,31 +100,26 @@ def solve_instance(onnx_path, vnnlib_path, *, backend: str = "exact", timeout: f
     Raises:
         NetworkError / VnnlibError / VerificationError / ConfigError: bad inputs.
     """
-    from fearl.api import safe_decide
     from fearl.nn.onnx_io import load_onnx
-    from fearl.solvers import registry
     from fearl.spec.vnnlib import read_vnnlib
 
     t0 = time.perf_counter()
-    deadline_all = None if timeout is None else t0 + float(timeout)
     decide = registry.get_backend(backend)
     cfg = registry.resolve_config(backend, config)
     net = load_onnx(onnx_path)
     inst = read_vnnlib(vnnlib_path)
-    if (inst.n_inputs, inst.n_outputs) != (net.input_dim, net.output_dim):
-        raise VerificationError(f"{vnnlib_path}: property has {inst.n_inputs} inputs / {inst.n_outputs} outputs, "
-                                f"network {onnx_path} has {net.input_dim} / {net.output_dim}")
+    check_io(net, inst.n_inputs, inst.n_outputs, f"{vnnlib_path} on network {onnx_path}")
     ort_model = OrtModel(onnx_path)
     results: list[Result] = []
     n = len(inst.disjuncts)
+    clock = FairDeadline(timeout, n, start=t0)
     for i, (box, polys) in enumerate(inst.disjuncts):
-        now = time.perf_counter()
-        if deadline_all is not None and now >= deadline_all:
+        if clock.expired():
             return InstanceResult(Status.TIMEOUT, reason=f"timeout before disjunct {i} of {n}",
-                                  seconds=now - t0, results=tuple(results))
-        deadline = None if deadline_all is None else now + (deadline_all - now) / (n - i)
+                                  seconds=clock.elapsed(), results=tuple(results))
         q = Query(box, UnsafeSet(tuple(polys), inst.n_outputs), name=f"disjunct {i}")
-        r = safe_decide(decide, backend, net, q, config=cfg, deadline=deadline, seed=seed)
+        r = safe_decide(decide, backend, net, q, config=cfg, deadline=clock.slot(), seed=seed)
+        clock.done()
         if r.status is Status.VIOLATED:
             y, why = ort_check(ort_model, q, r.counterexample.x)
             if y is None:

@@ -26,8 +26,8 @@ LAYERS: dict[str, int] = {
     "fearl.resources": 0,
     # 1: inputs: the spec language and the networks
     "fearl.spec": 1, "fearl.nn": 1,
-    # 2: decision procedures for one query, and the onnxruntime witness replay
-    "fearl.solvers": 2, "fearl.ort_replay": 2,
+    # 2: decision procedures for one query, and the one orchestration loop built on them
+    "fearl.solvers": 2, "fearl.pipeline": 2,
     # 3: certification for all z
     "fearl.certify": 3,
     # 4: the run-time shield (reads certificates)
@@ -158,8 +158,43 @@ def _describe(comp, edges) -> str:
 def test_graph_is_read():
     # guards the test itself: it sees the imports it must see
     assert any(e.src == "fearl.api" and e.dst == "fearl.solvers.query" for e in EDGES)
-    assert any(e.deferred and e.src == "fearl.vnncomp" and e.dst == "fearl.api" for e in EDGES)
+    assert any(e.deferred and e.src == "fearl.api" and e.dst == "fearl.nn.ort" for e in EDGES)
     assert len(MODULES) > 50
+
+
+def test_one_orchestration_loop():
+    # verify, run-instance and certify share fearl.pipeline; none keeps its own copy of the loop's parts
+    for mod in ("fearl.api", "fearl.vnncomp", "fearl.certify.api"):
+        assert any(e.src == mod and e.dst == "fearl.pipeline" and not e.deferred for e in EDGES), mod
+    shared = {"check_dims", "check_io", "safe_decide", "reconcile", "load_model", "load_spec",
+              "FairDeadline", "ProgressBar", "model_meta", "spec_meta"}
+    copies = []
+    for mod, path in MODULES.items():
+        if mod in ("fearl.pipeline", "fearl.spec", "fearl") or mod.startswith(("fearl.cli", "fearl.train")):
+            continue  # fearl.spec.load_spec and the facade are the loaders the pipeline calls
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and node.name.lstrip("_") in shared:
+                copies.append(f"{mod}.{node.name}")
+    assert not copies, f"copies of fearl.pipeline parts: {copies}"
+    # the orchestration modules do not import each other
+    assert not [e for e in EDGES if {e.src, e.dst} <= {"fearl.api", "fearl.vnncomp"} and e.src != e.dst]
+
+
+def test_one_onnxruntime_helper():
+    users = sorted({str(p.relative_to(ROOT)) for m, p in MODULES.items()
+                    if _layer_key(m) not in TRAINING_SIDE and "import onnxruntime" in p.read_text()})
+    assert users == ["fearl/nn/ort.py"], users
+
+
+def test_backend_names_only_in_the_registry():
+    # a literal list of backend names anywhere else is a copy that drifts (issue 9: five of them)
+    import re
+
+    name = r"""["'](?:exact|milp|z3|bounds|eprove|eprove-joint-z|enumerate)["']"""
+    pat = re.compile(rf"\(\s*{name}\s*,\s*{name}\s*,\s*{name}")  # three or more names in a row
+    hits = [f"{p.relative_to(ROOT)}" for m, p in MODULES.items()
+            if m != "fearl.solvers.registry" and pat.search(p.read_text())]
+    assert not hits, f"hard-coded backend lists (read fearl.solvers.registry): {hits}"
 
 
 def test_no_cycle_of_module_level_imports():

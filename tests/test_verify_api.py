@@ -10,13 +10,8 @@ import numpy as np
 import pytest
 
 import fearl
-from fearl.api import (
-    VerificationReport,
-    lower_queries,
-    reconcile,
-    safe_decide,
-    verify,
-)
+from fearl.api import VerificationReport, lower_queries, verify
+from fearl.pipeline import reconcile, safe_decide
 from fearl.box import Box
 from fearl.errors import ConfigError, ErrorList, NetworkError, VerificationError
 from fearl.nn.network import Network
@@ -176,13 +171,18 @@ def test_vnnlib_spec_is_accepted(vnncomp_dir):
     assert r.status is Status.HOLDS  # ground truth: unsat
 
 
-def test_certify_backends_delegate():
+def test_certify_backends_have_their_own_entry_point():
     from fearl.certify.certificate import Certificate
 
-    c = verify(SAFE, SPEC, backend="eprove", seed=0, timeout=30)
+    c = fearl.certify.certify(SAFE, SPEC, backend="eprove", seed=0, timeout=30)
     assert isinstance(c, Certificate) and c.status is Status.HOLDS
-    c = verify(UNSAFE, SPEC, backend="eprove", seed=0, timeout=30)
+    c = fearl.certify.certify(UNSAFE, SPEC, backend="eprove", seed=0, timeout=30)
     assert c.status is Status.VIOLATED
+    # verify() returns one report type: a certification backend is pointed to fearl.certify.certify
+    with pytest.raises(ConfigError, match=r"fearl\.certify\.certify"):
+        verify(SAFE, SPEC, backend="eprove")
+    with pytest.raises(ConfigError, match="did you mean 'exact'"):
+        verify(SAFE, SPEC, backend="exakt")
 
 
 def test_bounds_backend_never_holds_on_unsafe():
@@ -193,7 +193,7 @@ def test_bounds_backend_never_holds_on_unsafe():
 def test_vnnlib_witness_goes_through_onnxruntime(vnncomp_dir, monkeypatch):
     onnx, vnnlib = vnncomp_dir / "test/onnx/test_sat.onnx", vnncomp_dir / "test/vnnlib/test_prop.vnnlib"
     assert verify(onnx, vnnlib, timeout=30).status is Status.VIOLATED
-    import fearl.ort_replay as v
+    import fearl.pipeline as v
 
     monkeypatch.setattr(v, "ort_check", lambda *a, **k: (None, "forced mismatch"))
     r = verify(onnx, vnnlib, timeout=30)

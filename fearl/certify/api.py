@@ -19,15 +19,15 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from pathlib import Path
 from typing import Any
 
 from fearl.certify import stats
-from fearl.certify.certificate import BACKENDS, Certificate
+from fearl.certify.certificate import Certificate
 from fearl.certify.configs import CrossCheckConfig, EnumerateConfig, EproveConfig, resolve
-from fearl.errors import ConfigError, VerificationError
-from fearl.nn.network import Network
-from fearl.result import GuaranteeKind, Status, combine
+from fearl.errors import ConfigError
+from fearl.pipeline import FairDeadline, ProgressBar, check_dims, load_model, load_spec, model_meta, spec_meta
+from fearl.result import GuaranteeKind, combine
+from fearl.solvers import registry
 from fearl.versions import versions
 
 
@@ -73,12 +73,12 @@ def certify(
         VerificationError: network and spec dimensions disagree.
     """
     t_start = time.perf_counter()
-    net, model_path = load_net(net, model_path)
-    spec = load_spec_arg(spec)
-    if backend not in BACKENDS:
-        raise ConfigError(f"unknown certify backend {backend!r}; known: {', '.join(BACKENDS)}")
-    _check_dims(net, spec)
-    deadline = None if timeout is None else t_start + float(timeout)
+    if timeout is not None and not timeout > 0:
+        raise ConfigError(f"certify: timeout must be > 0 seconds, got {timeout!r}")
+    registry.check_backend(backend, "certify", what="certify backend")
+    net, model_path = load_model(net, model_path)
+    spec, spec_path = load_spec(spec)
+    check_dims(net, spec)
     if backend == "enumerate":
         cfg: Any = resolve(EnumerateConfig, config, "enumerate")
         resolved = cfg.resolved()
@@ -92,16 +92,14 @@ def certify(
     cc = _cross_check_config(cross_check)
     timings: dict[str, float] = {}
     props = []
-    bar = _Bar(progress, len(spec.properties))
+    bar = ProgressBar(progress, certified=True)
+    # fair share: each property gets the remaining time divided by the properties left
+    clock = FairDeadline(timeout, len(spec.properties), start=t_start)
+    deadline = clock.deadline
     try:
-        n_props = len(spec.properties)
-        for i, prop in enumerate(spec.properties):
-            cb = bar.callback(i, prop.name)
-            # fair share: each property gets the remaining time divided by the properties left
-            p_deadline = None
-            if deadline is not None:
-                now = time.perf_counter()
-                p_deadline = min(deadline, now + max(deadline - now, 0.0) / (n_props - i))
+        for prop in spec.properties:
+            cb = bar.task(prop.name, 1.0)
+            p_deadline = clock.slot()
             if backend == "enumerate":
                 from fearl.certify.enumerate import enumerate_property
 
@@ -118,14 +116,15 @@ def certify(
                 timings["cross_check"] = timings.get("cross_check", 0.0) + time.perf_counter() - ts
                 pc = dataclasses.replace(pc, false_positive_check=fp)
             props.append(pc)
+            clock.done()
     finally:
         bar.close()
     timings["total"] = time.perf_counter() - t_start
     status = combine(p.status for p in props)
     statement = guarantee_statement(backend, cfg, len(props), props)
     return Certificate(
-        model={"path": model_path, "digest": net.digest, "input_dim": net.input_dim, "output_dim": net.output_dim},
-        spec={"path": spec.source, "digest": spec.digest, "d_s": spec.d_s, "d_c": spec.d_c},
+        model=model_meta(net, model_path),
+        spec=spec_meta(spec, spec_path),
         backend=backend,
         config={**resolved, **({"cross_check": dataclasses.asdict(cc)} if cc is not None else {})},
         seed=int(seed),
@@ -174,69 +173,10 @@ def _cross_check_config(cc) -> CrossCheckConfig | None:
 
 
 def load_net(net, model_path=None):
-    """``(network, model_path)`` for a :class:`Network` or a path (any format of :func:`fearl.load_network`).
-
-    ``model_path`` is kept when given; else the path, or the network's name.
-    """
-    if isinstance(net, Network):
-        return net, model_path if model_path is not None else (net.name or None)
-    path = Path(net)
-    from fearl.nn import onnx_io
-
-    return onnx_io.load_network(path), str(path) if model_path is None else model_path
+    """``(network, model_path)``: :func:`fearl.pipeline.load_model` (kept for callers of the old name)."""
+    return load_model(net, model_path)
 
 
 def load_spec_arg(spec):
     """A lowered :class:`~fearl.spec.property.Spec`, or the one loaded from path ``spec``."""
-    from fearl.spec.property import Spec
-
-    if isinstance(spec, Spec):
-        return spec
-    from fearl.spec import load_spec
-
-    return load_spec(Path(spec))
-
-
-def _check_dims(net: Network, spec) -> None:
-    problems = []
-    if net.input_dim != spec.d_s + spec.d_c:
-        problems.append(
-            f"network has {net.input_dim} inputs but the spec declares d_s + d_c = {spec.d_s} + {spec.d_c} = {spec.d_s + spec.d_c}"
-        )
-    if net.output_dim != spec.n_outputs:
-        problems.append(f"network has {net.output_dim} outputs but the spec declares {spec.n_outputs} actions/outputs")
-    if problems:
-        raise VerificationError("; ".join(problems))
-
-
-class _Bar:
-    """Optional rich progress bar: one task per property, showing the certified share."""
-
-    def __init__(self, on: bool, n: int):
-        self.p = None
-        if on:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self.p = Progress(
-                TextColumn("{task.description}"), BarColumn(), TextColumn("decided {task.percentage:>5.1f}%"),
-                TextColumn("certified {task.fields[cert]:>6.2f}%"), TimeElapsedColumn(), transient=False,
-            )
-            self.p.start()
-        self.last = 0.0
-
-    def callback(self, i: int, name: str):
-        if self.p is None:
-            return None
-        task = self.p.add_task(name, total=1.0, cert=0.0)
-
-        def cb(cert: float, done: float) -> None:
-            now = time.perf_counter()
-            if now - self.last >= 0.1 or done >= 1.0 - 1e-12:
-                self.last = now
-                self.p.update(task, completed=done, cert=100.0 * cert)
-
-        return cb
-
-    def close(self) -> None:
-        if self.p is not None:
-            self.p.stop()
+    return load_spec(spec)[0]

@@ -36,9 +36,11 @@ import numpy as np
 from fearl.box import Box
 from fearl.errors import CertificateError
 from fearl.result import Counterexample, Guarantee, GuaranteeKind, Status, combine, jsonable
+from fearl.solvers.registry import CERTIFY_BACKENDS
 
 SCHEMA_VERSION = "fearl-certificate/1"
-BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
+#: The backends a certificate can come from (the certify backends of :mod:`fearl.solvers.registry`).
+BACKENDS = CERTIFY_BACKENDS
 VERDICTS = ("certified", "refuted", "undecided")
 Verdict = Literal["certified", "refuted", "undecided"]
 

@@ -22,20 +22,15 @@ from typing import Optional
 import typer
 
 from fearl.cli.common import check_usage, console, handle_errors
-from fearl.errors import ConfigError
-
-QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
+from fearl.solvers.registry import help_text
 
 __all__ = ["run_instance", "run_instances", "summary_rows"]
 
 
 def _check_backend(backend: str, command: str) -> None:
-    if backend not in QUERY_BACKENDS:
-        import difflib
+    from fearl.solvers import registry
 
-        close = difflib.get_close_matches(backend, QUERY_BACKENDS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ConfigError(f"unknown backend {backend!r} for {command}{hint}; known: {', '.join(QUERY_BACKENDS)}")
+    registry.check_backend(backend, "query", what=f"backend for {command}")
 
 
 @handle_errors
@@ -44,7 +39,7 @@ def run_instance(
     vnnlib: Path = typer.Argument(..., help="property (.vnnlib or .vnnlib.gz)"),
     result_file: Path = typer.Argument(..., help="where to write unsat / sat + witness / timeout / unknown / error"),
     timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds (loading included)"),
-    backend: str = typer.Option("exact", "--backend", "-b", help="exact | milp | z3 | bounds"),
+    backend: str = typer.Option("exact", "--backend", "-b", help=help_text("query")),
     seed: int = typer.Option(0, "--seed", help="seed of every randomised part (>= 0)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="also write per-disjunct details as JSON"),
 ) -> None:
@@ -90,7 +85,7 @@ def run_instances(
     instances: Path = typer.Argument(..., help="VNN-COMP instances.csv (onnx,vnnlib,timeout; paths relative to it)"),
     out: Path = typer.Option(..., "--out", "-o", help="results CSV to write (onnx,vnnlib,timeout,result,seconds,reason)"),
     timeout_scale: float = typer.Option(1.0, "--timeout-scale", help="multiply every instance's timeout by this"),
-    backend: str = typer.Option("exact", "--backend", "-b", help="exact | milp | z3 | bounds"),
+    backend: str = typer.Option("exact", "--backend", "-b", help=help_text("query")),
     seed: int = typer.Option(0, "--seed", help="seed of every randomised part (>= 0)"),
     results_dir: Optional[Path] = typer.Option(
         None, "--results-dir", help="also write one VNN-COMP result file (with the witness) per instance here"),

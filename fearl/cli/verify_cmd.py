@@ -17,9 +17,8 @@ import typer
 from fearl.cli.common import check_usage, console, handle_errors
 from fearl.errors import ConfigError
 from fearl.result import EXIT_BAD_INPUT
-
-QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
-CERT_BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
+from fearl.solvers import registry
+from fearl.solvers.registry import ALL_BACKENDS, CERTIFY_BACKENDS, EXACT_BACKENDS, QUERY_BACKENDS, help_text
 
 
 def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
@@ -32,7 +31,7 @@ def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
     from fearl.config import load_toml
 
     data = load_toml(path, what="config file")
-    known = QUERY_BACKENDS + CERT_BACKENDS
+    known = ALL_BACKENDS
     problems = []
     for k, v in data.items():
         if k not in known:
@@ -79,12 +78,12 @@ def verify(
     model: Path = typer.Argument(..., help="Module S network (.onnx, .onnx.gz or .npz)"),
     spec: Path = typer.Argument(..., help="property file (.spec, or a standard .vnnlib)"),
     backend: str = typer.Option("exact", "--backend", "-b",
-                                help="exact | milp | z3 | bounds | eprove | eprove-joint-z | enumerate"),
+                                help=help_text()),
     timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds for the whole run"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the result JSON here (docs/result-schema.md)"),
     cex_dir: Optional[Path] = typer.Option(
         None, "--cex-dir", help="write one JSON per violated property into this folder (none unless given)"),
-    cross_check: Optional[str] = typer.Option(None, "--cross-check", help="re-decide every box with z3 | milp | exact"),
+    cross_check: Optional[str] = typer.Option(None, "--cross-check", help="re-decide every box with an exact backend (" + " | ".join(EXACT_BACKENDS) + ")"),
     seed: int = typer.Option(0, "--seed", help="seed of every randomised part"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file with one table per backend ([exact], [z3]...)"),
     out: Optional[Path] = typer.Option(None, "--out", help="certificate JSON (eprove/enumerate only)"),
@@ -101,21 +100,19 @@ def verify(
     """
     check_usage(outputs=[("--json", json_out), ("--out", out), ("--plot", plot)], dirs=[("--cex-dir", cex_dir)],
                 timeout=timeout, seed=seed)
-    from fearl.api import verify as api_verify
     from fearl.nn.onnx_io import load_network
     from fearl.spec import load_spec
 
-    if backend not in QUERY_BACKENDS + CERT_BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r}; known backends: {', '.join(QUERY_BACKENDS + CERT_BACKENDS)}")
-    if cross_check is not None and cross_check not in ("z3", "milp", "exact"):
-        raise ConfigError(f"--cross-check must be z3, milp or exact, got {cross_check!r}")
-    if backend in QUERY_BACKENDS and (out is not None or plot is not None):
-        raise ConfigError("--out and --plot need a certification backend (eprove, eprove-joint-z, enumerate)")
+    mode = registry.check_backend(backend).mode
+    if cross_check is not None and cross_check not in EXACT_BACKENDS:
+        raise ConfigError(f"--cross-check must be one of {', '.join(EXACT_BACKENDS)}, got {cross_check!r}")
+    if mode == "query" and (out is not None or plot is not None):
+        raise ConfigError(f"--out and --plot need a certification backend ({', '.join(CERTIFY_BACKENDS)})")
     if timeout is not None and not timeout > 0:
         raise ConfigError(f"--timeout must be > 0 seconds, got {timeout:g}")
     if semantics not in ("real", "float32", "float64"):
         raise ConfigError(f"--semantics must be real, float32 or float64, got {semantics!r}")
-    if semantics != "real" and backend in CERT_BACKENDS:
+    if semantics != "real" and mode == "certify":
         raise ConfigError(f"--semantics {semantics} needs a query backend ({', '.join(QUERY_BACKENDS)})")
     tables = read_config_file(config) if config is not None else {}
     net = load_network(model)
@@ -123,17 +120,13 @@ def verify(
     show = not quiet
     con = console()
 
-    kw: dict[str, Any] = {}
-    if semantics != "real":
-        kw["semantics"] = semantics
-    if backend in QUERY_BACKENDS and cross_check:
-        kw["cross_check_config"] = tables.get(cross_check)
-    result = api_verify(net, sp, backend=backend, timeout=timeout, config=tables.get(backend), seed=seed,
-                        cross_check=cross_check, progress=show and con.is_terminal,
-                        model_path=str(model), spec_path=str(spec), **kw)
+    bar = show and con.is_terminal
+    if mode == "certify":
+        from fearl.certify.api import certify
 
-    if backend in CERT_BACKENDS:
-        cert = result
+        cert = certify(net, sp, backend, config=tables.get(backend), seed=seed, timeout=timeout,
+                       cross_check=cross_check, progress=bar, model_path=str(model))
+        result = cert
         doc = cert.to_result_json()
         doc.setdefault("model", {"path": str(model), "digest": net.digest})
         doc.setdefault("spec", {"path": str(spec), "digest": sp.digest})
@@ -147,6 +140,16 @@ def verify(
         if show:
             cert.render_table(con)
     else:
+        from fearl.api import verify as api_verify
+
+        kw: dict[str, Any] = {}
+        if semantics != "real":
+            kw["semantics"] = semantics
+        if cross_check:
+            kw["cross_check_config"] = tables.get(cross_check)
+        result = api_verify(net, sp, backend=backend, timeout=timeout, config=tables.get(backend), seed=seed,
+                            cross_check=cross_check, progress=bar, model_path=str(model), spec_path=str(spec),
+                            **kw)
         doc = result.to_json()
         if show:
             result.render_table(con)

@@ -461,18 +461,14 @@ class _Converter:
 def _ort_check(net: Network, data: bytes, in_name: str, in_shape: tuple[int, ...], elem_type: int,
                batch: int | None, n_check: int, seed: int, atol: float, rtol: float, fname: str) -> float:
     """Max |onnxruntime - net| over seeded random inputs; raises NetworkError beyond tolerance."""
-    import onnxruntime as ort
+    from fearl.nn.ort import session
 
     dtype = {1: np.float32, 10: np.float16, 11: np.float64}.get(elem_type, np.float32)
     rng = np.random.default_rng(seed)
     # inputs in the box [-1, 1]^n around 0 (verification benchmarks feed normalised inputs)
     X = rng.uniform(-1.0, 1.0, size=(n_check, net.input_dim)).astype(dtype)
     try:
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        so.log_severity_level = 3
-        sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+        sess = session(data)
         out_name = sess.get_outputs()[0].name
         ys = None
         if batch == 0:  # symbolic batch: all at once, else one by one

@@ -1,63 +1,142 @@
-"""Names of the query backends and how to get their ``decide`` functions.
+"""The one backend registry: every backend's name, kind, mode, config class and module.
 
-Every backend answers the same :class:`~fearl.solvers.query.Query` with the
-same ``decide(net, query, *, config=None, deadline=None, seed=0) -> Result``
-signature (see :mod:`fearl.solvers.query`).  Modules are imported on first use
-so ``import fearl.solvers.registry`` stays cheap.
+Two modes share the names:
 
-=========  ===========================  ==================================
-name       module                       guarantee of ``HOLDS``
-=========  ===========================  ==================================
-exact      :mod:`fearl.solvers.bab`     exact (branch and bound + MILP)
-milp       :mod:`fearl.solvers.milp`    exact (MILP, HiGHS; margin, z3)
-z3         :mod:`fearl.solvers.smt`     exact (SMT, rational arithmetic)
-bounds     :mod:`fearl.solvers.bounds`  sound, incomplete (else UNKNOWN)
-=========  ===========================  ==================================
+* ``query`` backends answer one :class:`~fearl.solvers.query.Query` with
+  ``decide(net, query, *, config=None, deadline=None, seed=0) -> Result``
+  (see :mod:`fearl.solvers.query`); :func:`fearl.api.verify` runs them.
+* ``certify`` backends refine the sensor boxes of a property and decide each
+  for all z; :func:`fearl.certify.api.certify` runs them and returns a
+  Certificate.
 
-All guarantees are about the network in real arithmetic over the stored
-weights; the margins and tolerances behind each are in docs/soundness.md.
+==============  =======  =============  ===============================  ==================================
+name            mode     kind           module                           guarantee of ``HOLDS`` / certified
+==============  =======  =============  ===============================  ==================================
+exact           query    exact          :mod:`fearl.solvers.bab`         exact (branch and bound + MILP)
+milp            query    exact          :mod:`fearl.solvers.milp`        exact (MILP, HiGHS; margin, z3)
+z3              query    exact          :mod:`fearl.solvers.smt`         exact (SMT, rational arithmetic)
+bounds          query    sound          :mod:`fearl.solvers.bounds`      sound, incomplete (else UNKNOWN)
+eprove          certify  probabilistic  :mod:`fearl.certify.eprove`      (rho, delta) for all z; proofs where bounds prove
+eprove-joint-z  certify  probabilistic  :mod:`fearl.certify.eprove`      (rho, delta) over the joint (s, z) volume
+enumerate       certify  exact          :mod:`fearl.certify.enumerate`   exact (every box decided formally)
+==============  =======  =============  ===============================  ==================================
+
+Modules and config classes are named, not imported: they are imported on
+first use (``import fearl.solvers.registry`` stays cheap, and the certify
+modules, a layer above, are reached only through their names).  All
+guarantees are about the network in real arithmetic over the stored weights;
+the margins and tolerances behind each are in docs/soundness.md.
+
+The CLI help and validation, the certificate reader, ``fearl regress`` and
+:func:`fearl.api.verify` read these tables; there is no other list of names.
 """
 
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
+from fearl.config import did_you_mean
 from fearl.errors import ConfigError
 
-#: backend name -> (module, config class name in that module or fearl.solvers.configs)
-_MODULES: dict[str, tuple[str, str]] = {
-    "exact": ("fearl.solvers.bab", "BabConfig"),
-    "milp": ("fearl.solvers.milp", "MilpConfig"),
-    "z3": ("fearl.solvers.smt", "SmtConfig"),
-    "bounds": ("fearl.solvers.bounds", "BoundsConfig"),
-}
+__all__ = ["BackendInfo", "REGISTRY", "QUERY_BACKENDS", "CERTIFY_BACKENDS", "ALL_BACKENDS", "EXACT_BACKENDS",
+           "BACKENDS", "KINDS", "info", "check_backend", "unknown_backend", "get_backend", "config_class",
+           "resolve_config", "help_text"]
 
-#: Backends whose ``HOLDS`` is a complete, exact decision.
-EXACT_BACKENDS = ("exact", "milp", "z3")
+#: The kinds of guarantee a backend's positive answer carries.
+KINDS = ("exact", "sound", "probabilistic")
 
 
-def _lazy(name: str) -> Callable:
-    def decide(net, query, *, config=None, deadline=None, seed=0):
-        return get_backend(name)(net, query, config=config, deadline=deadline, seed=seed)
+@dataclass(frozen=True)
+class BackendInfo:
+    """One backend.
 
-    decide.__name__ = f"decide_{name}"
-    decide.__doc__ = f"``{_MODULES[name][0]}.decide`` (imported on first call)."
-    return decide
+    Attributes:
+        name: the name users type (``--backend``, TOML tables, certificates).
+        mode: ``"query"`` (one verdict per precondition box) or ``"certify"``
+            (a certificate of boxes for all z).
+        kind: ``"exact"``, ``"sound"`` (sound, incomplete) or ``"probabilistic"``.
+        module: the module that implements it (imported on first use).
+        config: ``"module:Class"`` of its frozen config dataclass.
+        summary: one line for help texts.
+    """
+
+    name: str
+    mode: str
+    kind: str
+    module: str
+    config: str
+    summary: str
 
 
-#: name -> decide(net, query, *, config=None, deadline=None, seed=0) -> Result
-BACKENDS: dict[str, Callable] = {name: _lazy(name) for name in _MODULES}
+#: name -> :class:`BackendInfo`, in the order help texts list them.
+REGISTRY: dict[str, BackendInfo] = {b.name: b for b in (
+    BackendInfo("exact", "query", "exact", "fearl.solvers.bab", "fearl.solvers.configs:BabConfig",
+                "branch and bound with CROWN and MILP leaves"),
+    BackendInfo("milp", "query", "exact", "fearl.solvers.milp", "fearl.solvers.configs:MilpConfig",
+                "big-M MILP on HiGHS"),
+    BackendInfo("z3", "query", "exact", "fearl.solvers.smt", "fearl.solvers.smt:SmtConfig",
+                "z3 in exact rationals"),
+    BackendInfo("bounds", "query", "sound", "fearl.solvers.bounds", "fearl.solvers.configs:BoundsConfig",
+                "IBP/CROWN bounds only (holds or unknown)"),
+    BackendInfo("eprove", "certify", "probabilistic", "fearl.certify.eprove", "fearl.certify.configs:EproveConfig",
+                "epsilon-ProVe for all z"),
+    BackendInfo("eprove-joint-z", "certify", "probabilistic", "fearl.certify.eprove",
+                "fearl.certify.configs:EproveConfig", "epsilon-ProVe over the joint (s, z) volume"),
+    BackendInfo("enumerate", "certify", "exact", "fearl.certify.enumerate", "fearl.certify.configs:EnumerateConfig",
+                "exact enumeration of safe boxes"),
+)}
+
+#: Names of the query backends (``fearl verify``, ``run-instance``).
+QUERY_BACKENDS: tuple[str, ...] = tuple(n for n, b in REGISTRY.items() if b.mode == "query")
+#: Names of the certification backends (a Certificate).
+CERTIFY_BACKENDS: tuple[str, ...] = tuple(n for n, b in REGISTRY.items() if b.mode == "certify")
+#: Every name.
+ALL_BACKENDS: tuple[str, ...] = tuple(REGISTRY)
+#: Query backends whose ``HOLDS`` is a complete, exact decision.
+EXACT_BACKENDS: tuple[str, ...] = tuple(n for n in QUERY_BACKENDS if REGISTRY[n].kind == "exact")
 
 
-def _unknown(name: Any) -> ConfigError:
-    return ConfigError(f"unknown backend {name!r}; known backends: {', '.join(BACKENDS)}")
+def unknown_backend(name: Any, mode: str | None = None, *, what: str = "backend") -> ConfigError:
+    """The error for an unknown name: the known ones of ``mode`` and a "did you mean"."""
+    known = names(mode)
+    return ConfigError(f"unknown {what} {name!r}{did_you_mean(name, known)}; known {what}s: {', '.join(known)}")
 
 
-def _module(name: str):
-    if name not in _MODULES:
-        raise _unknown(name)
-    modname = _MODULES[name][0]
+def names(mode: str | None = None) -> tuple[str, ...]:
+    """The backend names of ``mode`` (``"query"`` / ``"certify"``; ``None``: all)."""
+    return ALL_BACKENDS if mode is None else tuple(n for n, b in REGISTRY.items() if b.mode == mode)
+
+
+def info(name: str) -> BackendInfo:
+    """The :class:`BackendInfo` of ``name``.
+
+    Raises:
+        ConfigError: unknown name (the message lists the known ones).
+    """
+    if name not in REGISTRY:
+        raise unknown_backend(name)
+    return REGISTRY[name]
+
+
+def check_backend(name: Any, mode: str | None = None, *, what: str = "backend") -> BackendInfo:
+    """``info(name)``, checking that it is a backend of ``mode``.
+
+    Raises:
+        ConfigError: unknown name, or a backend of the other mode.
+    """
+    if not isinstance(name, str) or name not in REGISTRY or (mode is not None and REGISTRY[name].mode != mode):
+        raise unknown_backend(name, mode, what=what)
+    return REGISTRY[name]
+
+
+def help_text(mode: str | None = None) -> str:
+    """``"exact | milp | ..."`` for option help."""
+    return " | ".join(names(mode))
+
+
+def _import(modname: str, name: str):
     try:
         return importlib.import_module(modname)
     except ImportError as exc:
@@ -65,26 +144,21 @@ def _module(name: str):
 
 
 def get_backend(name: str) -> Callable:
-    """The ``decide`` function of backend ``name``.
+    """The ``decide`` function of query backend ``name``.
 
     Raises:
-        ConfigError: unknown name (the message lists the known ones), or the
-            module cannot be imported.
+        ConfigError: unknown name or not a query backend, or the module cannot
+            be imported.
     """
-    return _module(name).decide
+    b = check_backend(name, "query")
+    return _import(b.module, name).decide
 
 
-def config_class(name: str) -> type | None:
-    """The frozen config dataclass of backend ``name`` (``None`` if it has none)."""
-    mod = _module(name)
-    cls_name = _MODULES[name][1]
-    cls = getattr(mod, cls_name, None)
-    if cls is None:
-        try:
-            cls = getattr(importlib.import_module("fearl.solvers.configs"), cls_name, None)
-        except ImportError:
-            cls = None
-    return cls
+def config_class(name: str) -> type:
+    """The frozen config dataclass of backend ``name``."""
+    b = info(name)
+    modname, cls_name = b.config.split(":")
+    return getattr(_import(modname, name), cls_name)
 
 
 def resolve_config(name: str, config: Any) -> Any:
@@ -94,7 +168,7 @@ def resolve_config(name: str, config: Any) -> Any:
         ConfigError: unknown keys or invalid values (all unknown keys listed).
     """
     cls = config_class(name)
-    if cls is None or (config is not None and isinstance(config, cls)):
+    if isinstance(config, cls):
         return config
     if config is None:
         return cls()
@@ -103,3 +177,16 @@ def resolve_config(name: str, config: Any) -> Any:
 
         return from_mapping(cls, config, where=name)
     raise ConfigError(f"{name}: config must be a {cls.__name__} or a mapping, got {type(config).__name__}")
+
+
+def _lazy(name: str) -> Callable:
+    def decide(net, query, *, config=None, deadline=None, seed=0):
+        return get_backend(name)(net, query, config=config, deadline=deadline, seed=seed)
+
+    decide.__name__ = f"decide_{name}"
+    decide.__doc__ = f"``{REGISTRY[name].module}.decide`` (imported on first call)."
+    return decide
+
+
+#: query backend name -> decide(net, query, *, config=None, deadline=None, seed=0) -> Result
+BACKENDS: dict[str, Callable] = {name: _lazy(name) for name in QUERY_BACKENDS}

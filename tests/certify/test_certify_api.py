@@ -12,7 +12,7 @@ from certify_nets import SMALL_EPROVE, halfplane_net, sliver_net, spec_of
 def test_unknown_backend_and_keys():
     net, prop = halfplane_net()
     spec = spec_of(net, prop)
-    with pytest.raises(ConfigError, match="known: eprove"):
+    with pytest.raises(ConfigError, match="known certify backends: eprove"):
         certify(net, spec, "magic")
     with pytest.raises(ConfigError, match="unknown key 'depth'"):
         certify(net, spec, "enumerate", config={"depth": 3})

@@ -1,10 +1,10 @@
-"""The VNN-COMP witness check on the original ONNX file under onnxruntime.
+"""The one onnxruntime helper of FEARL: a session on an ONNX file, fed flat vectors.
 
-A ``violated`` answer on an ONNX model is replayed twice: through our float64
-network (every backend) and here, through onnxruntime on the file as given,
-with the competition's tolerance :data:`VNNCOMP_ATOL`.  Shared by
-:mod:`fearl.api` and :mod:`fearl.vnncomp` (which imports it back under its old
-names), so that neither imports the other.
+:func:`session` opens an onnxruntime session the way every caller needs it
+(one thread, CPU, quiet); :mod:`fearl.nn.onnx_io` compares a converted network
+with it on load, and :class:`OrtModel` evaluates the original file on a
+witness (the VNN-COMP replay in :func:`fearl.pipeline.ort_check`, the float32
+evaluation of ``--semantics float32``).
 """
 
 from __future__ import annotations
@@ -16,12 +16,19 @@ from pathlib import Path
 import numpy as np
 
 from fearl.errors import NetworkError
-from fearl.solvers.query import Query
 
-__all__ = ["VNNCOMP_ATOL", "OrtModel", "ort_check"]
+__all__ = ["OrtModel", "session"]
 
-#: VNN-COMP counterexample tolerance (absolute, inputs and output constraints).
-VNNCOMP_ATOL = 1e-4
+
+def session(data: bytes):
+    """An onnxruntime ``InferenceSession`` on the model bytes: CPU, one thread, errors only."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    so.log_severity_level = 3
+    return ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
 
 
 class OrtModel:
@@ -33,7 +40,6 @@ class OrtModel:
 
     def __init__(self, path: str | os.PathLike):
         import onnx
-        import onnxruntime as ort
 
         path = Path(path)
         try:
@@ -52,12 +58,8 @@ class OrtModel:
         self.shape = tuple(int(d.dim_value) if d.HasField("dim_value") and d.dim_value > 0 else 1
                            for d in tt.shape.dim)
         self.dtype = {1: np.float32, 10: np.float16, 11: np.float64}.get(tt.elem_type, np.float32)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        so.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(raw, so, providers=["CPUExecutionProvider"])
+            self.session = session(raw)
         except Exception as exc:  # noqa: BLE001
             raise NetworkError(f"{path}: onnxruntime cannot load the model: {exc}") from None
         self.output_name = self.session.get_outputs()[0].name
@@ -69,24 +71,3 @@ class OrtModel:
         out = self.session.run([self.output_name], {self.input_name: feed})[0]
         return np.asarray(out, dtype=np.float64).reshape(-1)
 
-
-def ort_check(ort_model: OrtModel, query: Query, x, *, atol: float = VNNCOMP_ATOL) -> tuple[np.ndarray | None, str]:
-    """Replay witness ``x`` through onnxruntime with the VNN-COMP tolerance.
-
-    Returns:
-        ``(y_ort, "")`` if ``x`` is within ``atol`` of the box and ``y_ort`` is in
-        some unsafe polytope up to ``atol``; else ``(None, reason)``.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    if not query.box.contains(x, atol):
-        return None, "witness outside the input box by more than the VNN-COMP tolerance"
-    try:
-        y = ort_model(x)
-    except Exception as exc:  # noqa: BLE001
-        return None, f"onnxruntime failed on the witness: {exc}"
-    if y.shape != (query.unsafe.n_outputs,):
-        return None, f"onnxruntime gives {y.size} outputs, the property has {query.unsafe.n_outputs}"
-    if not query.unsafe.contains(y, atol):
-        worst = min(float(p.margin(y)) for p in query.polytopes)
-        return None, f"onnxruntime outputs miss every unsafe polytope (best margin {worst:.3g} > {atol:g})"
-    return y, ""
