@@ -38,7 +38,6 @@ from fearl.pipeline import (
     FairDeadline,
     ProgressBar,
     check_dims,
-    fmt_vector,
     load_model,
     load_spec,
     model_meta,
@@ -68,7 +67,6 @@ from fearl.versions import versions
 __all__ = ["verify", "VerificationReport", "PropertyReport", "BoxReport", "lower_queries", "safe_decide",
            "reconcile", "check_dims"]
 
-_DECIDED = (Status.HOLDS, Status.VIOLATED)
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,16 +79,21 @@ class BoxReport:
         result: the primary backend's :class:`Result` (after float64 re-replay
             and the cross-check verdict).
         cross_check: the second engine's result, if a cross-check ran.
+        spec_conflict: for a ``VIOLATED`` box whose witness lies where the
+            spec itself forbids every action, the properties active there
+            (:meth:`fearl.spec.property.Spec.conflict_at`); ``()`` otherwise.
     """
 
     index: int
     sensor_box: Box
     result: Result
     cross_check: Result | None = None
+    spec_conflict: tuple[str, ...] = ()
 
     def to_json(self, output_names: tuple[str, ...] = ()) -> dict:
         d = {"index": self.index, "sensor_box": self.sensor_box.to_json()}
         d.update(_result_json(self.result, output_names))
+        d["spec_conflict"] = list(self.spec_conflict)
         if self.cross_check is not None:
             d["cross_check"] = _result_json(self.cross_check, output_names)
         return d
@@ -109,6 +112,9 @@ class PropertyReport:
         counterexample: the first replayed witness (``VIOLATED`` only).
         guarantee: weakest guarantee over the boxes when ``HOLDS``
             (EXACT, or SOUND when a sound-incomplete backend proved a box).
+        spec_conflict: the ``spec_conflict`` of the box of
+            :attr:`counterexample`: non-empty when that witness lies where
+            the spec forbids every action.
     """
 
     name: str
@@ -117,6 +123,7 @@ class PropertyReport:
     boxes: tuple[BoxReport, ...]
     counterexample: Counterexample | None = None
     guarantee: Guarantee = NO_GUARANTEE
+    spec_conflict: tuple[str, ...] = ()
 
     @property
     def results(self) -> tuple[Result, ...]:
@@ -130,6 +137,7 @@ class PropertyReport:
             "seconds": round(self.seconds, 6),
             "guarantee": self.guarantee.to_json(),
             "boxes": [b.to_json(output_names) for b in self.boxes],
+            "spec_conflict": list(self.spec_conflict),
         }
         if self.counterexample is not None:
             d["counterexample"] = _cex_json(self.counterexample, output_names)
@@ -167,11 +175,6 @@ class VerificationReport:
     output_names: tuple[str, ...] = ()
     versions: Mapping[str, str] = field(default_factory=versions)
 
-    @property
-    def exit_code(self) -> int:
-        """CLI exit code of :attr:`status` (0 holds, 1 violated, 3 unknown, 4 timeout, 5 error)."""
-        return self.status.exit_code
-
     def property(self, name: str) -> PropertyReport:
         for p in self.properties:
             if p.name == name:
@@ -194,46 +197,6 @@ class VerificationReport:
             "counts": {s.value: sum(p.status is s for p in self.properties) for s in Status},
             "properties": [p.to_json(self.output_names) for p in self.properties],
         }
-
-    def render_table(self, console=None) -> None:
-        """Rich table: property, status, guarantee, seconds, witness summary."""
-        from rich.console import Console
-        from rich.table import Table
-
-        console = console or Console()
-        t = Table(title=f"fearl verify ({self.backend}{' + ' + self.cross_check if self.cross_check else ''})")
-        cols = ["property", "status", "guarantee", "boxes", "seconds", "witness / reason"]
-        if self.cross_check:
-            cols.insert(5, f"{self.cross_check} says")
-        for col in cols:
-            t.add_column(col, justify="right" if col in ("boxes", "seconds") else "left")
-        colour = {Status.HOLDS: "green", Status.VIOLATED: "red", Status.UNKNOWN: "yellow",
-                  Status.TIMEOUT: "yellow", Status.ERROR: "magenta"}
-        for p in self.properties:
-            row = [p.name, f"[{colour[p.status]}]{p.status.value}[/]",
-                   p.guarantee.kind.value if p.status is Status.HOLDS else "-",
-                   str(len(p.boxes)), f"{p.seconds:.3f}", _summary(p, self.output_names)]
-            if self.cross_check:
-                second = [b.cross_check.status for b in p.boxes if b.cross_check is not None]
-                row.insert(5, combine(second).value if second else "-")
-            t.add_row(*row)
-        console.print(t)
-        console.print(f"status: {self.status.value}  ({self.seconds:.3f} s, seed {self.seed})")
-
-
-def _summary(p: PropertyReport, names: tuple[str, ...]) -> str:
-    if p.counterexample is not None:
-        c = p.counterexample
-        parts = [f"s={fmt_vector(c.s)}"]
-        if c.z.size:
-            parts.append(f"z={fmt_vector(c.z, 4)}")
-        if c.action is not None:
-            parts.append(f"action={names[c.action] if c.action < len(names) else c.action}")
-        else:
-            parts.append(f"y={fmt_vector(c.outputs)}")
-        return " ".join(parts)
-    reasons = [b.result.reason for b in p.boxes if b.result.status not in _DECIDED and b.result.reason]
-    return reasons[0][:80] if reasons else ""
 
 
 def _cex_json(c: Counterexample, names: tuple[str, ...]) -> dict:
@@ -388,14 +351,17 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                         r = reconcile(r, r2)
                     if ort_model is not None:
                         r = ort_replay(ort_model, q, r)
-                boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2))
+                conflict = spec_obj.conflict_at(r.counterexample.x) if r.status is Status.VIOLATED else ()
+                boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2, conflict))
                 if advance is not None:
                     advance()
             status = combine(b.result.status for b in boxes)
-            cex = next((b.result.counterexample for b in boxes if b.result.status is Status.VIOLATED), None)
+            first = next((b for b in boxes if b.result.status is Status.VIOLATED), None)
             reports.append(PropertyReport(
-                prop.name, status, time.perf_counter() - tp, tuple(boxes), cex,
-                _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE))
+                prop.name, status, time.perf_counter() - tp, tuple(boxes),
+                first.result.counterexample if first is not None else None,
+                _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE,
+                first.spec_conflict if first is not None else ()))
     finally:
         bar.close()
 

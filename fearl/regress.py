@@ -44,6 +44,7 @@ from typing import Any, Callable, Mapping
 
 from fearl.config import did_you_mean, from_mapping, load_toml
 from fearl.errors import ConfigError, ErrorList, FearlError
+from fearl.report import suite_exit_code
 from fearl.solvers.registry import ALL_BACKENDS, CERTIFY_BACKENDS, REGISTRY
 
 VERDICTS = ("holds", "violated", "unknown", "timeout", "error", "no_violation")
@@ -355,12 +356,6 @@ class SuiteResult:
     results: tuple[CheckResult, ...]
     seconds: float
 
-    @property
-    def exit_code(self) -> int:
-        """0 all pass, 2 if some check could not run, else 1 if some check failed."""
-        outcomes = {r.outcome for r in self.results}
-        return 2 if "error" in outcomes else 1 if "fail" in outcomes else 0
-
     def counts(self) -> dict[str, int]:
         return {k: sum(r.outcome == k for r in self.results) for k in ("pass", "fail", "error")}
 
@@ -369,7 +364,7 @@ class SuiteResult:
 
         return {
             "suite": str(self.suite.path),
-            "exit_code": self.exit_code,
+            "exit_code": suite_exit_code(self.counts()),
             "counts": self.counts(),
             "seconds": round(self.seconds, 6),
             "versions": dict(versions()),
@@ -413,27 +408,6 @@ class SuiteResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_json(), indent=1) + "\n", encoding="utf-8")
         return path
-
-    def render_table(self, console=None) -> None:
-        """Rich table: check, backend, status, certified %, seconds, outcome; then the failures."""
-        from rich.console import Console
-        from rich.table import Table
-
-        console = console or Console()
-        t = Table(title=f"fearl regress {self.suite.path}")
-        for col in ("check", "backend", "status", "certified %", "seconds", "result"):
-            t.add_column(col, justify="right" if col in ("certified %", "seconds") else "left")
-        style = {"pass": "green", "fail": "red", "error": "yellow"}
-        for r in self.results:
-            t.add_row(r.check.name, r.check.backend, r.status or "-",
-                      "-" if r.certified_share is None else f"{100 * r.certified_share:.2f}",
-                      f"{r.seconds:.2f}", f"[{style[r.outcome]}]{r.outcome.upper()}[/]")
-        console.print(t)
-        for r in self.results:
-            for f in r.failures:
-                console.print(f"{r.outcome.upper()} {r.check.name}: {f}", markup=False, highlight=False)
-        c = self.counts()
-        console.print(f"{c['pass']} passed, {c['fail']} failed, {c['error']} errors in {self.seconds:.1f} s")
 
 
 def run_suite(suite: Suite, *, only: tuple[str, ...] = (), verify: Verifier | None = None,

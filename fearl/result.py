@@ -31,15 +31,8 @@ class Status(str, enum.Enum):
         """VNN-COMP word: holds -> unsat, violated -> sat."""
         return {"holds": "unsat", "violated": "sat"}.get(self.value, self.value)
 
-    @property
-    def exit_code(self) -> int:
-        """CLI exit code (documented in docs/cli.md)."""
-        return EXIT_CODES[self]
 
-
-#: 0 holds, 1 violated, 3 unknown, 4 timeout, 5 backend error; 2 = bad input/usage.
-EXIT_CODES = {Status.HOLDS: 0, Status.VIOLATED: 1, Status.UNKNOWN: 3, Status.TIMEOUT: 4, Status.ERROR: 5}
-EXIT_BAD_INPUT = 2
+# exit codes and tables of the results: fearl.report
 
 #: Severity order used to combine several results into one top-level status.
 _SEVERITY = [Status.HOLDS, Status.UNKNOWN, Status.TIMEOUT, Status.ERROR, Status.VIOLATED]

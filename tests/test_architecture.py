@@ -33,7 +33,7 @@ LAYERS: dict[str, int] = {
     # 4: the run-time shield (reads certificates)
     "fearl.shield": 4,
     # 5: orchestration: verify / VNN-COMP / regression suites, the benchmark harness, the package facade
-    "fearl.api": 5, "fearl.vnncomp": 5, "fearl.regress": 5, "fearl.bench": 5, "fearl": 5,
+    "fearl.api": 5, "fearl.vnncomp": 5, "fearl.regress": 5, "fearl.bench": 5, "fearl.report": 5, "fearl": 5,
     # 6: the command lines (on top) and the training side (envs, policies, training)
     "fearl.cli": 6, "fearl.envs": 6, "fearl.train": 6, "fearl.policy": 6,
 }
@@ -274,3 +274,21 @@ def test_every_package_declares_all(init):
     submodules = {p.stem for p in init.parent.glob("*.py")} | {p.name for p in init.parent.iterdir() if p.is_dir()}
     unknown = [n for n in names if n not in defined and n not in submodules]
     assert not unknown, f"{init}: __all__ names what is not there: {unknown}"
+
+
+def test_presentation_is_out_of_the_data_types():
+    # rich tables and exit codes live in fearl.report; the data types keep to_json
+    data_types = {"fearl.result": ("Status", "Result"), "fearl.api": ("VerificationReport", "PropertyReport"),
+                  "fearl.certify.certificate": ("Certificate", "PropertyCertificate"),
+                  "fearl.regress": ("SuiteResult", "CheckResult")}
+    found = []
+    for mod, classes in data_types.items():
+        tree = ast.parse(MODULES[mod].read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef) and node.name in classes:
+                for item in node.body:
+                    if isinstance(item, ast.FunctionDef) and item.name in ("render_table", "exit_code"):
+                        found.append(f"{mod}.{node.name}.{item.name}")
+        if "import rich" in MODULES[mod].read_text() or "from rich" in MODULES[mod].read_text():
+            found.append(f"{mod} imports rich")
+    assert not found, found

@@ -10,6 +10,7 @@ from fearl.cli.main import app
 from fearl.errors import ConfigError, FearlError
 from fearl.nn.network import Network
 from fearl.regress import Check, evaluate, load_suite, run_suite
+from fearl.report import suite_exit_code
 
 DATA = Path(__file__).resolve().parent / "data" / "regress"
 
@@ -209,7 +210,7 @@ spec = "@DATA@/toy.spec"
     calls: list[str] = []
     res = run_suite(suite, verify=fake)
     assert [r.outcome for r in res.results] == ["pass", "fail", "error", "fail"]
-    assert res.exit_code == 2  # a check that could not run wins over regressions
+    assert suite_exit_code(res.counts()) == 2  # a check that could not run wins over regressions
     assert res.results[1].failures == ("property 'b': unknown, expected holds",)
     assert "internal error: ZeroDivisionError" in res.results[3].failures[0]
     junit = res.write_junit(tmp_path / "out" / "junit.xml")
@@ -224,7 +225,7 @@ spec = "@DATA@/toy.spec"
     data = json.loads(res.write_json(tmp_path / "out" / "r.json").read_text())
     assert data["counts"] == {"pass": 1, "fail": 2, "error": 1} and data["exit_code"] == 2
     only = run_suite(suite, only=("good",), verify=lambda *a, **k: _summary())
-    assert len(only.results) == 1 and only.exit_code == 0
+    assert len(only.results) == 1 and suite_exit_code(only.counts()) == 0
     with pytest.raises(ConfigError, match="no such check"):
         run_suite(suite, only=("nope",), verify=fake)
 
@@ -308,4 +309,4 @@ config = { max_dept = 4 }
                   config={"max_dept": 4})
     res = run_suite(Suite(p, (check,)))
     assert res.results[0].outcome == "error" and "max_dept" in res.results[0].failures[0]
-    assert res.exit_code == 2
+    assert suite_exit_code(res.counts()) == 2

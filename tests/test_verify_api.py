@@ -12,6 +12,7 @@ import pytest
 import fearl
 from fearl.api import VerificationReport, lower_queries, verify
 from fearl.pipeline import reconcile, safe_decide
+from fearl.report import exit_code
 from fearl.box import Box
 from fearl.errors import ConfigError, ErrorList, NetworkError, VerificationError
 from fearl.nn.network import Network
@@ -39,11 +40,11 @@ def _z_net():
 
 def test_paths_and_expected_answers():
     r = fearl.verify(SAFE, SPEC)
-    assert isinstance(r, VerificationReport) and r.status is Status.HOLDS and r.exit_code == 0
+    assert isinstance(r, VerificationReport) and r.status is Status.HOLDS and exit_code(r.status) == 0
     assert [p.status for p in r.properties] == [Status.HOLDS, Status.HOLDS]
     assert all(p.guarantee.kind.value == "exact" for p in r.properties)
     r = fearl.verify(str(UNSAFE), str(SPEC), backend="milp")
-    assert r.status is Status.VIOLATED and r.exit_code == 1
+    assert r.status is Status.VIOLATED and exit_code(r.status) == 1
     edges = r.property("p_edges")
     assert [b.result.status for b in edges.boxes] == [Status.HOLDS, Status.VIOLATED]  # combine over boxes
     assert edges.status is Status.VIOLATED and edges.counterexample.s[1] >= 0.9
@@ -141,7 +142,7 @@ def test_global_timeout_reports_timeout():
     assert r.status in (Status.TIMEOUT, Status.VIOLATED, Status.HOLDS)
     assert r.status is Status.TIMEOUT or all(b.result.status in (Status.HOLDS, Status.VIOLATED)
                                              for b in r.properties[0].boxes)
-    assert r.exit_code == r.status.exit_code
+    assert exit_code(r.status) == {Status.TIMEOUT: 4, Status.VIOLATED: 1, Status.HOLDS: 0}[r.status]
 
 
 def test_json_schema_and_determinism():
@@ -187,7 +188,7 @@ def test_certify_backends_have_their_own_entry_point():
 
 def test_bounds_backend_never_holds_on_unsafe():
     r = verify(UNSAFE, SPEC, backend="bounds")
-    assert r.property("p_right").status is Status.UNKNOWN and r.exit_code == 3
+    assert r.property("p_right").status is Status.UNKNOWN and exit_code(r.status) == 3
 
 
 def test_vnnlib_witness_goes_through_onnxruntime(vnncomp_dir, monkeypatch):

@@ -115,7 +115,7 @@ def certify(
                 fp = cross_check_property(net, prop, pc, cc, seed=seed, deadline=deadline)
                 timings["cross_check"] = timings.get("cross_check", 0.0) + time.perf_counter() - ts
                 pc = dataclasses.replace(pc, false_positive_check=fp)
-            props.append(pc)
+            props.append(_label_conflicts(spec, pc))
             clock.done()
     finally:
         bar.close()
@@ -134,6 +134,21 @@ def certify(
         status=status,
         guarantee_statement=statement,
     )
+
+
+def _label_conflicts(spec, pc):
+    """``pc`` with the spec conflicts of its refuted witnesses recorded (see ``PropertyCertificate.spec_conflict``)."""
+    names: set[str] = set()
+    n = 0
+    for r in pc.refuted:
+        c = spec.conflict_at(r.witness.x)
+        if c:
+            names.update(c)
+            n += 1
+    if not n:
+        return pc
+    order = tuple(p.name for p in spec.properties if p.name in names)
+    return dataclasses.replace(pc, spec_conflict=order, conflict_boxes=n)
 
 
 def guarantee_statement(backend: str, cfg, n_props: int, props=()) -> str:

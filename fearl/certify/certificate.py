@@ -127,6 +127,12 @@ class PropertyCertificate:
             :mod:`fearl.certify.crosscheck`) or ``None``.
         measure_dim: dimension ``k`` of the measure of shares (derived: the
             most positive-width sides of any box; ``-1`` without boxes).
+        spec_conflict: the properties active where refuted witnesses lie in a
+            spec conflict (the spec itself forbids every action there, see
+            :meth:`fearl.spec.property.Spec.conflict_at`), in spec order;
+            ``()`` when none does.  Set by :func:`fearl.certify.api.certify`
+            (a label for the reports, not stored in the certificate file).
+        conflict_boxes: how many refuted boxes have such a witness.
     """
 
     name: str
@@ -142,6 +148,8 @@ class PropertyCertificate:
     seconds: float
     false_positive_check: Mapping[str, Any] | None = None
     measure_dim: int = -1
+    spec_conflict: tuple[str, ...] = ()
+    conflict_boxes: int = 0
 
     @classmethod
     def build(
@@ -404,36 +412,6 @@ class Certificate:
             "spec_digest": self.spec.get("digest"),
             "properties": props,
         }
-
-    def render_table(self, console=None) -> None:
-        """Print a rich table (property, shares, boxes, seconds, guarantee) and the statement."""
-        from rich.console import Console
-        from rich.table import Table
-
-        console = console or Console()
-        t = Table(title=f"certificate ({self.backend}, seed {self.seed}): {self.status.value}")
-        for col in ("property", "status", "cert %", "refut %", "undec %", "boxes", "seconds", "guarantee"):
-            t.add_column(col, justify="right" if col.endswith("%") or col in ("boxes", "seconds") else "left")
-        for p in self.properties:
-            t.add_row(
-                p.name,
-                p.status.value,
-                f"{100 * p.certified_share:.2f}",
-                f"{100 * p.refuted_share:.2f}",
-                f"{100 * p.undecided_share:.2f}",
-                str(p.n_boxes),
-                f"{p.seconds:.2f}",
-                p.guarantee_summary(),
-            )
-        c, r, u = self.weighted_shares()
-        t.add_row("ALL (volume-weighted)", self.status.value, f"{100*c:.2f}", f"{100*r:.2f}", f"{100*u:.2f}",
-                  str(sum(p.n_boxes for p in self.properties)), f"{self.seconds:.2f}", "")
-        console.print(t)
-        console.print(self.guarantee_statement)
-        for p in self.properties:
-            if p.false_positive_check:
-                fp = p.false_positive_check
-                console.print(f"cross-check {p.name}: {fp.get('summary', fp)}")
 
 
 # --------------------------------------------------------------------------- parsing

@@ -21,7 +21,7 @@ from typing import Callable, Iterable, TypeVar
 import typer
 
 from fearl.errors import ErrorList, FearlError, UsageError
-from fearl.result import EXIT_BAD_INPUT
+from fearl.report import EXIT_BAD_INPUT
 
 __all__ = ["fail", "handle_errors", "console", "check_output_path", "check_output_dir", "check_usage",
            "escape_help", "standard_app", "HELP_OPTIONS"]

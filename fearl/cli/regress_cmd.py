@@ -14,6 +14,7 @@ from typing import List, Optional
 import typer
 
 from fearl.cli.common import check_usage, console, handle_errors
+from fearl.report import render_suite, suite_exit_code
 
 
 @handle_errors
@@ -37,11 +38,11 @@ def regress(
                       markup=False, highlight=False)
 
     res = run_suite(suite, only=tuple(only or ()), on_result=progress)
-    res.render_table(out)
+    render_suite(res, out)
     if junit is not None:
         res.write_junit(junit)
         out.print(f"wrote {junit}", markup=False)
     if json_out is not None:
         res.write_json(json_out)
         out.print(f"wrote {json_out}", markup=False)
-    raise typer.Exit(res.exit_code)
+    raise typer.Exit(suite_exit_code(res.counts()))

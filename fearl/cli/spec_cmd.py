@@ -22,7 +22,7 @@ import typer
 
 from fearl.cli.common import check_usage, console, handle_errors, standard_app
 from fearl.errors import FearlError
-from fearl.result import EXIT_BAD_INPUT
+from fearl.report import EXIT_BAD_INPUT
 
 app = typer.Typer(
     name="fearl-spec",

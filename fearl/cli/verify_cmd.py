@@ -1,6 +1,6 @@
 """``fearl verify`` (documented in docs/cli.md; ``run-instance`` is in :mod:`fearl.cli.instances_cmd`).
 
-Exit codes of ``fearl verify`` (the contract CI relies on; fearl.result.EXIT_CODES):
+Exit codes of ``fearl verify`` (the contract CI relies on; fearl.report.EXIT_CODES):
     0 every property holds, 1 a violation was found (replayed counterexample),
     2 bad input or usage, 3 unknown, 4 timeout, 5 backend error.
 """
@@ -16,7 +16,7 @@ import typer
 
 from fearl.cli.common import check_usage, console, handle_errors
 from fearl.errors import ConfigError
-from fearl.result import EXIT_BAD_INPUT
+from fearl.report import EXIT_BAD_INPUT, exit_code, render_certificate, render_report
 from fearl.solvers import registry
 from fearl.solvers.registry import ALL_BACKENDS, CERTIFY_BACKENDS, EXACT_BACKENDS, QUERY_BACKENDS, help_text
 
@@ -138,7 +138,7 @@ def verify(
 
             plot_certificate(cert, plot, spec=sp)
         if show:
-            cert.render_table(con)
+            render_certificate(cert, con)
     else:
         from fearl.api import verify as api_verify
 
@@ -152,7 +152,7 @@ def verify(
                             **kw)
         doc = result.to_json()
         if show:
-            result.render_table(con)
+            render_report(result, con)
     status = result.status
 
     if json_out is not None:
@@ -167,7 +167,7 @@ def verify(
             con.print(f"certificate: {out}")
         if plot is not None:
             con.print(f"plot: {plot}")
-    raise typer.Exit(status.exit_code)
+    raise typer.Exit(exit_code(status))
 
 
 __all__ = ["verify", "read_config_file", "EXIT_BAD_INPUT"]

@@ -190,6 +190,34 @@ class Spec:
     def n_outputs(self) -> int:
         return len(self.output_names)
 
+    def conflict_at(self, x) -> tuple[str, ...]:
+        """The properties active at input ``x = [s; z]`` when together they forbid every action.
+
+        A property is active at ``x`` when ``s`` lies in one of its sensor
+        boxes and ``z`` in its context box.  When the forbidden actions of the
+        active properties cover every action, no network can satisfy the spec
+        there: a violation at ``x`` is a *spec conflict*, not a fault of the
+        network (``fearl-spec check`` reports such overlaps as conflicts).
+
+        Returns:
+            The names of the active properties, in spec order, if they forbid
+            every action; ``()`` otherwise (also for continuous outputs, or
+            when an active property is not of the forbid-actions form).
+        """
+        if not self.discrete_actions:
+            return ()
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        s, z = x[:self.d_s], x[self.d_s:]
+        active, forbidden = [], set()
+        for p in self.properties:
+            if p.z_box.dim != z.size or not p.z_box.contains(z) or not any(b.contains(s) for b in p.sensor_boxes):
+                continue
+            if p.unsafe.forbidden_actions is None:
+                return ()
+            active.append(p.name)
+            forbidden.update(p.unsafe.forbidden_actions)
+        return tuple(active) if active and forbidden >= set(range(self.n_outputs)) else ()
+
     def property(self, name: str) -> Property:
         for p in self.properties:
             if p.name == name:

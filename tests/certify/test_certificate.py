@@ -6,6 +6,7 @@ import pytest
 from fearl.box import Box
 from fearl.certify.certificate import BoxRecord, Certificate, PropertyCertificate, measure
 from fearl.errors import CertificateError
+from fearl.report import render_certificate
 from fearl.result import EXACT, SOUND, Counterexample, Guarantee, GuaranteeKind, Status
 
 PROB = Guarantee(GuaranteeKind.PROBABILISTIC, rho=0.01, delta=0.99, n=500, covers="test")
@@ -126,6 +127,6 @@ def test_render_table_prints_statement():
     from rich.console import Console
 
     con = Console(record=True, width=200)
-    _cert([BoxRecord(Box([0, 0], [1, 1]), "certified", EXACT)]).render_table(con)
+    render_certificate(_cert([BoxRecord(Box([0, 0], [1, 1]), "certified", EXACT)]), con)
     text = con.export_text()
     assert "statement" in text and "100.00" in text and "holds" in text
