@@ -394,6 +394,8 @@ class Certificate:
                 "boxes": p.n_boxes,
                 "guarantee": p.guarantee_summary(),
                 "counterexample": ce.to_json() if ce is not None else None,
+                "spec_conflict": list(p.spec_conflict),
+                "conflict_boxes": p.conflict_boxes,
             }
             if p.false_positive_check is not None:
                 entry["false_positive_check"] = _jsonable(dict(p.false_positive_check))
