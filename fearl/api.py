@@ -49,6 +49,7 @@ from fearl.pipeline import (
 )
 from fearl.result import (
     EXACT,
+    RESULT_SCHEMA,
     NO_GUARANTEE,
     SOUND,
     Counterexample,
@@ -136,11 +137,12 @@ class PropertyReport:
             "status": self.status.value,
             "seconds": round(self.seconds, 6),
             "guarantee": self.guarantee.to_json(),
+            "n_boxes": len(self.boxes),
             "boxes": [b.to_json(output_names) for b in self.boxes],
+            "counterexample": (_cex_json(self.counterexample, output_names)
+                               if self.counterexample is not None else None),
             "spec_conflict": list(self.spec_conflict),
         }
-        if self.counterexample is not None:
-            d["counterexample"] = _cex_json(self.counterexample, output_names)
         return d
 
 
@@ -184,7 +186,8 @@ class VerificationReport:
     def to_json(self) -> dict:
         """The ``fearl verify --json`` document (see docs/result-schema.md)."""
         return {
-            "schema": "fearl-verify/1",
+            "schema": RESULT_SCHEMA,
+            "mode": "query",
             "status": self.status.value,
             "backend": self.backend,
             "cross_check": self.cross_check,
@@ -195,6 +198,7 @@ class VerificationReport:
             "versions": dict(self.versions),
             "config": _jsonable(dict(self.config)),
             "counts": {s.value: sum(p.status is s for p in self.properties) for s in Status},
+            "n_boxes": sum(len(p.boxes) for p in self.properties),
             "properties": [p.to_json(self.output_names) for p in self.properties],
         }
 

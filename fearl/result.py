@@ -34,6 +34,9 @@ class Status(str, enum.Enum):
 
 # exit codes and tables of the results: fearl.report
 
+#: The ``fearl verify --json`` schema, one for every backend and mode (docs/result-schema.md, fearl/data/result-schema.json).
+RESULT_SCHEMA = "fearl-result/1"
+
 #: Severity order used to combine several results into one top-level status.
 _SEVERITY = [Status.HOLDS, Status.UNKNOWN, Status.TIMEOUT, Status.ERROR, Status.VIOLATED]
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from fearl.box import Box
 from fearl.errors import CertificateError
-from fearl.result import Counterexample, Guarantee, GuaranteeKind, Status, combine, jsonable
+from fearl.result import RESULT_SCHEMA, Counterexample, Guarantee, GuaranteeKind, Status, combine, jsonable
 from fearl.solvers.registry import CERTIFY_BACKENDS
 
 SCHEMA_VERSION = "fearl-certificate/1"
@@ -374,10 +374,13 @@ class Certificate:
 
     # -- `fearl verify --json` contract ---------------------------------
     def to_result_json(self) -> dict:
-        """The ``fearl verify --json`` object for certify backends.
+        """The ``fearl verify --json`` document of a certification run (docs/result-schema.md).
 
-        Top-level shares are region-volume weighted (:meth:`weighted_shares`);
-        ``boxes`` counts all boxes; each property gives one replayed
+        The same schema (``fearl-result/1``) as
+        :meth:`fearl.api.VerificationReport.to_json`, with ``"mode":
+        "certify"`` and the shares: top-level shares are region-volume
+        weighted (:meth:`weighted_shares`); ``n_boxes`` counts all boxes, each
+        property lists its boxes with their verdicts and gives one replayed
         ``counterexample`` when refuted (else ``null``).
         """
         c, r, u = self.weighted_shares()
@@ -388,32 +391,71 @@ class Certificate:
                 "name": p.name,
                 "status": p.status.value,
                 "seconds": round(p.seconds, 6),
+                "guarantee": _property_guarantee(p),
+                "n_boxes": p.n_boxes,
+                "boxes": [_box_result(i, rec) for i, rec in enumerate(p.records)],
+                "counterexample": ce.to_json() if ce is not None else None,
+                "spec_conflict": list(p.spec_conflict),
                 "certified_share": p.certified_share,
                 "refuted_share": p.refuted_share,
                 "undecided_share": p.undecided_share,
-                "boxes": p.n_boxes,
-                "guarantee": p.guarantee_summary(),
-                "counterexample": ce.to_json() if ce is not None else None,
-                "spec_conflict": list(p.spec_conflict),
                 "conflict_boxes": p.conflict_boxes,
             }
             if p.false_positive_check is not None:
                 entry["false_positive_check"] = _jsonable(dict(p.false_positive_check))
             props.append(entry)
+        cc = self.config.get("cross_check") if isinstance(self.config, Mapping) else None
         return {
+            "schema": RESULT_SCHEMA,
+            "mode": "certify",
             "status": self.status.value,
             "backend": self.backend,
+            "cross_check": cc.get("engine") if isinstance(cc, Mapping) else None,
+            "model": dict(self.model),
+            "spec": dict(self.spec),
             "seconds": round(self.seconds, 6),
+            "seed": self.seed,
+            "versions": dict(self.versions),
+            "config": _jsonable(dict(self.config)),
+            "counts": {s.value: sum(p.status is s for p in self.properties) for s in Status},
+            "n_boxes": sum(p.n_boxes for p in self.properties),
+            "properties": props,
             "certified_share": c,
             "refuted_share": r,
             "undecided_share": u,
-            "boxes": sum(p.n_boxes for p in self.properties),
             "guarantee_statement": self.guarantee_statement,
-            "seed": self.seed,
-            "model_digest": self.model.get("digest"),
-            "spec_digest": self.spec.get("digest"),
-            "properties": props,
         }
+
+
+_VERDICT_STATUS = {"certified": Status.HOLDS, "refuted": Status.VIOLATED, "undecided": Status.UNKNOWN}
+
+
+def _property_guarantee(p: PropertyCertificate) -> dict:
+    """The property's guarantee object: the weakest proof kind when it holds, else ``none``; plus the kinds of its certified boxes."""
+    from fearl.result import EXACT, NO_GUARANTEE, SOUND
+
+    kinds = sorted({r.guarantee.kind.value for r in p.certified if r.guarantee is not None})
+    g = NO_GUARANTEE
+    if p.status is Status.HOLDS:
+        g = EXACT if kinds == [GuaranteeKind.EXACT.value] else SOUND
+    return {**g.to_json(), "kinds": kinds}
+
+
+def _box_result(i: int, rec: BoxRecord) -> dict:
+    """One certificate box in the result schema's BOX shape (plus ``verdict`` and ``depth``)."""
+    from fearl.result import NO_GUARANTEE
+
+    d: dict[str, Any] = {
+        "index": i,
+        "sensor_box": rec.box.to_json(),
+        "status": _VERDICT_STATUS[rec.verdict].value,
+        "verdict": rec.verdict,
+        "guarantee": (rec.guarantee or NO_GUARANTEE).to_json(),
+        "depth": rec.depth,
+    }
+    if rec.witness is not None:
+        d["counterexample"] = rec.witness.to_json()
+    return d
 
 
 # --------------------------------------------------------------------------- parsing

@@ -64,8 +64,8 @@ def _write_cex_files(cex_dir: Path, doc: dict, props: list[dict]) -> list[Path]:
         _write_json(f, {
             "property": p["name"],
             "backend": doc.get("backend"),
-            "model": doc.get("model") or {"digest": doc.get("model_digest")},
-            "spec": doc.get("spec") or {"digest": doc.get("spec_digest")},
+            "model": doc["model"],
+            "spec": doc["spec"],
             "seed": doc.get("seed"),
             "counterexample": p["counterexample"],
         })
@@ -80,7 +80,7 @@ def verify(
     backend: str = typer.Option("exact", "--backend", "-b",
                                 help=help_text()),
     timeout: Optional[float] = typer.Option(None, "--timeout", help="wall-clock seconds for the whole run"),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="write the result JSON here (docs/result-schema.md)"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write the result JSON here, - for standard output (docs/result-schema.md)"),
     cex_dir: Optional[Path] = typer.Option(
         None, "--cex-dir", help="write one JSON per violated property into this folder (none unless given)"),
     cross_check: Optional[str] = typer.Option(None, "--cross-check", help="re-decide every box with an exact backend (" + " | ".join(EXACT_BACKENDS) + ")"),
@@ -99,7 +99,7 @@ def verify(
     Exit code: 0 all hold, 1 violated, 2 bad input, 3 unknown, 4 timeout, 5 backend error.
     """
     check_usage(outputs=[("--json", json_out), ("--out", out), ("--plot", plot)], dirs=[("--cex-dir", cex_dir)],
-                timeout=timeout, seed=seed)
+                timeout=timeout, seed=seed, stdout_ok=("--json",))
     from fearl.nn.onnx_io import load_network
     from fearl.spec import load_spec
 
@@ -118,7 +118,8 @@ def verify(
     net = load_network(model)
     sp = load_spec(spec)
     show = not quiet
-    con = console()
+    json_stdout = json_out is not None and str(json_out) == "-"
+    con = console(stderr=json_stdout)  # with --json - the document alone goes to stdout
 
     bar = show and con.is_terminal
     if mode == "certify":
@@ -128,9 +129,6 @@ def verify(
                        cross_check=cross_check, progress=bar, model_path=str(model))
         result = cert
         doc = cert.to_result_json()
-        doc.setdefault("model", {"path": str(model), "digest": net.digest})
-        doc.setdefault("spec", {"path": str(spec), "digest": sp.digest})
-        doc.setdefault("config", getattr(cert, "config", None))
         if out is not None:
             cert.save(out)
         if plot is not None:
@@ -155,13 +153,15 @@ def verify(
             render_report(result, con)
     status = result.status
 
-    if json_out is not None:
+    if json_stdout:
+        typer.echo(json.dumps(doc, indent=2))
+    elif json_out is not None:
         _write_json(json_out, doc)
     written = _write_cex_files(cex_dir, doc, doc.get("properties", [])) if cex_dir is not None else []
     if show:
         for f in written:
             con.print(f"counterexample: {f}")
-        if json_out is not None:
+        if json_out is not None and not json_stdout:
             con.print(f"result: {json_out}")
         if out is not None:
             con.print(f"certificate: {out}")

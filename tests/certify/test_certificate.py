@@ -78,9 +78,9 @@ def test_result_json_contract():
     recs = [BoxRecord(Box([0, 0], [0.5, 1]), "certified", EXACT),
             BoxRecord(Box([0.5, 0], [1, 1]), "refuted", witness=_wit([0.7, 0.2]))]
     r = _cert(recs).to_result_json()
-    for k in ("status", "backend", "seconds", "certified_share", "refuted_share", "undecided_share", "boxes", "properties"):
+    for k in ("status", "backend", "seconds", "certified_share", "refuted_share", "undecided_share", "n_boxes", "properties"):
         assert k in r
-    assert r["status"] == "violated" and r["boxes"] == 2
+    assert r["status"] == "violated" and r["n_boxes"] == 2 and len(r["properties"][0]["boxes"]) == 2
     p = r["properties"][0]
     assert p["counterexample"]["s"] == [0.7, 0.2]
     assert p["certified_share"] == pytest.approx(0.5)

@@ -40,7 +40,7 @@ def test_multi_property_weighting_and_progress(capsys):
     half = c.property("half")
     assert cs == pytest.approx(0.8 * half.certified_share + 0.2 * 1.0)
     r = c.to_result_json()
-    assert r["boxes"] == sum(p.n_boxes for p in c.properties)
+    assert r["n_boxes"] == sum(p.n_boxes for p in c.properties)
     assert "exact" in c.guarantee_statement or "proofs" in c.guarantee_statement
 
 
