@@ -325,6 +325,8 @@ def decide(
             if ans == z3.unknown:
                 why = s.reason_unknown()
                 s.pop()
+                if "keyboard" in why:  # z3 catches Ctrl-C inside check(): stop the whole run, as Python would
+                    raise KeyboardInterrupt(f"z3: {why}")
                 # z3 says "timeout", "canceled" or "interrupted" depending on which limit fired first
                 if why in ("timeout", "canceled", "interrupted") or (limit is not None and t_check >= 0.99 * limit):
                     return done(Status.TIMEOUT, reason=f"z3: {why}")

@@ -152,3 +152,27 @@ def test_presampling_only_refutes():
     assert r.status is Status.HOLDS and "witness_from" not in r.stats
     with pytest.raises(ValueError):
         smt.SmtConfig(presample=-1)
+
+
+def test_ctrl_c_inside_z3_stops_the_run():
+    # z3 handles SIGINT inside check() and answers "unknown: interrupted from keyboard"; that must not be
+    # taken as one undecided box while the run goes on (issue 9: Ctrl-C stops z3 too, exit 130)
+    import os
+    import signal
+    import threading
+
+    from fearl.box import Box
+    from fearl.nn.network import Network
+    from fearl.solvers import smt
+    from fearl.solvers.query import Query
+    from fearl.spec.property import UnsafeSet
+
+    net = Network.random([8, 48, 48, 2], seed=3)  # ~100 unstable ReLUs: z3 needs far more than 1.5 s
+    q = Query(Box(-np.ones(8), np.ones(8)), UnsafeSet.from_forbidden_actions([0], 2), name="hard")
+    timer = threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            smt.decide(net, q, config={"presample": 0, "max_unstable": 10000})
+    finally:
+        timer.cancel()
