@@ -324,8 +324,8 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     n_boxes = sum(len(qs) for _, qs in work)
     clock = FairDeadline(timeout, (2 if cross_check else 1) * n_boxes, start=t_start)
 
-    bar = ProgressBar(progress)
-    advance = bar.task("verifying", n_boxes)
+    bar = ProgressBar(progress, deadline=clock.deadline)
+    advance = bar.task(work[0][0].name if work else "verifying", n_boxes)
     reports = []
     try:
         for prop, queries in work:
@@ -358,7 +358,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                 conflict = spec_obj.conflict_at(r.counterexample.x) if r.status is Status.VIOLATED else ()
                 boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2, conflict))
                 if advance is not None:
-                    advance()
+                    advance(name=prop.name)
             status = combine(b.result.status for b in boxes)
             first = next((b for b in boxes if b.result.status is Status.VIOLATED), None)
             reports.append(PropertyReport(

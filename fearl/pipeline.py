@@ -259,35 +259,50 @@ class ProgressBar:
     """Optional rich progress on stderr: one task per unit of work (a property, a run).
 
     ``certified=True`` adds the decided and certified shares (certification);
-    otherwise a task counts boxes.  A finished task stops its clock.
+    otherwise a task counts boxes, with a spinner, the elapsed time and, when
+    ``deadline`` (a ``time.perf_counter()`` value) is given, the time left --
+    so a run with one long box still shows that it is alive and when it must
+    end.  A finished task stops its clock.
     """
 
-    def __init__(self, on: bool, *, certified: bool = False) -> None:
+    def __init__(self, on: bool, *, certified: bool = False, deadline: float | None = None, console=None) -> None:
         self.p = None
         self.certified = certified
         self.last = 0.0
         if not on:
             return
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, SpinnerColumn,
+                                   TextColumn, TimeElapsedColumn)
+        from rich.text import Text
+
+        class _Deadline(ProgressColumn):
+            def render(self, task) -> Text:
+                if deadline is None or task.finished:
+                    return Text("")
+                return Text(f"deadline in {max(deadline - time.perf_counter(), 0.0):.0f} s")
 
         cols = [TextColumn("{task.description}"), BarColumn()]
         if certified:
             cols += [TextColumn("decided {task.percentage:>5.1f}%"),
                      TextColumn("certified {task.fields[cert]:>6.2f}%")]
         else:
-            cols += [MofNCompleteColumn()]
-        self.p = Progress(*cols, TimeElapsedColumn(), transient=not certified, console=Console(stderr=True))
+            cols = [SpinnerColumn(finished_text="done"), *cols, MofNCompleteColumn(), TextColumn("boxes")]
+        cols += [TimeElapsedColumn()] + ([] if certified else [_Deadline()])
+        self.p = Progress(*cols, transient=not certified, console=console or Console(stderr=True))
         self.p.start()
 
     def task(self, name: str, total: float):
-        """A task; returns ``advance(n=1)`` (boxes) or ``update(cert, done)`` (certified), or ``None`` when off."""
+        """A task; returns ``advance(n=1, name=None)`` (boxes) or ``update(cert, done)`` (certified), or ``None`` when off."""
         if self.p is None:
             return None
         tid = self.p.add_task(name, total=total, cert=0.0)
         if not self.certified:
-            def advance(n: int = 1) -> None:
-                self.p.update(tid, advance=n)
+            def advance(n: int = 1, name: str | None = None) -> None:
+                if name is None:
+                    self.p.update(tid, advance=n)
+                else:
+                    self.p.update(tid, advance=n, description=name)
             return advance
 
         def update(cert: float, done: float) -> None:
