@@ -123,7 +123,7 @@ def render_certificate(cert, console=None) -> None:
     for col in ("property", "status", "cert %", "refut %", "undec %", "boxes", "seconds", "guarantee"):
         t.add_column(col, justify="right" if col.endswith("%") or col in ("boxes", "seconds") else "left")
     for p in cert.properties:
-        status = p.status.value + (" (spec conflict)" if p.spec_conflict else "")
+        status = p.status.value + ("*" if p.spec_conflict else "")
         t.add_row(_esc(p.name), status, f"{100 * p.certified_share:.2f}", f"{100 * p.refuted_share:.2f}",
                   f"{100 * p.undecided_share:.2f}", str(p.n_boxes), f"{p.seconds:.2f}", p.guarantee_summary())
     c, r, u = cert.weighted_shares()
@@ -133,8 +133,12 @@ def render_certificate(cert, console=None) -> None:
     console.print(cert.guarantee_statement, markup=False, highlight=False)
     for p in cert.properties:
         if p.spec_conflict:
-            console.print(f"{p.name}: {p.conflict_boxes} of {len(p.refuted)} refuted boxes have their witness where "
-                          f"the spec itself forbids every action: {conflict_label(p.spec_conflict)}",
+            rest = len(p.refuted) - p.conflict_boxes
+            console.print(f"* {p.name}: spec conflict in {p.conflict_boxes} of {len(p.refuted)} refuted boxes: their "
+                          "witness lies where the properties active there forbid every action (involved: "
+                          f"{', '.join(p.spec_conflict)}); "
+                          + (f"the other {rest} are violations by the network" if rest else
+                             "no refuted box is a violation the network could avoid"),
                           markup=False, highlight=False)
         if p.false_positive_check:
             fp = p.false_positive_check

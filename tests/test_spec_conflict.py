@@ -80,4 +80,6 @@ def test_certificate_labels_conflict_boxes(conflict_spec):
         assert p.conflict_boxes == n
     doc = c.to_result_json()
     assert any(p["spec_conflict"] == ["pa", "pb"] for p in doc["properties"])
-    assert "(spec conflict)" in _text(render_certificate, c)
+    text = _text(render_certificate, c)
+    for p in labelled:
+        assert f"* {p.name}: spec conflict in {p.conflict_boxes} of {len(p.refuted)} refuted boxes" in text
