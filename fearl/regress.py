@@ -44,11 +44,11 @@ from typing import Any, Callable, Mapping
 
 from fearl.config import did_you_mean, from_mapping, load_toml
 from fearl.errors import ConfigError, ErrorList, FearlError
+from fearl.report import suite_exit_code
+from fearl.solvers.registry import ALL_BACKENDS, CERTIFY_BACKENDS, REGISTRY
 
 VERDICTS = ("holds", "violated", "unknown", "timeout", "error", "no_violation")
 NO_VIOLATION = frozenset({"holds", "unknown", "timeout"})
-CERTIFY_BACKENDS = ("eprove", "eprove-joint-z", "enumerate")
-QUERY_BACKENDS = ("exact", "milp", "z3", "bounds")
 #: A check running longer than ``timeout * factor + slack`` fails (the library ignored its budget).
 TIMEOUT_FACTOR, TIMEOUT_SLACK_S = 1.5, 10.0
 
@@ -87,8 +87,8 @@ class Check:
         for k in ("name", "model", "spec", "backend"):
             if not isinstance(getattr(self, k), str) or not getattr(self, k):
                 probs.append(f"{k} must be a non-empty string")
-        if isinstance(self.backend, str) and self.backend not in CERTIFY_BACKENDS + QUERY_BACKENDS:
-            known = QUERY_BACKENDS + CERTIFY_BACKENDS
+        if isinstance(self.backend, str) and self.backend not in ALL_BACKENDS:
+            known = ALL_BACKENDS
             probs.append(f"backend: unknown backend {self.backend!r}{did_you_mean(self.backend, known)} "
                          f"(known: {', '.join(known)})")
         if not isinstance(self.config, dict):
@@ -212,14 +212,9 @@ def _backend_config_problems(check: Check) -> list[str]:
     if not check.config:
         return []
     try:
-        if check.backend in CERTIFY_BACKENDS:
-            from fearl.certify.configs import EnumerateConfig, EproveConfig, resolve
+        from fearl.solvers import registry
 
-            resolve(EnumerateConfig if check.backend == "enumerate" else EproveConfig, check.config, check.backend)
-        else:
-            from fearl.solvers import registry
-
-            registry.resolve_config(check.backend, check.config)
+        registry.resolve_config(check.backend, check.config)
     except ErrorList as exc:
         return [str(e) for e in exc.errors]
     except FearlError as exc:
@@ -272,7 +267,11 @@ Verifier = Callable[..., Any]
 
 
 def _default_verify(model, spec, *, backend, **kw):
-    """:func:`fearl.api.verify`."""
+    """The library entry point of the backend's mode: :func:`fearl.api.verify` or :func:`fearl.certify.api.certify`."""
+    if REGISTRY[backend].mode == "certify":
+        from fearl.certify.api import certify
+
+        return certify(model, spec, backend=backend, **kw)
     from fearl.api import verify
 
     return verify(model, spec, backend=backend, **kw)
@@ -357,12 +356,6 @@ class SuiteResult:
     results: tuple[CheckResult, ...]
     seconds: float
 
-    @property
-    def exit_code(self) -> int:
-        """0 all pass, 2 if some check could not run, else 1 if some check failed."""
-        outcomes = {r.outcome for r in self.results}
-        return 2 if "error" in outcomes else 1 if "fail" in outcomes else 0
-
     def counts(self) -> dict[str, int]:
         return {k: sum(r.outcome == k for r in self.results) for k in ("pass", "fail", "error")}
 
@@ -371,7 +364,7 @@ class SuiteResult:
 
         return {
             "suite": str(self.suite.path),
-            "exit_code": self.exit_code,
+            "exit_code": suite_exit_code(self.counts()),
             "counts": self.counts(),
             "seconds": round(self.seconds, 6),
             "versions": dict(versions()),
@@ -415,27 +408,6 @@ class SuiteResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_json(), indent=1) + "\n", encoding="utf-8")
         return path
-
-    def render_table(self, console=None) -> None:
-        """Rich table: check, backend, status, certified %, seconds, outcome; then the failures."""
-        from rich.console import Console
-        from rich.table import Table
-
-        console = console or Console()
-        t = Table(title=f"fearl regress {self.suite.path}")
-        for col in ("check", "backend", "status", "certified %", "seconds", "result"):
-            t.add_column(col, justify="right" if col in ("certified %", "seconds") else "left")
-        style = {"pass": "green", "fail": "red", "error": "yellow"}
-        for r in self.results:
-            t.add_row(r.check.name, r.check.backend, r.status or "-",
-                      "-" if r.certified_share is None else f"{100 * r.certified_share:.2f}",
-                      f"{r.seconds:.2f}", f"[{style[r.outcome]}]{r.outcome.upper()}[/]")
-        console.print(t)
-        for r in self.results:
-            for f in r.failures:
-                console.print(f"{r.outcome.upper()} {r.check.name}: {f}", markup=False, highlight=False)
-        c = self.counts()
-        console.print(f"{c['pass']} passed, {c['fail']} failed, {c['error']} errors in {self.seconds:.1f} s")
 
 
 def run_suite(suite: Suite, *, only: tuple[str, ...] = (), verify: Verifier | None = None,

@@ -26,14 +26,14 @@ LAYERS: dict[str, int] = {
     "fearl.resources": 0,
     # 1: inputs: the spec language and the networks
     "fearl.spec": 1, "fearl.nn": 1,
-    # 2: decision procedures for one query, and the onnxruntime witness replay
-    "fearl.solvers": 2, "fearl.ort_replay": 2,
+    # 2: decision procedures for one query, and the one orchestration loop built on them
+    "fearl.solvers": 2, "fearl.pipeline": 2,
     # 3: certification for all z
     "fearl.certify": 3,
     # 4: the run-time shield (reads certificates)
     "fearl.shield": 4,
     # 5: orchestration: verify / VNN-COMP / regression suites, the benchmark harness, the package facade
-    "fearl.api": 5, "fearl.vnncomp": 5, "fearl.regress": 5, "fearl.bench": 5, "fearl": 5,
+    "fearl.api": 5, "fearl.vnncomp": 5, "fearl.regress": 5, "fearl.bench": 5, "fearl.report": 5, "fearl": 5,
     # 6: the command lines (on top) and the training side (envs, policies, training)
     "fearl.cli": 6, "fearl.envs": 6, "fearl.train": 6, "fearl.policy": 6,
 }
@@ -158,8 +158,43 @@ def _describe(comp, edges) -> str:
 def test_graph_is_read():
     # guards the test itself: it sees the imports it must see
     assert any(e.src == "fearl.api" and e.dst == "fearl.solvers.query" for e in EDGES)
-    assert any(e.deferred and e.src == "fearl.vnncomp" and e.dst == "fearl.api" for e in EDGES)
+    assert any(e.deferred and e.src == "fearl.api" and e.dst == "fearl.nn.ort" for e in EDGES)
     assert len(MODULES) > 50
+
+
+def test_one_orchestration_loop():
+    # verify, run-instance and certify share fearl.pipeline; none keeps its own copy of the loop's parts
+    for mod in ("fearl.api", "fearl.vnncomp", "fearl.certify.api"):
+        assert any(e.src == mod and e.dst == "fearl.pipeline" and not e.deferred for e in EDGES), mod
+    shared = {"check_dims", "check_io", "safe_decide", "reconcile", "load_model", "load_spec",
+              "FairDeadline", "ProgressBar", "model_meta", "spec_meta"}
+    copies = []
+    for mod, path in MODULES.items():
+        if mod in ("fearl.pipeline", "fearl.spec", "fearl") or mod.startswith(("fearl.cli", "fearl.train")):
+            continue  # fearl.spec.load_spec and the facade are the loaders the pipeline calls
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and node.name.lstrip("_") in shared:
+                copies.append(f"{mod}.{node.name}")
+    assert not copies, f"copies of fearl.pipeline parts: {copies}"
+    # the orchestration modules do not import each other
+    assert not [e for e in EDGES if {e.src, e.dst} <= {"fearl.api", "fearl.vnncomp"} and e.src != e.dst]
+
+
+def test_one_onnxruntime_helper():
+    users = sorted({str(p.relative_to(ROOT)) for m, p in MODULES.items()
+                    if _layer_key(m) not in TRAINING_SIDE and "import onnxruntime" in p.read_text()})
+    assert users == ["fearl/nn/ort.py"], users
+
+
+def test_backend_names_only_in_the_registry():
+    # a literal list of backend names anywhere else is a copy that drifts (issue 9: five of them)
+    import re
+
+    name = r"""["'](?:exact|milp|z3|bounds|eprove|eprove-joint-z|enumerate)["']"""
+    pat = re.compile(rf"\(\s*{name}\s*,\s*{name}\s*,\s*{name}")  # three or more names in a row
+    hits = [f"{p.relative_to(ROOT)}" for m, p in MODULES.items()
+            if m != "fearl.solvers.registry" and pat.search(p.read_text())]
+    assert not hits, f"hard-coded backend lists (read fearl.solvers.registry): {hits}"
 
 
 def test_no_cycle_of_module_level_imports():
@@ -239,3 +274,21 @@ def test_every_package_declares_all(init):
     submodules = {p.stem for p in init.parent.glob("*.py")} | {p.name for p in init.parent.iterdir() if p.is_dir()}
     unknown = [n for n in names if n not in defined and n not in submodules]
     assert not unknown, f"{init}: __all__ names what is not there: {unknown}"
+
+
+def test_presentation_is_out_of_the_data_types():
+    # rich tables and exit codes live in fearl.report; the data types keep to_json
+    data_types = {"fearl.result": ("Status", "Result"), "fearl.api": ("VerificationReport", "PropertyReport"),
+                  "fearl.certify.certificate": ("Certificate", "PropertyCertificate"),
+                  "fearl.regress": ("SuiteResult", "CheckResult")}
+    found = []
+    for mod, classes in data_types.items():
+        tree = ast.parse(MODULES[mod].read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef) and node.name in classes:
+                for item in node.body:
+                    if isinstance(item, ast.FunctionDef) and item.name in ("render_table", "exit_code"):
+                        found.append(f"{mod}.{node.name}.{item.name}")
+        if "import rich" in MODULES[mod].read_text() or "from rich" in MODULES[mod].read_text():
+            found.append(f"{mod} imports rich")
+    assert not found, found

@@ -10,13 +10,9 @@ import numpy as np
 import pytest
 
 import fearl
-from fearl.api import (
-    VerificationReport,
-    lower_queries,
-    reconcile,
-    safe_decide,
-    verify,
-)
+from fearl.api import VerificationReport, lower_queries, verify
+from fearl.pipeline import reconcile, safe_decide
+from fearl.report import exit_code
 from fearl.box import Box
 from fearl.errors import ConfigError, ErrorList, NetworkError, VerificationError
 from fearl.nn.network import Network
@@ -44,11 +40,11 @@ def _z_net():
 
 def test_paths_and_expected_answers():
     r = fearl.verify(SAFE, SPEC)
-    assert isinstance(r, VerificationReport) and r.status is Status.HOLDS and r.exit_code == 0
+    assert isinstance(r, VerificationReport) and r.status is Status.HOLDS and exit_code(r.status) == 0
     assert [p.status for p in r.properties] == [Status.HOLDS, Status.HOLDS]
     assert all(p.guarantee.kind.value == "exact" for p in r.properties)
     r = fearl.verify(str(UNSAFE), str(SPEC), backend="milp")
-    assert r.status is Status.VIOLATED and r.exit_code == 1
+    assert r.status is Status.VIOLATED and exit_code(r.status) == 1
     edges = r.property("p_edges")
     assert [b.result.status for b in edges.boxes] == [Status.HOLDS, Status.VIOLATED]  # combine over boxes
     assert edges.status is Status.VIOLATED and edges.counterexample.s[1] >= 0.9
@@ -146,7 +142,7 @@ def test_global_timeout_reports_timeout():
     assert r.status in (Status.TIMEOUT, Status.VIOLATED, Status.HOLDS)
     assert r.status is Status.TIMEOUT or all(b.result.status in (Status.HOLDS, Status.VIOLATED)
                                              for b in r.properties[0].boxes)
-    assert r.exit_code == r.status.exit_code
+    assert exit_code(r.status) == {Status.TIMEOUT: 4, Status.VIOLATED: 1, Status.HOLDS: 0}[r.status]
 
 
 def test_json_schema_and_determinism():
@@ -176,24 +172,29 @@ def test_vnnlib_spec_is_accepted(vnncomp_dir):
     assert r.status is Status.HOLDS  # ground truth: unsat
 
 
-def test_certify_backends_delegate():
+def test_certify_backends_have_their_own_entry_point():
     from fearl.certify.certificate import Certificate
 
-    c = verify(SAFE, SPEC, backend="eprove", seed=0, timeout=30)
+    c = fearl.certify.certify(SAFE, SPEC, backend="eprove", seed=0, timeout=30)
     assert isinstance(c, Certificate) and c.status is Status.HOLDS
-    c = verify(UNSAFE, SPEC, backend="eprove", seed=0, timeout=30)
+    c = fearl.certify.certify(UNSAFE, SPEC, backend="eprove", seed=0, timeout=30)
     assert c.status is Status.VIOLATED
+    # verify() returns one report type: a certification backend is pointed to fearl.certify.certify
+    with pytest.raises(ConfigError, match=r"fearl\.certify\.certify"):
+        verify(SAFE, SPEC, backend="eprove")
+    with pytest.raises(ConfigError, match="did you mean 'exact'"):
+        verify(SAFE, SPEC, backend="exakt")
 
 
 def test_bounds_backend_never_holds_on_unsafe():
     r = verify(UNSAFE, SPEC, backend="bounds")
-    assert r.property("p_right").status is Status.UNKNOWN and r.exit_code == 3
+    assert r.property("p_right").status is Status.UNKNOWN and exit_code(r.status) == 3
 
 
 def test_vnnlib_witness_goes_through_onnxruntime(vnncomp_dir, monkeypatch):
     onnx, vnnlib = vnncomp_dir / "test/onnx/test_sat.onnx", vnncomp_dir / "test/vnnlib/test_prop.vnnlib"
     assert verify(onnx, vnnlib, timeout=30).status is Status.VIOLATED
-    import fearl.ort_replay as v
+    import fearl.pipeline as v
 
     monkeypatch.setattr(v, "ort_check", lambda *a, **k: (None, "forced mismatch"))
     r = verify(onnx, vnnlib, timeout=30)

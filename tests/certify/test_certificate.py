@@ -6,6 +6,7 @@ import pytest
 from fearl.box import Box
 from fearl.certify.certificate import BoxRecord, Certificate, PropertyCertificate, measure
 from fearl.errors import CertificateError
+from fearl.report import render_certificate
 from fearl.result import EXACT, SOUND, Counterexample, Guarantee, GuaranteeKind, Status
 
 PROB = Guarantee(GuaranteeKind.PROBABILISTIC, rho=0.01, delta=0.99, n=500, covers="test")
@@ -77,9 +78,9 @@ def test_result_json_contract():
     recs = [BoxRecord(Box([0, 0], [0.5, 1]), "certified", EXACT),
             BoxRecord(Box([0.5, 0], [1, 1]), "refuted", witness=_wit([0.7, 0.2]))]
     r = _cert(recs).to_result_json()
-    for k in ("status", "backend", "seconds", "certified_share", "refuted_share", "undecided_share", "boxes", "properties"):
+    for k in ("status", "backend", "seconds", "certified_share", "refuted_share", "undecided_share", "n_boxes", "properties"):
         assert k in r
-    assert r["status"] == "violated" and r["boxes"] == 2
+    assert r["status"] == "violated" and r["n_boxes"] == 2 and len(r["properties"][0]["boxes"]) == 2
     p = r["properties"][0]
     assert p["counterexample"]["s"] == [0.7, 0.2]
     assert p["certified_share"] == pytest.approx(0.5)
@@ -126,6 +127,6 @@ def test_render_table_prints_statement():
     from rich.console import Console
 
     con = Console(record=True, width=200)
-    _cert([BoxRecord(Box([0, 0], [1, 1]), "certified", EXACT)]).render_table(con)
+    render_certificate(_cert([BoxRecord(Box([0, 0], [1, 1]), "certified", EXACT)]), con)
     text = con.export_text()
     assert "statement" in text and "100.00" in text and "holds" in text

@@ -12,7 +12,7 @@ from certify_nets import SMALL_EPROVE, halfplane_net, sliver_net, spec_of
 def test_unknown_backend_and_keys():
     net, prop = halfplane_net()
     spec = spec_of(net, prop)
-    with pytest.raises(ConfigError, match="known: eprove"):
+    with pytest.raises(ConfigError, match="known certify backends: eprove"):
         certify(net, spec, "magic")
     with pytest.raises(ConfigError, match="unknown key 'depth'"):
         certify(net, spec, "enumerate", config={"depth": 3})
@@ -40,7 +40,7 @@ def test_multi_property_weighting_and_progress(capsys):
     half = c.property("half")
     assert cs == pytest.approx(0.8 * half.certified_share + 0.2 * 1.0)
     r = c.to_result_json()
-    assert r["boxes"] == sum(p.n_boxes for p in c.properties)
+    assert r["n_boxes"] == sum(p.n_boxes for p in c.properties)
     assert "exact" in c.guarantee_statement or "proofs" in c.guarantee_statement
 
 
