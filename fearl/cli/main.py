@@ -29,6 +29,7 @@ _COMMANDS = [
     ("fearl.cli.regress_cmd", "command", "regress"),
     ("fearl.cli.envs_cmd", "group", "envs"),
     ("fearl.cli.train_cmd", "group", "train"),
+    ("fearl.cli.eval_cmd", "command", "eval"),
 ]
 
 

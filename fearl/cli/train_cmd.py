@@ -90,3 +90,20 @@ def check(
     typer.echo("sampled figures, not a proof: use `fearl verify` for a certificate")
     if json_out is not None:
         json_out.write_text(json.dumps(res, indent=2) + "\n")
+
+
+@app.command("ppo")
+@handle_errors
+def ppo(
+    env: str = typer.Argument(..., help=f"one of: {', '.join(ENVS)}"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with PPOConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md, ...)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """PPO (+LoRA) of the decomposed policy (Module C on text + ViT, Module S head) on stable-baselines3."""
+    from fearl.train.common import load_config
+    from fearl.train.ppo import PPOConfig, train_ppo
+
+    cfg = load_config(PPOConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_ppo(env, cfg, out, log=typer.echo, config_text=text)

@@ -160,15 +160,17 @@ class PlaygroundEnv(gym.Env):
         """Draw a new layout, goal and instruction from ``self.np_random``.
 
         ``options`` (all optional): ``"goal"`` (0-2) fixes the target,
+        ``"instruction"`` (str) replaces the sampled instruction (e.g. a
+        held-out paraphrase; pass ``"goal"`` with it so the two agree),
         ``"start"`` (x, y) in integer px sets the agent position,
         ``"layout"`` = ``{"goals": (3, 2), "obstacles": (n, 4)}`` px
         replaces the random layout (tests, demos).
         """
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"goal", "start", "layout"}
+        unknown = set(options) - {"goal", "instruction", "start", "layout"}
         if unknown:
-            raise EnvError(f"unknown reset options {sorted(unknown)}; expected goal, start, layout")
+            raise EnvError(f"unknown reset options {sorted(unknown)}; expected goal, instruction, start, layout")
         rng = self.np_random
         goals, obstacles, start = self._sample_layout(rng)
         self.goal = int(rng.integers(N_GOALS))
@@ -181,6 +183,11 @@ class PlaygroundEnv(gym.Env):
             if self.goal not in range(N_GOALS):
                 raise EnvError(f"goal must be 0, 1 or 2, got {self.goal}")
             self.instruction = sample_instruction("playground", self.goal, rng)
+        if "instruction" in options:
+            text = options["instruction"]
+            if not isinstance(text, str) or not text.strip():
+                raise EnvError(f"instruction must be a non-empty string, got {text!r}")
+            self.instruction = text
         if "start" in options:
             start = np.asarray(options["start"], dtype=np.int64).reshape(2)
             if np.any(start < 0) or np.any(start > ARENA):

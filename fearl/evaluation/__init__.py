@@ -1,0 +1,1 @@
+"""``fearl eval``: the paper's Table 2 row of a shipped decomposed policy (needs the [train] extra)."""

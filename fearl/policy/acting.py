@@ -1,0 +1,32 @@
+"""Acting with a torch policy ``(Module C, Module S)`` on raw env observations (no SB3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from fearl.policy.module_c import ModuleC
+
+
+def batch_obs(obs_list: list[dict]) -> tuple[torch.Tensor, list[str], torch.Tensor]:
+    """``(images uint8 (B, H, W, 3), instructions, s (B, d_s))`` from raw env observations."""
+    img = torch.from_numpy(np.stack([np.asarray(o["image"]) for o in obs_list]))
+    texts = [str(o["instruction"]) for o in obs_list]
+    s = torch.from_numpy(np.stack([np.asarray(o["safety"], dtype=np.float32) for o in obs_list]))
+    return img, texts, s
+
+
+@torch.no_grad()
+def context(module_c: ModuleC, obs_list: list[dict]) -> np.ndarray:
+    """``z`` for each observation, ``(B, d_c)`` float64."""
+    img, texts, _ = batch_obs(obs_list)
+    return module_c(img, texts).double().numpy()
+
+
+@torch.no_grad()
+def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict]) -> np.ndarray:
+    """Module S scores ``(B, n_actions)`` of the torch policy."""
+    img, texts, s = batch_obs(obs_list)
+    z = module_c(img, texts)
+    return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()

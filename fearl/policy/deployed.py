@@ -1,0 +1,49 @@
+"""A shipped decomposed policy: ``module_c/`` (torch) + ``module_s.onnx`` (what ``fearl verify`` proves).
+
+Scores are computed with the ONNX Module S as read by :func:`fearl.nn.onnx_io.load_onnx`
+(float64), so the network that is evaluated is the network that is certified.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fearl.errors import ConfigError
+
+
+class DeployedPolicy:
+    """``scores(observations) -> (B, n_actions)`` of a policy folder.
+
+    Args:
+        folder: contains ``module_c/`` and ``module_s.onnx``.
+    """
+
+    def __init__(self, folder: str | Path):
+        from fearl.nn.onnx_io import load_onnx
+        from fearl.policy.module_c import ModuleC
+
+        folder = Path(folder)
+        if not (folder / "module_s.onnx").is_file() or not (folder / "module_c").is_dir():
+            raise ConfigError(f"{folder}: a policy folder needs module_c/ and module_s.onnx")
+        self.folder = folder
+        self.module_c = ModuleC.load(folder / "module_c")
+        self.module_s = load_onnx(folder / "module_s.onnx")
+        d_s = self.module_s.input_dim - self.module_c.d_c
+        if d_s <= 0:
+            raise ConfigError(f"{folder}: Module S has {self.module_s.input_dim} inputs, Module C gives "
+                              f"d_c = {self.module_c.d_c}")
+        self.d_s = d_s
+
+    def context(self, observations: list[dict]) -> np.ndarray:
+        """``z`` per observation (``(B, d_c)``)."""
+        from fearl.policy.acting import context
+
+        return context(self.module_c, observations)
+
+    def scores(self, observations: list[dict]) -> np.ndarray:
+        """Module S scores ``(B, n_actions)`` on ``x = [s; z]``."""
+        z = self.context(observations)
+        s = np.stack([np.asarray(o["safety"], dtype=np.float64) for o in observations])
+        return self.module_s.forward(np.concatenate([s, z], axis=1))

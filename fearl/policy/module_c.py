@@ -1,0 +1,147 @@
+"""Module C: instruction + image -> context ``z = tanh(W h + b)`` in ``[-1, 1]^d_c``.
+
+``h`` is the ViT's ``[CLS]`` feature of the image read together with the
+instruction embedding (:mod:`fearl.policy.vision`).  A saved Module C is a
+folder: ``module_c.json`` (config, LoRA settings, where the text weights came
+from) and ``module_c.safetensors`` (every weight that is not the unchanged
+pretrained text backbone: the ViT, the LoRA adapters, the projections).  The
+pretrained text base is re-read from its source on load, so the folder stays
+small; its file digest is recorded and checked.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from fearl.config import from_mapping
+from fearl.errors import ConfigError
+from fearl.policy.config import LoRASettings, ModuleCConfig
+from fearl.policy.lora import add_lora
+from fearl.policy.text import TextEncoder
+from fearl.policy.vision import VisionEncoder
+
+CONFIG_FILE = "module_c.json"
+WEIGHTS_FILE = "module_c.safetensors"
+
+
+class ModuleC(nn.Module):
+    """The context encoder.
+
+    Args:
+        cfg: the :class:`~fearl.policy.config.ModuleCConfig`.
+    """
+
+    def __init__(self, cfg: ModuleCConfig = ModuleCConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.text = TextEncoder(cfg.text)
+        self.vision = VisionEncoder(cfg.vision, self.text.dim)
+        self.adapter = nn.Linear(self.vision.dim, cfg.d_c)
+        self.aux = nn.Linear(self.vision.dim, cfg.aux_dim) if cfg.aux_dim > 0 else None
+        self.lora: LoRASettings | None = None
+
+    @property
+    def d_c(self) -> int:
+        return self.cfg.d_c
+
+    def encode(self, images: torch.Tensor, texts: Sequence[str]) -> torch.Tensor:
+        """Backbone features ``h``, shape ``(B, vision.dim)``."""
+        return self.vision(images, self.text(texts))
+
+    def forward(self, images: torch.Tensor, texts: Sequence[str]) -> torch.Tensor:
+        """``z = tanh(W h + b)``, shape ``(B, d_c)``."""
+        return torch.tanh(self.adapter(self.encode(images, texts)))
+
+    def forward_aux(self, images: torch.Tensor, texts: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(z, aux)``: the context and the auxiliary head's output (``None`` without one)."""
+        h = self.encode(images, texts)
+        return torch.tanh(self.adapter(h)), (self.aux(h) if self.aux is not None else None)
+
+    def add_lora(self, lora: LoRASettings) -> dict[str, int]:
+        """Freeze the backbones and put LoRA adapters on their attention projections.
+
+        Returns:
+            trainable LoRA parameters per backbone.
+        """
+        if self.lora is not None:
+            raise ConfigError("Module C already has LoRA adapters")
+        n = {}
+        if lora.text:
+            n["text"] = add_lora(self.text.model, r=lora.r, alpha=lora.alpha, dropout=lora.dropout)
+        if lora.vision:
+            n["vision"] = add_lora(self.vision.vit, r=lora.r, alpha=lora.alpha, dropout=lora.dropout)
+        self.lora = lora
+        return n
+
+    # ---------------------------------------------------------------- files
+    def _text_base_keys(self) -> set[str]:
+        if self.cfg.text.backbone == "config":
+            return set()  # random init: nothing to re-read, save everything
+        return {k for k in self.state_dict() if k.startswith("text.model.") and "lora_" not in k}
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``module_c.json`` + ``module_c.safetensors`` into ``folder``."""
+        from safetensors.torch import save_file
+
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        skip = self._text_base_keys()
+        state = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items() if k not in skip}
+        save_file(state, str(out / WEIGHTS_FILE))
+        meta = {
+            "format": "fearl-module-c/1",
+            "config": asdict(self.cfg),
+            "lora": asdict(self.lora) if self.lora is not None else None,
+            "text_source": self.text.source,
+            "vision_source": self.vision.source,
+            "text_base_digest": _digest({k: self.state_dict()[k] for k in sorted(skip)}) if skip else None,
+            "weights_sha256": hashlib.sha256((out / WEIGHTS_FILE).read_bytes()).hexdigest(),
+            "parameters": int(sum(p.numel() for p in self.parameters())),
+        }
+        (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        return out
+
+    @classmethod
+    def load(cls, folder: str | Path) -> "ModuleC":
+        """Rebuild a saved Module C (eval mode).
+
+        Raises:
+            ConfigError: missing files, or the pretrained text base differs from
+                the one it was trained on.
+        """
+        from safetensors.torch import load_file
+
+        src = Path(folder)
+        if not (src / CONFIG_FILE).is_file() or not (src / WEIGHTS_FILE).is_file():
+            raise ConfigError(f"{src} is not a Module C folder (needs {CONFIG_FILE} and {WEIGHTS_FILE})")
+        meta = json.loads((src / CONFIG_FILE).read_text())
+        cfg = from_mapping(ModuleCConfig, meta["config"], where=str(src / CONFIG_FILE))
+        mc = cls(cfg)
+        if meta.get("lora"):
+            mc.add_lora(from_mapping(LoRASettings, meta["lora"], where="lora"))
+        skip = mc._text_base_keys()
+        if skip and meta.get("text_base_digest") != _digest({k: mc.state_dict()[k] for k in sorted(skip)}):
+            raise ConfigError(f"{src}: the text backbone weights ({mc.text.source}) differ from the ones this "
+                              "Module C was trained on")
+        state = load_file(str(src / WEIGHTS_FILE))
+        missing, unexpected = mc.load_state_dict(state, strict=False)
+        bad = sorted(set(missing) - skip) + sorted(unexpected)
+        if bad:
+            raise ConfigError(f"{src}: weights do not match the config: {bad[:5]}")
+        mc.eval()
+        return mc
+
+
+def _digest(state: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(state):
+        h.update(k.encode())
+        h.update(state[k].detach().cpu().float().numpy().tobytes())
+    return h.hexdigest()

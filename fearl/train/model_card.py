@@ -1,0 +1,197 @@
+"""Model cards of trained decomposed policies (JSON + Markdown), the training curve, config as TOML.
+
+A card says what was trained on what, with which backbone weights, for how
+long, and (after ``fearl eval`` / ``fearl verify``) what it measured: those
+sections are filled by :func:`update` from the evaluation JSON and the
+certificates so that the card only shows numbers that were measured.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+
+def to_toml(cfg: Any) -> str:
+    """A (nested) config dataclass as TOML text that :func:`fearl.train.common.load_config` reads back."""
+    from fearl.config import to_dict
+
+    d = to_dict(cfg)
+    top, tables = [], []
+
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} as TOML")
+
+    def table(prefix: str, m: dict):
+        rows, subs = [], []
+        for k, v in m.items():
+            if v is None:
+                continue
+            if isinstance(v, dict):
+                subs.append((f"{prefix}.{k}" if prefix else k, v))
+            else:
+                rows.append(f"{k} = {val(v)}")
+        return rows, subs
+
+    rows, subs = table("", d)
+    top.extend(rows)
+    while subs:
+        name, m = subs.pop(0)
+        r, s = table(name, m)
+        tables.append(f"\n[{name}]\n" + "\n".join(r))
+        subs = s + subs
+    return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def build(*, env_id: str, spec_path: str, module_c, onnx_path: Path, cfg: dict, training: dict) -> dict:
+    """The card dictionary of a freshly trained policy."""
+    from fearl.nn.onnx_io import load_onnx
+
+    net = load_onnx(onnx_path)
+    meta = json.loads((onnx_path.parent / "module_c" / "module_c.json").read_text())
+    return {
+        "env_id": env_id,
+        "spec": spec_path,
+        "module_s": {"file": onnx_path.name, "architecture": f"MLP {net.input_dim}-"
+                     f"{'-'.join(map(str, net.hidden_sizes))}-{net.output_dim}, ReLU", "digest": net.digest,
+                     "sha256": _sha256(onnx_path)},
+        "module_c": {"folder": "module_c", "text_backbone": meta["text_source"],
+                     "vision_backbone": meta["vision_source"], "lora": meta["lora"], "d_c": module_c.d_c,
+                     "parameters": meta["parameters"], "weights_sha256": meta["weights_sha256"]},
+        "config": cfg,
+        "training": training,
+        "evaluation": None,
+        "certificates": None,
+    }
+
+
+def write(card: dict, folder: Path) -> None:
+    """``model_card.json`` + ``model_card.md``."""
+    folder = Path(folder)
+    (folder / "model_card.json").write_text(json.dumps(card, indent=2, default=str) + "\n")
+    (folder / "model_card.md").write_text(render(card))
+
+
+def update(folder: Path, *, evaluation: dict | None = None, certificates: dict | None = None) -> dict:
+    """Add measured evaluation / certificate summaries to an existing card and re-render it."""
+    folder = Path(folder)
+    card = json.loads((folder / "model_card.json").read_text())
+    if evaluation is not None:
+        card["evaluation"] = evaluation
+    if certificates is not None:
+        card["certificates"] = {**(card.get("certificates") or {}), **certificates}
+    write(card, folder)
+    return card
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * float(x):.1f} %"
+
+
+def render(card: dict) -> str:
+    """Markdown of a card."""
+    t = card["training"]
+    mc, ms = card["module_c"], card["module_s"]
+    sec = t.get("seconds", {})
+    lines = [
+        f"# Decomposed policy: {card['env_id']}",
+        "",
+        "| field | value |",
+        "|---|---|",
+        f"| Module C | text: {mc['text_backbone']}; vision: ViT, {mc['vision_backbone']}; "
+        f"adapter z = tanh(W h + b), d_c = {mc['d_c']}; {mc['parameters']} parameters |",
+        f"| LoRA | {mc['lora']} |",
+        f"| Module S | {ms['architecture']} (`{ms['file']}`, digest `{ms['digest'][:16]}...`) |",
+        f"| spec | `{card['spec']}` |",
+        f"| procedure | {t['procedure']}"
+        + (" after a warm start (BC + DAgger of the whole policy from the privileged expert)" if t.get("warm_start")
+           else "") + " |",
+        f"| PPO timesteps | {t.get('ppo_timesteps')} (best validation checkpoint at {t.get('best_checkpoint_step')}) |",
+        f"| throughput | {t.get('env_steps_per_s')} env-steps/s with Module C in the loop, {t.get('threads')} torch thread(s) |",
+        f"| wall time | warm start {sec.get('warm_start')} s, PPO {sec.get('ppo')} s, total {sec.get('total')} s |",
+        f"| validation (seeds 900000+) | success {_pct(t.get('final_validation', {}).get('val_success'))} |",
+    ]
+    w = t.get("warm_start")
+    if w:
+        lines += ["", "## Warm start", "",
+                  f"{w['expert_episodes']} expert episodes ({w['expert_steps']} steps, expert success "
+                  f"{_pct(w['expert_success'])}), then {len(w['rounds'])} DAgger rounds; {w['samples']} labelled "
+                  "steps in all.", "", "| round | mixed-policy success | samples | validation success |",
+                  "|---|---|---|---|"]
+        lines += [f"| {r['round']} | {_pct(r['mixed_policy_success'])} | {r['samples']} | {_pct(r['val_success'])} |"
+                  for r in w["rounds"]]
+    fc = t.get("final_certified_repair")
+    if fc:
+        lines += ["", f"Final certified repair: {fc['steps']} CROWN-IBP steps, loss {fc['loss']:.4g}, sampled "
+                      f"certified share {_pct(fc['certified_share_sampled'])} (a training signal, not a proof)."]
+    ev = card.get("evaluation")
+    if ev:
+        lines += ["", "## Evaluation (`fearl eval`)", "", "| policy | success | violations | override rate |",
+                  "|---|---|---|---|"]
+        for k in ("unshielded", "shielded"):
+            r = ev.get(k)
+            if r:
+                lines.append(f"| {k} | {_pct(r['success_rate'])} ± {_pct(r.get('success_se'))} | "
+                             f"{_pct(r['violation_rate'])} ± {_pct(r.get('violation_se'))} | "
+                             f"{_pct(r.get('override_rate')) if k == 'shielded' else '-'} |")
+        lines.append(f"\n{ev.get('episodes')} episodes x {ev.get('seeds')} seeds (seeds {ev.get('seed_range')}).")
+    cs = card.get("certificates")
+    if cs:
+        lines += ["", "## Certificates", "", "| backend | file | certified share | seconds |", "|---|---|---|---|"]
+        for name, c in cs.items():
+            lines.append(f"| {name} | `{c.get('file')}` | {_pct(c.get('certified_share'))} | {c.get('seconds')} |")
+    lines += ["", "Formal guarantees are in the certificates (`fearl certificate check`), not in this card.", ""]
+    return "\n".join(lines)
+
+
+def plot_history(history: list[dict], path: Path) -> None:
+    """Training curve: validation success, training success/return and sampled certified share."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    imit = [h for h in history if h.get("stage", "").startswith(("bc", "dagger"))]
+    ppo = [h for h in history if h.get("stage") == "ppo"]
+    ax = axes[0]
+    xs = [h["wall_s"] / 60 for h in history if "val_success" in h]
+    ax.plot(xs, [h["val_success"] for h in history if "val_success" in h], "o-", label="validation success")
+    if ppo:
+        ax.plot([h["wall_s"] / 60 for h in ppo if h.get("train_success") is not None],
+                [h["train_success"] for h in ppo if h.get("train_success") is not None], ".-",
+                label="PPO rollout success")
+    cs = [h for h in history if "certified_share_sampled" in h]
+    if cs:
+        ax.plot([h["wall_s"] / 60 for h in cs], [h["certified_share_sampled"] for h in cs], "s--",
+                label="certified share (sampled sub-boxes)")
+    ax.set_xlabel("wall time (min)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    if imit:
+        ax.plot([h["wall_s"] / 60 for h in imit], [h["ce"] for h in imit], ".-", label="imitation CE")
+        ax.plot([h["wall_s"] / 60 for h in imit], [h["aux"] for h in imit], ".-", label="aux MSE")
+        ax.plot([h["wall_s"] / 60 for h in imit], [h["spec"] for h in imit], ".-", label="certified term")
+    if ppo and any(h.get("train_return") is not None for h in ppo):
+        ax.plot([h["wall_s"] / 60 for h in ppo if h.get("train_return") is not None],
+                [h["train_return"] for h in ppo if h.get("train_return") is not None], ".-", label="PPO return")
+    ax.set_xlabel("wall time (min)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,335 @@
+"""``fearl train ppo``: PPO (+LoRA) of the decomposed policy on stable-baselines3.
+
+The loop, top to bottom:
+
+1. build Module C (text + ViT backbones, adapter ``z = tanh(W h + b)``) and
+   Module S (the 2 x 32 ReLU head on ``[s; z]``);
+2. optional warm start (``[warm]``): BC + DAgger of the whole policy from the
+   privileged expert, with simulator-label supervision of the ViT and the
+   certified term (:mod:`fearl.train.imitation`);
+3. LoRA adapters on the backbones' attention projections (``[lora]``);
+4. SB3 PPO, ``MultiInputPolicy`` whose features extractor returns ``[s; z]``
+   and whose policy head IS Module S; after every PPO update, CROWN-IBP
+   steps on Module S keep it provably safe for all ``z`` (:class:`CertifiedPPO`);
+   the validation curve (reward, success, sampled certified share) is logged
+   and the best validation checkpoint kept;
+5. final certified repair of Module S, export (``module_c/``,
+   ``module_s.onnx``), training curve and model card.
+
+The formal statement is made afterwards by ``fearl verify`` on ``module_s.onnx``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from fearl.config import to_dict
+from fearl.errors import ConfigError
+from fearl.policy.config import LoRASettings, ModuleCConfig
+from fearl.train.common import PPO_SEED0, env_entry, make_env, setup_torch
+from fearl.train.imitation import ImitationConfig
+
+
+@dataclass(frozen=True)
+class CertifiedSettings:
+    """The CROWN-IBP term on Module S (see :mod:`fearl.train.certified`).
+
+    Attributes:
+        weight: weight in the imitation loss (0 disables the term everywhere).
+        margin: required logit margin.
+        samples: sub-boxes per property per step.
+        box_log2: sub-box side = precondition side x 2^-k, ``k`` in this range.
+        steps_per_update: certified Adam steps on Module S after each PPO update.
+        lr: their learning rate.
+        final_steps: certified steps at the end (stops early once the sampled loss is 0).
+    """
+
+    weight: float = 1.0
+    margin: float = 0.1
+    samples: int = 128
+    box_log2: tuple[int, int] = (1, 6)
+    steps_per_update: int = 10
+    lr: float = 5e-4
+    final_steps: int = 500
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """``fearl train ppo`` (one TOML file; unknown keys are errors).
+
+    Attributes:
+        seed, threads: reproducibility and torch threads (1 on shared cores).
+        spec: the spec file (default: the env's shipped one).
+        module_c, lora, warm, certified: the nested sections.
+        use_lora: put LoRA on the backbones before PPO (after the warm start).
+        pi, vf: hidden widths of Module S and of the value net.
+        total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma,
+        gae_lambda, clip_range, ent_coef, vf_coef, max_grad_norm, target_kl: PPO.
+        max_steps: episode horizon ``T``.
+        val_every: validation every this many PPO updates; ``val_episodes`` each.
+        time_budget_s: stop PPO when the run's wall time passes this (0 = none).
+        progress_bar: SB3's progress bar.
+    """
+
+    seed: int = 0
+    threads: int = 1
+    spec: str | None = None
+    module_c: ModuleCConfig = field(default_factory=lambda: ModuleCConfig(aux_dim=25))
+    lora: LoRASettings = field(default_factory=LoRASettings)
+    use_lora: bool = True
+    warm: ImitationConfig = field(default_factory=ImitationConfig)
+    certified: CertifiedSettings = field(default_factory=CertifiedSettings)
+    pi: tuple[int, ...] = (32, 32)
+    vf: tuple[int, ...] = (64, 64)
+    total_timesteps: int = 50_000
+    n_envs: int = 8
+    n_steps: int = 64
+    batch_size: int = 256
+    n_epochs: int = 4
+    lr: float = 1e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float | None = 0.03
+    max_steps: int = 500
+    val_every: int = 5
+    val_episodes: int = 30
+    time_budget_s: float = 0.0
+    progress_bar: bool = False
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.total_timesteps < 0 or self.n_envs < 1 or self.n_steps < 1:
+            problems.append("total_timesteps >= 0, n_envs >= 1 and n_steps >= 1 are required")
+        if (self.n_envs * self.n_steps) % self.batch_size:
+            problems.append(f"batch_size {self.batch_size} must divide n_envs * n_steps = {self.n_envs * self.n_steps}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            problems.append("gamma in (0, 1] and gae_lambda in [0, 1] are required")
+        if problems:
+            raise ConfigError("PPOConfig: " + "; ".join(problems))
+
+
+def _make_certified_ppo():
+    from stable_baselines3 import PPO
+
+    from fearl.policy.sb3 import module_s_of
+
+    class CertifiedPPO(PPO):
+        """SB3 PPO; after each update, CROWN-IBP steps on Module S (the policy head)."""
+
+        certified = None
+        cert_steps = 0
+        cert_opt = None
+
+        def train(self) -> None:
+            super().train()
+            if self.certified is None or self.cert_steps <= 0:
+                return
+            head = module_s_of(self.policy)
+            loss = None
+            for _ in range(self.cert_steps):
+                loss = self.certified(head, 1.0)
+                if float(loss) == 0.0:
+                    break
+                self.cert_opt.zero_grad()
+                loss.float().backward()
+                self.cert_opt.step()
+            self.logger.record("train/certified_loss", float(loss))
+
+    return CertifiedPPO
+
+
+def _copy_head(src, policy) -> None:
+    """Load a :class:`~fearl.policy.module_s.ModuleS` into SB3's ``policy_net`` + ``action_net``."""
+    import torch
+
+    from fearl.policy.module_s import linears_of
+    from fearl.policy.sb3 import module_s_of
+
+    with torch.no_grad():
+        for a, b in zip(linears_of(module_s_of(policy)), linears_of(src)):
+            a.weight.copy_(b.weight)
+            a.bias.copy_(b.bias)
+
+
+def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str], None] = print,
+              config_text: str | None = None) -> dict:
+    """Train, export and describe a Playground-style decomposed policy; returns the model card dict.
+
+    Args:
+        env: short env name (``"playground"``).
+        cfg: the config.
+        out: output folder (``module_c/``, ``module_s.onnx``, ``train_config.toml``, curve, card).
+        config_text: the TOML text to store as ``train_config.toml`` (default: rendered from ``cfg``).
+    """
+    torch = setup_torch(cfg.seed, cfg.threads)
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from fearl.envs.experts import expert_for
+    from fearl.policy.module_c import ModuleC
+    from fearl.policy.module_s import ModuleS, export_onnx
+    from fearl.policy.sb3 import SB3Observation, module_s_of, policy_kwargs
+    from fearl.spec import load_spec
+    from fearl.train import model_card
+    from fearl.train.imitation import imitate, validate
+    from fearl.train.losses import CertifiedTerm
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_id, default_spec = env_entry(env)
+    spec_path = cfg.spec or default_spec
+    spec = load_spec(spec_path)
+    if spec.d_c != cfg.module_c.d_c:
+        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {spec_path} declares context z {spec.d_c}")
+
+    # 1. the policy
+    module_c = ModuleC(cfg.module_c)
+    head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
+    cert = None
+    if cfg.certified.weight > 0:
+        lo, hi = cfg.certified.box_log2
+        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
+                             margin=cfg.certified.margin, seed=cfg.seed)
+    history: list[dict] = []
+    val_env = make_env(env_id, max_steps=cfg.max_steps)
+
+    # 2. warm start by imitation of the privileged expert
+    warm = None
+    if cfg.warm.episodes > 0:
+        expert = expert_for(val_env)
+        warm = imitate(val_env, lambda e: expert.act(e.unwrapped), module_c, head,
+                       cfg.warm if cert is not None else _no_spec(cfg.warm), cert=cert, seed=cfg.seed, log=log,
+                       history=history, t0=t0)
+    t_warm = time.perf_counter() - t0
+
+    # 3. LoRA on the backbones
+    lora_params = module_c.add_lora(cfg.lora) if cfg.use_lora else {}
+    if lora_params:
+        log(f"LoRA r={cfg.lora.r} alpha={cfg.lora.alpha}: trainable adapter parameters {lora_params}")
+
+    # 4. PPO with the certified term
+    venv = make_vec_env(lambda: SB3Observation(make_env(env_id, max_steps=cfg.max_steps)), n_envs=cfg.n_envs,
+                        seed=PPO_SEED0 + 1000 * cfg.seed)
+    CertifiedPPO = _make_certified_ppo()
+    model = CertifiedPPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
+                         batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
+                         gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
+                         vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
+                         policy_kwargs=policy_kwargs(module_c, cfg.pi, cfg.vf), seed=cfg.seed, device="cpu",
+                         verbose=0)
+    _copy_head(head, model.policy)
+    sb3_head = module_s_of(model.policy)
+    if cert is not None:
+        model.certified = cert
+        model.cert_steps = cfg.certified.steps_per_update
+        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+
+    def snapshot() -> dict:
+        return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+
+    best = {"val_success": -1.0, "state": snapshot(), "step": 0}
+
+    class Curve(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.updates = 0
+            self.ep = {"success": [], "return": [], "violation": []}
+            self.t_start = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            for done, info in zip(self.locals["dones"], self.locals["infos"]):
+                if done:
+                    self.ep["success"].append(bool(info.get("success")))
+                    self.ep["violation"].append(bool(info.get("cost", 0.0) > 0))
+                    if "episode" in info:
+                        self.ep["return"].append(float(info["episode"]["r"]))
+            return not (cfg.time_budget_s and time.perf_counter() - t0 > cfg.time_budget_s)
+
+        def _on_rollout_end(self) -> None:
+            self.updates += 1
+            if self.updates % cfg.val_every and self.num_timesteps < cfg.total_timesteps:
+                return
+            row = {"stage": "ppo", "timesteps": int(self.num_timesteps), "wall_s": round(time.perf_counter() - t0, 1),
+                   "env_steps_per_s": round(self.num_timesteps / max(time.perf_counter() - self.t_start, 1e-9), 2),
+                   "train_success": float(np.mean(self.ep["success"])) if self.ep["success"] else None,
+                   "train_return": float(np.mean(self.ep["return"])) if self.ep["return"] else None,
+                   "train_episodes": len(self.ep["success"])}
+            self.ep = {"success": [], "return": [], "violation": []}
+            module_c.eval()
+            row.update(validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps))
+            if cert is not None:
+                row["certified_share_sampled"] = cert.share(sb3_head)
+            history.append(row)
+            log(f"[ppo] {row['timesteps']} steps  train success {row['train_success']}  val success "
+                f"{row['val_success']:.2f}  cert {row.get('certified_share_sampled')}  "
+                f"{row['env_steps_per_s']} steps/s ({row['wall_s']:.0f} s)")
+            if row["val_success"] >= best["val_success"]:
+                best.update(val_success=row["val_success"], state=snapshot(), step=row["timesteps"])
+
+    t_ppo0 = time.perf_counter()
+    if cfg.total_timesteps > 0:
+        model.learn(total_timesteps=cfg.total_timesteps, callback=Curve(), progress_bar=cfg.progress_bar)
+        if best["step"] != model.num_timesteps:
+            model.policy.load_state_dict(best["state"])
+            log(f"[ppo] keeping the best validation checkpoint (step {best['step']}, "
+                f"success {best['val_success']:.2f})")
+    t_ppo = time.perf_counter() - t_ppo0
+
+    # 5. final certified repair, export
+    final_cert = None
+    if cert is not None:
+        opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+        clean = 0
+        for i in range(cfg.certified.final_steps):
+            loss = cert(sb3_head, 1.0)
+            clean = clean + 1 if float(loss) == 0.0 else 0
+            if clean >= 20:
+                break
+            opt.zero_grad()
+            loss.float().backward()
+            opt.step()
+        final_cert = {"steps": i + 1, "loss": float(loss), "certified_share_sampled": cert.share(sb3_head, n=2048)}
+        log(f"[repair] {final_cert}")
+    module_c.eval()
+    final_val = validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)
+    history.append({"stage": "final", "wall_s": round(time.perf_counter() - t0, 1), **final_val,
+                    **({"certified_share_sampled": final_cert["certified_share_sampled"]} if final_cert else {})})
+    module_c.save(out / "module_c")
+    export_onnx(copy.deepcopy(sb3_head), out / "module_s.onnx")
+    torch.save({k: v for k, v in model.policy.state_dict().items() if k.startswith(("mlp_extractor.value_net",
+                                                                                     "value_net"))},
+               out / "value_head.pt")
+    (out / "train_config.toml").write_text(config_text if config_text is not None else model_card.to_toml(cfg))
+    wall = time.perf_counter() - t0
+    card = model_card.build(
+        env_id=env_id, spec_path=spec_path, module_c=module_c, onnx_path=out / "module_s.onnx", cfg=to_dict(cfg),
+        training={"procedure": "ppo", "warm_start": warm, "lora_parameters": lora_params,
+                  "ppo_timesteps": int(model.num_timesteps), "best_checkpoint_step": best["step"],
+                  "final_certified_repair": final_cert, "final_validation": final_val,
+                  "seconds": {"warm_start": round(t_warm, 1), "ppo": round(t_ppo, 1), "total": round(wall, 1)},
+                  "env_steps_per_s": round(model.num_timesteps / max(t_ppo, 1e-9), 2) if t_ppo > 0 else None,
+                  "threads": cfg.threads},
+    )
+    (out / "training_history.json").write_text(json.dumps(history, indent=1) + "\n")
+    model_card.plot_history(history, out / "training_curve.png")
+    model_card.write(card, out)
+    log(f"done in {wall:.0f} s -> {out}")
+    return card
+
+
+def _no_spec(cfg: ImitationConfig) -> ImitationConfig:
+    from dataclasses import replace
+
+    return replace(cfg, spec_weight=0.0)

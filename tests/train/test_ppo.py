@@ -1,0 +1,116 @@
+"""Tiny-config smoke run of `fearl train ppo` (random-init BERT/ViT from config: no download)."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("peft")
+
+TINY = """
+total_timesteps = 64
+n_envs = 2
+n_steps = 16
+batch_size = 16
+n_epochs = 1
+val_every = 1
+val_episodes = 1
+max_steps = 30
+
+[module_c]
+d_c = 64
+aux_dim = 25
+
+[module_c.text]
+backbone = "config"
+hidden = 16
+heads = 2
+intermediate = 32
+
+[module_c.vision]
+hidden = 16
+layers = 1
+heads = 2
+intermediate = 32
+patch_size = 16
+
+[warm]
+episodes = 2
+rounds = 1
+round_episodes = 1
+epochs = 1
+round_epochs = 1
+spec_warmup = 0
+spec_ramp = 1
+val_episodes = 1
+max_steps = 30
+
+[certified]
+samples = 16
+steps_per_update = 2
+final_steps = 5
+"""
+
+
+def _train(tmp_path, name):
+    from fearl.train.common import load_config
+    from fearl.train.ppo import PPOConfig, train_ppo
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    cfg = load_config(PPOConfig, tmp_path / "tiny.toml")
+    return train_ppo("playground", cfg, tmp_path / name, log=lambda m: None, config_text=TINY)
+
+
+def test_ppo_smoke_and_determinism(tmp_path):
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.deployed import DeployedPolicy
+
+    card = _train(tmp_path, "a")
+    out = tmp_path / "a"
+    for f in ("module_s.onnx", "module_c/module_c.json", "module_c/module_c.safetensors", "model_card.md",
+              "model_card.json", "training_history.json", "training_curve.png", "train_config.toml"):
+        assert (out / f).is_file(), f
+    assert card["training"]["procedure"] == "ppo"
+    assert card["training"]["ppo_timesteps"] >= 64
+    assert card["training"]["warm_start"]["expert_episodes"] == 2
+    net = load_onnx(out / "module_s.onnx")
+    assert (net.input_dim, net.hidden_sizes, net.output_dim) == (66, (32, 32), 4)
+    # the shipped folder loads and scores observations
+    import gymnasium as gym
+
+    import fearl.envs  # noqa: F401
+
+    pol = DeployedPolicy(out)
+    obs, _ = gym.make("fearl/Playground-v0").reset(seed=3)
+    assert pol.scores([obs]).shape == (1, 4)
+    # same seed, same config -> same Module S
+    _train(tmp_path, "b")
+    assert load_onnx(tmp_path / "b" / "module_s.onnx").digest == net.digest
+    hist = json.loads((out / "training_history.json").read_text())
+    assert any(h["stage"] == "ppo" for h in hist) and hist[-1]["stage"] == "final"
+
+
+def test_unknown_config_key_is_an_error(tmp_path):
+    from fearl.errors import ConfigError
+    from fearl.train.common import load_config
+    from fearl.train.ppo import PPOConfig
+
+    (tmp_path / "bad.toml").write_text("total_timestep = 5\n[warm]\nepisode = 3\n")
+    with pytest.raises(ConfigError, match="total_timestep"):
+        load_config(PPOConfig, tmp_path / "bad.toml")
+    (tmp_path / "bad2.toml").write_text("[warm]\nepisode = 3\n")
+    with pytest.raises(ConfigError, match="episode"):
+        load_config(PPOConfig, tmp_path / "bad2.toml")
+
+
+def test_config_toml_roundtrip():
+    from fearl.config import from_mapping
+    from fearl.train.model_card import to_toml
+    from fearl.train.ppo import PPOConfig
+    import tomllib
+
+    cfg = PPOConfig()
+    assert from_mapping(PPOConfig, tomllib.loads(to_toml(cfg))) == cfg
+    assert np.isfinite(cfg.gamma)
