@@ -107,3 +107,51 @@ def ppo(
     cfg = load_config(PPOConfig, config, {"seed": seed} if seed is not None else None)
     text = config.read_text() if config is not None and seed is None else None
     train_ppo(env, cfg, out, log=typer.echo, config_text=text)
+
+
+@app.command("card")
+@handle_errors
+def card(
+    folder: Path = typer.Argument(..., help="a trained policy folder (model_card.json)"),
+    eval_json: Optional[Path] = typer.Option(None, "--eval", help="`fearl eval --json` output (training prompts)"),
+    heldout_json: Optional[Path] = typer.Option(None, "--eval-heldout",
+                                                help="`fearl eval --json` output on held-out instructions"),
+    cert: list[str] = typer.Option([], "--cert", help="NAME=certificate.json (repeatable)"),
+) -> None:
+    """Record measured evaluation and certificate summaries in FOLDER's model card (re-renders the .md)."""
+    import json
+
+    from fearl.certify.certificate import Certificate
+    from fearl.train.model_card import update
+
+    ev = None
+    if eval_json is not None:
+        ev = _eval_summary(json.loads(eval_json.read_text()), eval_json)
+        if heldout_json is not None:
+            ev["held_out"] = _eval_summary(json.loads(heldout_json.read_text()), heldout_json)
+    certs = {}
+    for item in cert:
+        if "=" not in item:
+            raise ConfigError(f"--cert expects NAME=FILE, got {item!r}")
+        name, path = item.split("=", 1)
+        c = Certificate.load(path)
+        share, _, _ = c.weighted_shares()
+        certs[name] = {"file": Path(path).name, "backend": c.backend, "status": str(c.status.value
+                       if hasattr(c.status, "value") else c.status), "certified_share": share,
+                       "seconds": round(c.seconds, 1),
+                       "per_property": {p.name: p.certified_share for p in c.properties}}
+    update(folder, evaluation=ev, certificates=certs or None)
+    typer.echo(f"updated {folder / 'model_card.md'}")
+
+
+def _eval_summary(d: dict, path: Path) -> dict:
+    keep = ("success_rate", "success_se", "violation_rate", "violation_se", "collision_rate", "out_of_bounds_rate",
+            "override_rate", "activation_rate", "per_seed", "mean_steps", "episodes")
+    out = {"file": path.name, "episodes": d["episodes"], "seeds": d["seeds"], "seed_range": d["seed_range"],
+           "instructions": d.get("instructions")}
+    for k in ("unshielded", "shielded"):
+        if k in d:
+            out[k] = {kk: d[k][kk] for kk in keep if kk in d[k]}
+    if "proposition_2" in d:
+        out["proposition_2"] = d["proposition_2"]
+    return out

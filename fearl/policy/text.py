@@ -107,9 +107,12 @@ class TextEncoder(nn.Module):
         m = enc["attention_mask"].unsqueeze(-1).to(hid.dtype)
         return (hid * m).sum(1) / m.sum(1).clamp_min(1.0)
 
-    def forward(self, texts: Sequence[str]) -> torch.Tensor:
-        """Embeddings of ``texts``, shape ``(len(texts), dim)``; each distinct text is encoded once."""
+    def forward(self, texts: Sequence[str], *, dedupe: bool = True) -> torch.Tensor:
+        """Embeddings of ``texts``, shape ``(len(texts), dim)``; each distinct text is encoded once
+        (``dedupe=False`` encodes every row: benchmarks)."""
         norm = [normalise(t) for t in texts]
+        if not dedupe:
+            return self._embed(norm)
         uniq = sorted(set(norm))
         index = torch.tensor([uniq.index(t) for t in norm], dtype=torch.long)
         frozen = not torch.is_grad_enabled() or not any(p.requires_grad for p in self.model.parameters())

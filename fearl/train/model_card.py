@@ -82,6 +82,7 @@ def build(*, env_id: str, spec_path: str, module_c, onnx_path: Path, cfg: dict, 
 def write(card: dict, folder: Path) -> None:
     """``model_card.json`` + ``model_card.md``."""
     folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     (folder / "model_card.json").write_text(json.dumps(card, indent=2, default=str) + "\n")
     (folder / "model_card.md").write_text(render(card))
 
@@ -140,20 +141,35 @@ def render(card: dict) -> str:
                       f"certified share {_pct(fc['certified_share_sampled'])} (a training signal, not a proof)."]
     ev = card.get("evaluation")
     if ev:
-        lines += ["", "## Evaluation (`fearl eval`)", "", "| policy | success | violations | override rate |",
-                  "|---|---|---|---|"]
-        for k in ("unshielded", "shielded"):
-            r = ev.get(k)
-            if r:
-                lines.append(f"| {k} | {_pct(r['success_rate'])} ± {_pct(r.get('success_se'))} | "
-                             f"{_pct(r['violation_rate'])} ± {_pct(r.get('violation_se'))} | "
-                             f"{_pct(r.get('override_rate')) if k == 'shielded' else '-'} |")
-        lines.append(f"\n{ev.get('episodes')} episodes x {ev.get('seeds')} seeds (seeds {ev.get('seed_range')}).")
+        lines += ["", "## Evaluation (`fearl eval`)", "",
+                  "| instructions | policy | success | spec violations | collisions | override rate |",
+                  "|---|---|---|---|---|---|"]
+        for label, e in (("training prompts", ev), ("held-out paraphrases", ev.get("held_out"))):
+            if not e:
+                continue
+            for k in ("unshielded", "shielded"):
+                r = e.get(k)
+                if r:
+                    lines.append(f"| {label} | {k} | {_pct(r['success_rate'])} ± {_pct(r.get('success_se'))} | "
+                                 f"{_pct(r['violation_rate'])} ± {_pct(r.get('violation_se'))} | "
+                                 f"{_pct(r.get('collision_rate'))} | "
+                                 f"{_pct(r.get('override_rate')) if k == 'shielded' else '-'} |")
+        lines.append(f"\n{ev.get('episodes')} episodes x {ev.get('seeds')} seeds (seeds {ev.get('seed_range')}); "
+                     "± = binomial standard error; violations = an executed action the spec forbids.")
+        p2 = ev.get("proposition_2")
+        if p2:
+            mu = p2["mu_uncertified"]
+            lines.append(f"\nProposition 2 (shield activation <= sup d x mu(X_uncertified)): mu = "
+                         f"{mu['of_domain']:.4%} of S ({mu['backend']} certificate); occupancy sup estimated "
+                         f"{p2['occupancy_sup_estimate']:.1f} -> bound ~ {p2['bound_estimate']:.4%}; measured "
+                         f"activation {p2['measured_activation_rate']:.4%}, override {p2['measured_override_rate']:.4%}.")
     cs = card.get("certificates")
     if cs:
-        lines += ["", "## Certificates", "", "| backend | file | certified share | seconds |", "|---|---|---|---|"]
+        lines += ["", "## Certificates (`fearl verify`)", "", "| name | backend | status | file | certified share | seconds |",
+                  "|---|---|---|---|---|---|"]
         for name, c in cs.items():
-            lines.append(f"| {name} | `{c.get('file')}` | {_pct(c.get('certified_share'))} | {c.get('seconds')} |")
+            lines.append(f"| {name} | {c.get('backend')} | {c.get('status')} | `{c.get('file')}` | "
+                         f"{100 * float(c.get('certified_share', 0)):.4f} % | {c.get('seconds')} |")
     lines += ["", "Formal guarantees are in the certificates (`fearl certificate check`), not in this card.", ""]
     return "\n".join(lines)
 

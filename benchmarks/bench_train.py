@@ -1,0 +1,88 @@
+"""Training throughput of the decomposed policy with Module C in the loop (Playground).
+
+Measures, with one torch thread (the shipped config's Module C: all-MiniLM-L6-v2 text +
+ViT 96 px / patch 12 / hidden 64 / 2 layers, LoRA r=8 on both):
+
+* ``text_encode``: encoding a batch of 64 instructions drawn from the 30 prompts, with the
+  per-batch de-duplication (what training does) vs. encoding every row (no de-duplication);
+* ``ppo``: SB3 PPO env-steps/s over ``--steps`` steps (8 envs, 64-step rollouts, 4 epochs,
+  minibatch 256: rollouts + updates + the certified steps);
+* ``rollout``: policy inference + env steps only.
+
+Usage: python benchmarks/bench_train.py [--steps 2048]
+Writes benchmarks/results/train.json.  The machine is shared: numbers are upper bounds of cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=2048)
+    args = ap.parse_args()
+
+    from fearl.train.common import setup_torch
+
+    torch = setup_torch(0, 1)
+    import numpy as np
+
+    from fearl.envs.prompts import PLAYGROUND_PROMPTS
+    from fearl.policy.config import LoRASettings, ModuleCConfig, VisionConfig
+    from fearl.policy.module_c import ModuleC
+
+    cfg = ModuleCConfig(d_c=64, aux_dim=25, vision=VisionConfig(patch_size=12, hidden=64, layers=2))
+    mc = ModuleC(cfg)
+    mc.add_lora(LoRASettings())
+    rng = np.random.default_rng(0)
+    texts = [PLAYGROUND_PROMPTS[g][k] for g, k in zip(rng.integers(0, 3, 64), rng.integers(0, 10, 64))]
+    res: dict = {"machine": platform.processor() or platform.machine(), "threads": 1}
+    mc.train()
+    t = time.perf_counter()
+    for _ in range(3):
+        e = mc.text(texts)
+        e.sum().backward()
+    dedup = (time.perf_counter() - t) / 3
+    t = time.perf_counter()
+    for _ in range(3):
+        e = mc.text(texts, dedupe=False)
+        e.sum().backward()
+    full = (time.perf_counter() - t) / 3
+    res["text_encode"] = {"batch": 64, "unique": len(set(texts)), "dedup_fwd_bwd_s": round(dedup, 3),
+                          "all_rows_fwd_bwd_s": round(full, 3)}
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from fearl.policy.sb3 import SB3Observation, policy_kwargs
+    from fearl.train.common import make_env
+    from fearl.train.ppo import _make_certified_ppo
+
+    venv = make_vec_env(lambda: SB3Observation(make_env("fearl/Playground-v0", max_steps=500)), n_envs=8, seed=0)
+    PPO = _make_certified_ppo()
+    model = PPO("MultiInputPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-4,
+                policy_kwargs=policy_kwargs(mc), device="cpu", seed=0)
+    t = time.perf_counter()
+    model.learn(total_timesteps=args.steps)
+    ppo_s = time.perf_counter() - t
+    res["ppo"] = {"steps": int(model.num_timesteps), "seconds": round(ppo_s, 1),
+                  "env_steps_per_s": round(model.num_timesteps / ppo_s, 1)}
+    obs = venv.reset()
+    t = time.perf_counter()
+    n = 0
+    while n < 1024:
+        a, _ = model.predict(obs, deterministic=True)
+        obs, *_ = venv.step(a)
+        n += 8
+    res["rollout"] = {"steps": n, "env_steps_per_s": round(n / (time.perf_counter() - t), 1)}
+    out = Path(__file__).resolve().parent / "results" / "train.json"
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
