@@ -35,6 +35,7 @@ def _make():
     return gym.make("fearl/Playground-v0", max_episode_steps=60)
 
 
+@pytest.mark.slow
 def test_run_episodes_unshielded_vs_shielded(policy_dir):
     from fearl.evaluation.episodes import EvalConfig, run_episodes
     from fearl.policy.deployed import DeployedPolicy

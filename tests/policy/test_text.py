@@ -42,3 +42,10 @@ def test_minilm_loads_offline(monkeypatch):
     # real embeddings: two phrasings of one goal are closer than a different goal with the same wording
     assert cos(e[0], e[1], dim=0) > 0.5
     assert cos(e[0], e[2], dim=0) < 0.99
+
+
+def test_dedupe_gives_the_same_embeddings_as_every_row():
+    enc = TextEncoder(TextConfig(backbone="config", hidden=16, layers=1, heads=2, intermediate=32)).eval()
+    texts = ["Go to red.", "Go to blue.", "go to red", "Reach the green goal."]
+    with torch.no_grad():
+        torch.testing.assert_close(enc(texts), enc(texts, dedupe=False), atol=1e-5, rtol=1e-5)

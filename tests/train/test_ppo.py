@@ -63,6 +63,7 @@ def _train(tmp_path, name):
     return train_ppo("playground", cfg, tmp_path / name, log=lambda m: None, config_text=TINY)
 
 
+@pytest.mark.slow
 def test_ppo_smoke_and_determinism(tmp_path):
     from fearl.nn.onnx_io import load_onnx
     from fearl.policy.deployed import DeployedPolicy
