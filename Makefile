@@ -1,12 +1,13 @@
 # Two entry points that do all set-up themselves on a fresh machine:
 #   make demo   - verify the shipped Playground Module S against specs/playground.spec
 #   make test   - the default test suite (slow tests excluded)
+#   make train-playground / eval-playground - retrain / evaluate the PPO+LoRA Playground policy
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench install clean
+.PHONY: demo test test-slow bench install clean train-playground eval-playground
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -31,6 +32,13 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+
+# Retrain the shipped Playground policy (PPO + LoRA, ~1 h on 2 cores) and measure its Table 2 row.
+train-playground: $(STAMP)
+	$(BIN)/fearl train ppo playground --config models/playground/train_config.toml --out out/playground-ppo
+
+eval-playground: $(STAMP)
+	$(BIN)/fearl eval playground --policy models/playground --shield models/playground/certificate.enumerate.json --json out/playground.eval.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -57,7 +57,9 @@ def test_config_rejects_unknown_and_invalid_values():
         BCConfig(beta=1.5)
 
 
-@pytest.mark.parametrize("env", ["playground", "indoor", "outdoor"])
+# models/playground/ is the PPO+LoRA decomposed policy (tests/train/test_ppo.py); the BC Module S on
+# privileged context is kept as models/playground-bc/.
+@pytest.mark.parametrize("env", ["playground-bc", "indoor", "outdoor"])
 def test_shipped_train_configs_parse(env):
     path = ROOT / "models" / env / "train_config.toml"
     if not path.exists():
@@ -75,7 +77,7 @@ def test_shipped_train_configs_parse(env):
         assert used == {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}
 
 
-@pytest.mark.parametrize("env,spec", [("playground", PLAYGROUND), ("indoor", INDOOR),
+@pytest.mark.parametrize("env,spec", [("playground-bc", PLAYGROUND), ("indoor", INDOOR),
                                       ("outdoor", ROOT / "specs" / "outdoor_nav.spec")])
 def test_shipped_model_matches_spec_and_card(env, spec):
     from fearl.nn.onnx_io import load_onnx

@@ -115,3 +115,27 @@ def test_config_toml_roundtrip():
     cfg = PPOConfig()
     assert from_mapping(PPOConfig, tomllib.loads(to_toml(cfg))) == cfg
     assert np.isfinite(cfg.gamma)
+
+
+def test_shipped_playground_policy_matches_its_card_and_config():
+    """models/playground: the PPO+LoRA policy; config parses, card digests match the files."""
+    import hashlib
+    import tomllib
+    from pathlib import Path
+
+    from fearl.config import from_mapping, to_dict
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.train.ppo import PPOConfig
+
+    root = Path(__file__).resolve().parents[2] / "models" / "playground"
+    if not (root / "module_c").is_dir():
+        pytest.skip("PPO Playground policy not shipped")
+    cfg = from_mapping(PPOConfig, tomllib.loads((root / "train_config.toml").read_text()))
+    card = json.loads((root / "model_card.json").read_text())
+    assert card["config"] == json.loads(json.dumps(to_dict(cfg)))  # the card's config is the shipped file
+    net = load_onnx(root / "module_s.onnx")
+    assert card["module_s"]["digest"] == net.digest
+    assert (net.input_dim, net.hidden_sizes, net.output_dim) == (66, (32, 32), 4)
+    meta = json.loads((root / "module_c" / "module_c.json").read_text())
+    assert meta["weights_sha256"] == hashlib.sha256((root / "module_c" / "module_c.safetensors").read_bytes()).hexdigest()
+    assert card["module_c"]["weights_sha256"] == meta["weights_sha256"]
