@@ -130,8 +130,11 @@ def render(card: dict) -> str:
     if w:
         lines += ["", "## Warm start", "",
                   f"{w['expert_episodes']} expert episodes ({w['expert_steps']} steps, expert success "
-                  f"{_pct(w['expert_success'])}), then {len(w['rounds'])} DAgger rounds; {w['samples']} labelled "
-                  "steps in all.", "", "| round | mixed-policy success | samples | validation success |",
+                  f"{_pct(w['expert_success'])}) + {w.get('random_states', 0)} single labelled states from fresh "
+                  f"layouts, then {len(w['rounds'])} DAgger rounds; {w['samples']} labelled states in all. "
+                  "Text backbone frozen during the warm start; ViT, projections and Module S trained; "
+                  "a certified head stage (Module C frozen, CROWN-IBP curriculum on Module S) after BC and "
+                  "after each round.", "", "| round | mixed-policy success | samples | validation success |",
                   "|---|---|---|---|"]
         lines += [f"| {r['round']} | {_pct(r['mixed_policy_success'])} | {r['samples']} | {_pct(r['val_success'])} |"
                   for r in w["rounds"]]
