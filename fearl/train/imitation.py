@@ -8,13 +8,12 @@ student's) visits states that the expert labels.  The loss is
     cross-entropy(expert action) + aux_weight * MSE(aux head, simulator labels)
         [+ spec_weight * ramp * CROWN-IBP term on Module S],
 
-followed, after BC and after every DAgger round, by the *certified head stage*
-(:func:`fit_head`): Module C frozen, Module S trained on the cached ``[s; z]``
-with cross-entropy + the CROWN-IBP term over a long radius curriculum,
-
-the auxiliary labels being the env's privileged context plus the instructed
-goal's offset from the agent (supervised pre-training of the ViT on simulator
-labels; the aux head is not part of ``z``).
+the auxiliary labels being the instructed goal's offset from the agent and the
+env's privileged context (supervised pre-training of the ViT on simulator
+labels; the aux head is not part of ``z``).  After BC and after every DAgger
+round comes the *certified head stage* (:func:`fit_head`): Module C frozen,
+Module S trained on the cached ``[s; z]`` with cross-entropy + the CROWN-IBP
+term over a long radius curriculum.
 """
 
 from __future__ import annotations
@@ -193,7 +192,8 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
             tot["spec"] += float(spec.detach())
             tot["acc"] += float((logits.argmax(1) == y).float().mean())
             nb += 1
-        row = {"stage": stage, "epoch": epoch0 + ep, "ramp": ramp, "samples": n, "wall_s": round(time.perf_counter() - t0, 1),
+        row = {"stage": stage, "epoch": epoch0 + ep, "ramp": ramp, "samples": n,
+               "wall_s": round(time.perf_counter() - t0, 1),
                **{k: v / max(nb, 1) for k, v in tot.items()}}
         history.append(row)
         log(f"[{stage}] epoch {ep} n={n} ce {row['ce']:.3f} aux {row['aux']:.4f} spec {row['spec']:.4f} "

@@ -122,7 +122,8 @@ def render(card: dict) -> str:
         + (" after a warm start (BC + DAgger of the whole policy from the privileged expert)" if t.get("warm_start")
            else "") + " |",
         f"| PPO timesteps | {t.get('ppo_timesteps')} (best validation checkpoint at {t.get('best_checkpoint_step')}) |",
-        f"| throughput | {t.get('env_steps_per_s')} env-steps/s with Module C in the loop, {t.get('threads')} torch thread(s) |",
+        f"| throughput | {t.get('env_steps_per_s')} env-steps/s with Module C in the loop, "
+        f"{t.get('threads')} torch thread(s) |",
         f"| wall time | warm start {sec.get('warm_start')} s, PPO {sec.get('ppo')} s, total {sec.get('total')} s |",
         f"| validation (seeds 900000+) | success {_pct(t.get('final_validation', {}).get('val_success'))} |",
     ]
@@ -165,10 +166,12 @@ def render(card: dict) -> str:
             lines.append(f"\nProposition 2 (shield activation <= sup d x mu(X_uncertified)): mu = "
                          f"{mu['of_domain']:.4%} of S ({mu['backend']} certificate); occupancy sup estimated "
                          f"{p2['occupancy_sup_estimate']:.1f} -> bound ~ {p2['bound_estimate']:.4%}; measured "
-                         f"activation {p2['measured_activation_rate']:.4%}, override {p2['measured_override_rate']:.4%}.")
+                         f"activation {p2['measured_activation_rate']:.4%}, "
+                         f"override {p2['measured_override_rate']:.4%}.")
     cs = card.get("certificates")
     if cs:
-        lines += ["", "## Certificates (`fearl verify`)", "", "| name | backend | status | file | certified share | seconds |",
+        lines += ["", "## Certificates (`fearl verify`)", "",
+                  "| name | backend | status | file | certified share | seconds |",
                   "|---|---|---|---|---|---|"]
         for name, c in cs.items():
             lines.append(f"| {name} | {c.get('backend')} | {c.get('status')} | `{c.get('file')}` | "

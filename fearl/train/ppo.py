@@ -139,12 +139,12 @@ def _make_certified_ppo():
             loss = None
             for _ in range(self.cert_steps):
                 loss = self.certified(head, 1.0)
-                if float(loss) == 0.0:
+                if float(loss.detach()) == 0.0:
                     break
                 self.cert_opt.zero_grad()
                 loss.float().backward()
                 self.cert_opt.step()
-            self.logger.record("train/certified_loss", float(loss))
+            self.logger.record("train/certified_loss", float(loss.detach()))
 
     return CertifiedPPO
 
@@ -294,13 +294,14 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
         clean = 0
         for i in range(cfg.certified.final_steps):
             loss = cert(sb3_head, 1.0)
-            clean = clean + 1 if float(loss) == 0.0 else 0
+            clean = clean + 1 if float(loss.detach()) == 0.0 else 0
             if clean >= 20:
                 break
             opt.zero_grad()
             loss.float().backward()
             opt.step()
-        final_cert = {"steps": i + 1, "loss": float(loss), "certified_share_sampled": cert.share(sb3_head, n=2048)}
+        final_cert = {"steps": i + 1, "loss": float(loss.detach()),
+                      "certified_share_sampled": cert.share(sb3_head, n=2048)}
         log(f"[repair] {final_cert}")
     module_c.eval()
     final_val = validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)

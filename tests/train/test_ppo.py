@@ -137,5 +137,6 @@ def test_shipped_playground_policy_matches_its_card_and_config():
     assert card["module_s"]["digest"] == net.digest
     assert (net.input_dim, net.hidden_sizes, net.output_dim) == (66, (32, 32), 4)
     meta = json.loads((root / "module_c" / "module_c.json").read_text())
-    assert meta["weights_sha256"] == hashlib.sha256((root / "module_c" / "module_c.safetensors").read_bytes()).hexdigest()
+    weights = (root / "module_c" / "module_c.safetensors").read_bytes()
+    assert meta["weights_sha256"] == hashlib.sha256(weights).hexdigest()
     assert card["module_c"]["weights_sha256"] == meta["weights_sha256"]

@@ -1,0 +1,43 @@
+"""The certified head stage makes Module S provably safe for all z without losing the labels."""
+
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("transformers")
+gym = pytest.importorskip("gymnasium")
+
+
+@pytest.mark.slow
+def test_fit_head_certifies_module_s(tmp_path):
+    import fearl.envs  # noqa: F401
+    from fearl.envs.experts import expert_for
+    from fearl.policy.config import ModuleCConfig, TextConfig, VisionConfig
+    from fearl.policy.module_c import ModuleC
+    from fearl.policy.module_s import ModuleS, export_onnx
+    from fearl.spec import load_spec
+    from fearl.train.imitation import Buffer, ImitationConfig, aux_labels, fit_head
+    from fearl.train.losses import CertifiedTerm
+
+    torch.manual_seed(0)
+    spec = load_spec("specs/playground.spec")
+    mc = ModuleC(ModuleCConfig(d_c=64, text=TextConfig(backbone="config", hidden=16, heads=2, intermediate=32),
+                               vision=VisionConfig(hidden=16, layers=1, heads=2, intermediate=32)))
+    env = gym.make("fearl/Playground-v0")
+    ex = expert_for(env)
+    buf = Buffer()
+    for i in range(64):
+        obs, _ = env.reset(seed=300_000 + i)
+        buf.add(obs, ex.act(env.unwrapped), aux_labels(env))
+    head = ModuleS(66, (32, 32), 4)
+    cert = CertifiedTerm(spec, 64, samples=64, seed=0)
+    before = cert.share(head)
+    cfg = ImitationConfig(head_epochs=100, head_batch=8, head_spec_warmup=0, head_spec_ramp=30)
+    fit_head(mc, head, buf, cfg=cfg, cert=cert, g=torch.Generator().manual_seed(0), log=lambda m: None,
+             stage="t", history=[], t0=0.0)
+    assert before < 1.0 and cert.share(head) == 1.0
+    # and the verifier agrees: every property holds for every z
+    from fearl.certify.api import certify
+
+    path = export_onnx(head, tmp_path / "s.onnx")
+    c = certify(str(path), "specs/playground.spec", "enumerate", seed=0)
+    assert c.weighted_shares()[0] == 1.0
