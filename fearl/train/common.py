@@ -22,11 +22,10 @@ evaluation             ``1_000_000 + ...``          ``fearl eval`` only
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
-from fearl.config import from_mapping
+from fearl.config import from_mapping, load_toml
 from fearl.errors import ConfigError
 
 T = TypeVar("T")
@@ -56,7 +55,7 @@ def env_entry(env: str) -> tuple[str, str]:
 
 def load_config(cls: type[T], path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> T:
     """``cls`` from a TOML file (unknown keys are errors, all listed) plus ``overrides``."""
-    mapping: dict[str, Any] = tomllib.loads(Path(path).read_text()) if path else {}
+    mapping: dict[str, Any] = load_toml(path) if path else {}
     mapping.update(overrides or {})
     return from_mapping(cls, mapping, where=str(path or cls.__name__))
 
