@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -26,6 +25,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2048)
     args = ap.parse_args()
+    from fearl.bench import BenchRun
+
+    run = BenchRun("train", args)
 
     from fearl.train.common import setup_torch
 
@@ -41,7 +43,7 @@ def main() -> None:
     mc.add_lora(LoRASettings())
     rng = np.random.default_rng(0)
     texts = [PLAYGROUND_PROMPTS[g][k] for g, k in zip(rng.integers(0, 3, 64), rng.integers(0, 10, 64))]
-    res: dict = {"machine": platform.processor() or platform.machine(), "threads": 1}
+    res: dict = {"threads": 1}
     mc.train()
     t = time.perf_counter()
     for _ in range(3):
@@ -80,8 +82,8 @@ def main() -> None:
         n += 8
     res["rollout"] = {"steps": n, "env_steps_per_s": round(n / (time.perf_counter() - t), 1)}
     out = Path(__file__).resolve().parent / "results" / "train.json"
-    out.write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps(res, indent=2))
+    run.write(out, **res)
 
 
 if __name__ == "__main__":

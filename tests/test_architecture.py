@@ -35,10 +35,10 @@ LAYERS: dict[str, int] = {
     # 5: orchestration: verify / VNN-COMP / regression suites, the benchmark harness, the package facade
     "fearl.api": 5, "fearl.vnncomp": 5, "fearl.regress": 5, "fearl.bench": 5, "fearl.report": 5, "fearl": 5,
     # 6: the command lines (on top) and the training side (envs, policies, training)
-    "fearl.cli": 6, "fearl.envs": 6, "fearl.train": 6, "fearl.policy": 6,
+    "fearl.cli": 6, "fearl.envs": 6, "fearl.train": 6, "fearl.policy": 6, "fearl.evaluation": 6,
 }
 #: The training side: never imported by the verifier (layers 0-5).
-TRAINING_SIDE = ("fearl.envs", "fearl.train", "fearl.policy")
+TRAINING_SIDE = ("fearl.envs", "fearl.train", "fearl.policy", "fearl.evaluation")
 #: Cycles closed only by function-level imports that are known and owned elsewhere
 #: (issue 9 item 3 untangled the spec stages).  Remove an entry when it is fixed: the test says so.
 KNOWN_DEFERRED_CYCLES: list[frozenset[str]] = []

@@ -3,4 +3,4 @@
 Layer: on the side (uses fearl.envs, fearl.nn, fearl.spec, fearl.certify); never imported by the verifier.
 Public modules (import them by name; nothing is imported eagerly)."""
 
-__all__ = ["bc", "certified", "spec_check"]
+__all__ = ["bc", "certified", "common", "imitation", "losses", "model_card", "ppo", "spec_check"]
