@@ -109,6 +109,23 @@ def ppo(
     train_ppo(env, cfg, out, log=typer.echo, config_text=text)
 
 
+@app.command("dagger")
+@handle_errors
+def dagger(
+    env: str = typer.Argument(..., help="outdoor"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with DAggerConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, teacher/, model_card.md)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """PPO teacher on low-dim state, then DAgger into the ViT student (Module C + Module S)."""
+    from fearl.train.common import load_config
+    from fearl.train.dagger import DAggerConfig, train_dagger
+
+    cfg = load_config(DAggerConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_dagger(env, cfg, out, log=typer.echo, config_text=text)
+
+
 @app.command("card")
 @handle_errors
 def card(

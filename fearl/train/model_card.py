@@ -139,6 +139,8 @@ def render(card: dict) -> str:
     if fc:
         lines += ["", f"Final certified repair: {fc['steps']} CROWN-IBP steps, loss {fc['loss']:.4g}, sampled "
                       f"certified share {_pct(fc['certified_share_sampled'])} (a training signal, not a proof)."]
+    if card.get("notes"):  # procedure-specific sections (DAgger rounds, SFT accuracies, ...)
+        lines += ["", *card["notes"]]
     ev = card.get("evaluation")
     if ev:
         lines += ["", "## Evaluation (`fearl eval`)", "",
