@@ -126,6 +126,23 @@ def dagger(
     train_dagger(env, cfg, out, log=typer.echo, config_text=text)
 
 
+@app.command("sft")
+@handle_errors
+def sft(
+    env: str = typer.Argument(..., help="indoor"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with SFTConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md, ...)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """SFT of the structured Module C (LM + LoRA -> goal, ViT -> labels), then PPO of Module S on it frozen."""
+    from fearl.train.common import load_config
+    from fearl.train.sft import SFTConfig, train_sft
+
+    cfg = load_config(SFTConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_sft(env, cfg, out, log=typer.echo, config_text=text)
+
+
 @app.command("card")
 @handle_errors
 def card(

@@ -22,13 +22,13 @@ class DeployedPolicy:
 
     def __init__(self, folder: str | Path):
         from fearl.nn.onnx_io import load_onnx
-        from fearl.policy.module_c import ModuleC
+        from fearl.policy.registry import load_module_c
 
         folder = Path(folder)
         if not (folder / "module_s.onnx").is_file() or not (folder / "module_c").is_dir():
             raise ConfigError(f"{folder}: a policy folder needs module_c/ and module_s.onnx")
         self.folder = folder
-        self.module_c = ModuleC.load(folder / "module_c")
+        self.module_c = load_module_c(folder / "module_c")  # ModuleC, structured or VLA
         self.module_s = load_onnx(folder / "module_s.onnx")
         d_s = self.module_s.input_dim - self.module_c.d_c
         if d_s <= 0:

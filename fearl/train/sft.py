@@ -1,0 +1,395 @@
+"""``fearl train sft indoor``: SFT of the structured Module C, then PPO of Module S on the frozen Module C.
+
+The loop, top to bottom (paper appendix, Indoor Navigation, custom Module C):
+
+1. **language SFT**: the BERT-family LM with LoRA + a 3-way head, cross-entropy on
+   instruction -> goal index; instruction templates listed in
+   ``text.held_out_templates`` are never trained on and give the held-out accuracy;
+2. **vision SFT**: the ViT + a 9-output head, MSE on simulator image -> labels
+   (goal centres, robot position, yaw; :meth:`IndoorNavEnv.privileged_context`)
+   over random layouts and poses; held-out layouts (validation seeds) give the
+   errors in metres / degrees;
+3. Module C frozen: ``z = [softmax goal (3); tanh labels (9)]`` is computed once per
+   env step inside the env wrapper (:class:`FrozenContext`), so PPO's updates never
+   run Module C;
+4. optional warm start of Module S by imitation of the scripted expert on the
+   cached ``[s; z]`` (CE + CROWN-IBP, :func:`fearl.train.imitation.fit_head`);
+5. SB3 PPO (``MlpPolicy`` on ``[s; z]``, ReLU, the policy head IS Module S) with
+   the CROWN-IBP steps after each update (:mod:`fearl.train.ppo`);
+6. export ``module_c/`` (structured), ``module_s.onnx``, curve, config and card.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from fearl.config import to_dict
+from fearl.errors import ConfigError
+from fearl.policy.structured import StructuredCConfig
+from fearl.train.common import EXPERT_SEED0, PPO_SEED0, STATE_SEED0, VAL_SEED0, env_entry, make_env, setup_torch
+from fearl.train.imitation import ImitationConfig
+from fearl.train.ppo import CertifiedSettings
+
+
+@dataclass(frozen=True)
+class TextSFT:
+    """Language SFT. ``held_out_templates``: indices into :data:`fearl.envs.prompts.INDOOR_TEMPLATES`."""
+
+    epochs: int = 40
+    lr: float = 1e-3
+    batch_size: int = 8
+    held_out_templates: tuple[int, ...] = (6, 7)
+
+
+@dataclass(frozen=True)
+class VisionSFT:
+    """Vision SFT: ``layouts`` random layouts x ``states_per_layout`` poses (random walk), held-out on
+    ``val_layouts`` layouts with validation seeds."""
+
+    layouts: int = 400
+    states_per_layout: int = 8
+    val_layouts: int = 40
+    epochs: int = 20
+    batch_size: int = 64
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class FrozenPPO:
+    """PPO of Module S on the frozen Module C (SB3 ``MlpPolicy`` on ``[s; z]``)."""
+
+    total_timesteps: int = 100_000
+    n_envs: int = 4
+    n_steps: int = 256
+    batch_size: int = 256
+    n_epochs: int = 4
+    lr: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    target_kl: float | None = 0.03
+    vf: tuple[int, ...] = (64, 64)
+
+
+def _warm() -> ImitationConfig:
+    return ImitationConfig(episodes=0, rounds=0, max_steps=500, head_epochs=60, val_episodes=0)
+
+
+@dataclass(frozen=True)
+class SFTConfig:
+    """``fearl train sft`` (one TOML file; unknown keys are errors).
+
+    Attributes:
+        seed, threads, spec: as in PPO.
+        module_c: the structured Module C.
+        text, vision: the two SFT stages.
+        warm: the expert imitation of Module S on the frozen C (``episodes`` expert
+            episodes, ``head_*`` the certified head stage; ``episodes = 0`` skips it).
+        ppo: PPO on the frozen C (``total_timesteps = 0`` skips it).
+        certified: the CROWN-IBP settings.
+        pi: Module S widths.
+        max_steps: horizon ``T`` (paper: 500).
+        val_episodes: greedy validation episodes (seeds ``900_000 + i``).
+    """
+
+    seed: int = 0
+    threads: int = 1
+    spec: str | None = None
+    module_c: StructuredCConfig = field(default_factory=StructuredCConfig)
+    text: TextSFT = field(default_factory=TextSFT)
+    vision: VisionSFT = field(default_factory=VisionSFT)
+    warm: ImitationConfig = field(default_factory=_warm)
+    ppo: FrozenPPO = field(default_factory=FrozenPPO)
+    certified: CertifiedSettings = field(default_factory=CertifiedSettings)
+    pi: tuple[int, ...] = (32, 32)
+    max_steps: int = 500
+    val_episodes: int = 20
+
+    def __post_init__(self) -> None:
+        if (self.ppo.n_envs * self.ppo.n_steps) % self.ppo.batch_size:
+            raise ConfigError(f"SFTConfig: ppo.batch_size {self.ppo.batch_size} must divide n_envs * n_steps")
+
+
+class FrozenContext(gym.ObservationWrapper):
+    """Observation ``[s; z]`` (float32) with ``z`` from a frozen Module C (computed once per step).
+
+    Args:
+        env: an env whose observations carry ``image``, ``instruction`` and ``safety``.
+        module_c: any Module C (``module_c(images uint8 (B,H,W,3), texts) -> z``), frozen.
+        d_s: length of ``safety``.
+    """
+
+    def __init__(self, env: gym.Env, module_c, d_s: int):
+        super().__init__(env)
+        self.module_c = module_c
+        self.observation_space = spaces.Box(-np.inf, np.inf, (d_s + module_c.d_c,), dtype=np.float32)
+
+    def observation(self, obs):
+        from fearl.policy.acting import context
+
+        z = context(self.module_c, [obs])[0]
+        return np.concatenate([np.asarray(obs["safety"], dtype=np.float32), z.astype(np.float32)])
+
+
+# ---------------------------------------------------------------- SFT stages
+def text_split(held_out: tuple[int, ...]) -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
+    """``(train, held_out)`` instruction -> goal pairs over the Indoor templates."""
+    from fearl.envs.prompts import GOAL_COLORS, INDOOR_TEMPLATES
+
+    train, test = [], []
+    for k, tpl in enumerate(INDOOR_TEMPLATES):
+        for g, color in enumerate(GOAL_COLORS):
+            (test if k in held_out else train).append((tpl.format(color=color), g))
+    return train, test
+
+
+def sft_text(module_c, cfg: TextSFT, *, g, log: Callable[[str], None]) -> dict:
+    """Cross-entropy SFT of LoRA + the goal head; returns train / held-out accuracy."""
+    import torch
+
+    train, test = text_split(cfg.held_out_templates)
+    if not train:
+        raise ConfigError("text SFT: every template is held out")
+    params = [p for p in list(module_c.text.parameters()) + list(module_c.text_head.parameters()) if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    texts = [t for t, _ in train]
+    y = torch.tensor([g_ for _, g_ in train])
+    module_c.text.train()
+    for ep in range(cfg.epochs):
+        perm = torch.randperm(len(texts), generator=g)
+        for i in range(0, len(texts), cfg.batch_size):
+            idx = perm[i : i + cfg.batch_size]
+            loss = torch.nn.functional.cross_entropy(module_c.goal_logits([texts[j] for j in idx]), y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    module_c.text.eval()
+
+    def acc(pairs):
+        if not pairs:
+            return None
+        with torch.no_grad():
+            pred = module_c.goal_logits([t for t, _ in pairs]).argmax(1)
+        return float((pred == torch.tensor([g_ for _, g_ in pairs])).float().mean())
+
+    out = {"train_instructions": len(train), "held_out_instructions": len(test), "train_accuracy": acc(train),
+           "held_out_accuracy": acc(test), "held_out_templates": list(cfg.held_out_templates)}
+    log(f"[sft text] train acc {out['train_accuracy']:.3f}, held-out acc {out['held_out_accuracy']} "
+        f"({len(test)} unseen instructions)")
+    return out
+
+
+def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random.Generator):
+    """Images and labels (``privileged_context()[3:12]``) over random layouts and random-walk poses."""
+    imgs, labels = [], []
+    for i in range(layouts):
+        obs, _ = env.reset(seed=seed0 + i)
+        for k in range(per_layout):
+            imgs.append(np.asarray(obs["image"]))
+            labels.append(np.asarray(env.unwrapped.privileged_context()[3:], dtype=np.float32))
+            for _ in range(int(rng.integers(1, 6))):
+                obs, _, term, trunc, _ = env.step(int(rng.choice(3, p=[0.3, 0.3, 0.4])))
+                if term or trunc:
+                    obs, _ = env.reset(seed=seed0 + i)  # same layout, start pose again
+                    break
+    return np.stack(imgs), np.stack(labels)
+
+
+def label_errors(pred: np.ndarray, target: np.ndarray) -> dict:
+    """Held-out errors: goal-centre and position error in metres, yaw error in degrees (circular)."""
+    from fearl.envs.indoor_world import ARENA_HALF
+
+    gp, gt = pred[:, :6].reshape(-1, 3, 2) * ARENA_HALF, target[:, :6].reshape(-1, 3, 2) * ARENA_HALF
+    pp, pt = pred[:, 6:8] * ARENA_HALF, target[:, 6:8] * ARENA_HALF
+    dyaw = (pred[:, 8] - target[:, 8]) * math.pi
+    dyaw = np.abs((dyaw + math.pi) % (2 * math.pi) - math.pi)
+    return {"goal_centre_error_m": float(np.linalg.norm(gp - gt, axis=2).mean()),
+            "position_error_m": float(np.linalg.norm(pp - pt, axis=1).mean()),
+            "yaw_error_deg": float(np.degrees(dyaw).mean()), "mse": float(np.mean((pred - target) ** 2))}
+
+
+def sft_vision(module_c, env, cfg: VisionSFT, *, g, rng, log: Callable[[str], None]) -> dict:
+    """MSE SFT of the ViT + label head; returns held-out errors (and those of predicting the mean)."""
+    import torch
+
+    img, lab = collect_views(env, cfg.layouts, cfg.states_per_layout, STATE_SEED0, rng)
+    vimg, vlab = collect_views(env, cfg.val_layouts, cfg.states_per_layout, VAL_SEED0, rng)
+    params = list(module_c.vision.parameters()) + list(module_c.vision_head.parameters())
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    n = len(lab)
+    module_c.vision.train()
+    for ep in range(cfg.epochs):
+        perm = torch.randperm(n, generator=g).numpy()
+        tot = nb = 0
+        for i in range(0, n, cfg.batch_size):
+            idx = perm[i : i + cfg.batch_size]
+            loss = torch.nn.functional.mse_loss(module_c.labels(torch.from_numpy(img[idx])), torch.from_numpy(lab[idx]))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot, nb = tot + float(loss.detach()), nb + 1
+        log(f"[sft vision] epoch {ep} mse {tot / max(nb, 1):.4f} ({n} images)")
+    module_c.vision.eval()
+    with torch.no_grad():
+        pred = torch.cat([module_c.labels(torch.from_numpy(vimg[i : i + 256])) for i in range(0, len(vimg), 256)])
+    out = {"train_images": n, "held_out_images": len(vlab), "held_out": label_errors(pred.numpy(), vlab),
+           "held_out_predict_mean": label_errors(np.broadcast_to(lab.mean(0), vlab.shape), vlab)}
+    log(f"[sft vision] held-out {out['held_out']} (predicting the mean: {out['held_out_predict_mean']})")
+    return out
+
+
+# ---------------------------------------------------------------- the procedure
+def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str], None] = print,
+              config_text: str | None = None) -> dict:
+    """SFT of the structured Module C, then PPO of Module S on it frozen; exports; returns the model card."""
+    torch = setup_torch(cfg.seed, cfg.threads)
+    from stable_baselines3.common.env_util import make_vec_env
+    from torch import nn
+
+    from fearl.envs.experts import expert_for
+    from fearl.policy.module_s import ModuleS, export_onnx
+    from fearl.policy.sb3 import module_s_of
+    from fearl.policy.structured import StructuredModuleC
+    from fearl.spec import load_spec
+    from fearl.train import model_card
+    from fearl.train.dagger import ResizeImage
+    from fearl.train.imitation import Buffer, fit_head, run_episode, validate
+    from fearl.train.losses import CertifiedTerm
+    from fearl.train.ppo import _copy_head, _make_certified_ppo
+
+    if env != "indoor":
+        raise ConfigError(f"fearl train sft supports 'indoor' (the structured 12-D Module C), got {env!r}")
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_id, default_spec = env_entry(env)
+    spec_path = cfg.spec or default_spec
+    spec = load_spec(spec_path)
+    if spec.d_c != StructuredModuleC.d_c:
+        raise ConfigError(f"the structured Module C gives d_c = 12 but {spec_path} declares context z {spec.d_c}")
+    g = torch.Generator().manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    history: list[dict] = []
+    size = cfg.module_c.vision.image_size
+
+    def small_env():
+        return ResizeImage(make_env(env_id, max_steps=cfg.max_steps), size)
+
+    # 1-2. the two SFT stages
+    module_c = StructuredModuleC(cfg.module_c)
+    text_res = sft_text(module_c, cfg.text, g=g, log=log)
+    history.append({"stage": "sft-text", "wall_s": round(time.perf_counter() - t0, 1),
+                    "val_success": text_res["held_out_accuracy"]})
+    venv_views = small_env()
+    vision_res = sft_vision(module_c, venv_views, cfg.vision, g=g, rng=rng, log=log)
+    history.append({"stage": "sft-vision", "wall_s": round(time.perf_counter() - t0, 1),
+                    "aux": vision_res["held_out"]["mse"]})
+
+    # 3. freeze Module C
+    module_c.requires_grad_(False)
+    module_c.eval()
+    head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
+    cert = None
+    if cfg.certified.weight > 0:
+        lo, hi = cfg.certified.box_log2
+        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
+                             margin=cfg.certified.margin, seed=cfg.seed)
+    t_sft = time.perf_counter() - t0
+
+    # 4. warm start of Module S on cached [s; z]
+    warm = None
+    if cfg.warm.episodes > 0:
+        buf = Buffer()
+        e = small_env()
+        expert = expert_for(e)
+        eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=lambda en: expert.act(en.unwrapped), buffer=buf,
+                           max_steps=cfg.warm.max_steps) for i in range(cfg.warm.episodes)]
+        fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage="warm-head", history=history,
+                 t0=t0)
+        warm = {"expert_episodes": cfg.warm.episodes, "expert_success": float(np.mean([x["success"] for x in eps])),
+                "samples": len(buf)}
+
+    # 5. PPO on the frozen Module C
+    p = cfg.ppo
+    venv = make_vec_env(lambda: FrozenContext(small_env(), module_c, spec.d_s), n_envs=p.n_envs,
+                        seed=PPO_SEED0 + 1000 * cfg.seed)
+    CertifiedPPO = _make_certified_ppo()
+    model = CertifiedPPO("MlpPolicy", venv, learning_rate=p.lr, n_steps=p.n_steps, batch_size=p.batch_size,
+                         n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
+                         ent_coef=p.ent_coef, target_kl=p.target_kl, seed=cfg.seed, device="cpu", verbose=0,
+                         policy_kwargs=dict(net_arch=dict(pi=list(cfg.pi), vf=list(p.vf)), activation_fn=nn.ReLU,
+                                            ortho_init=False))
+    _copy_head(head, model.policy)
+    sb3_head = module_s_of(model.policy)
+    if cert is not None:
+        model.certified, model.cert_steps = cert, cfg.certified.steps_per_update
+        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+    t_ppo0 = time.perf_counter()
+    if p.total_timesteps > 0:
+        model.learn(total_timesteps=p.total_timesteps)
+    t_ppo = time.perf_counter() - t_ppo0
+    val_env = small_env()
+    final_val = validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)
+    share = cert.share(sb3_head, n=2048) if cert is not None else None
+    history.append({"stage": "final", "wall_s": round(time.perf_counter() - t0, 1), **final_val,
+                    **({"certified_share_sampled": share} if share is not None else {})})
+    log(f"[ppo] {model.num_timesteps} steps: validation success {final_val['val_success']:.2f}, "
+        f"sampled certified share {share}")
+
+    # 6. export
+    module_c.save(out / "module_c")
+    export_onnx(copy.deepcopy(sb3_head), out / "module_s.onnx")
+    (out / "train_config.toml").write_text(config_text if config_text is not None else model_card.to_toml(cfg))
+    wall = time.perf_counter() - t0
+    card = model_card.build(
+        env_id=env_id, spec_path=spec_path, module_c=module_c, onnx_path=out / "module_s.onnx", cfg=to_dict(cfg),
+        training={"procedure": "sft -> ppo (frozen Module C)", "sft_text": text_res, "sft_vision": vision_res,
+                  "module_s_warm_start": warm, "lora_parameters": {"text": module_c.lora_params},
+                  "ppo_timesteps": int(model.num_timesteps), "final_validation": final_val,
+                  "certified_share_sampled": share,
+                  "seconds": {"sft": round(t_sft, 1), "ppo": round(t_ppo, 1), "total": round(wall, 1)},
+                  "env_steps_per_s": round(model.num_timesteps / t_ppo, 2) if t_ppo > 0 and model.num_timesteps else None,
+                  "threads": cfg.threads})
+    card["notes"] = sft_notes(text_res, vision_res)
+    (out / "training_history.json").write_text(json.dumps(history, indent=1) + "\n")
+    model_card.plot_history(history, out / "training_curve.png")
+    model_card.write(card, out)
+    log(f"done in {wall:.0f} s -> {out}")
+    return card
+
+
+def sft_notes(text_res: dict, vision_res: dict) -> list[str]:
+    """Markdown for the card: each SFT stage's held-out figures and what the certificate means here."""
+    h, m = vision_res["held_out"], vision_res["held_out_predict_mean"]
+    acc = text_res["held_out_accuracy"]
+    return [
+        "## SFT stages (held out)", "",
+        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        f"| language (LoRA) instruction -> goal | {text_res['held_out_instructions']} instructions from templates "
+        f"{text_res['held_out_templates']} never trained on | accuracy | "
+        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"| ViT image -> goal centres | {vision_res['held_out_images']} views of unseen layouts | mean error | "
+        f"{h['goal_centre_error_m']:.3f} m | {m['goal_centre_error_m']:.3f} m |",
+        f"| ViT image -> robot position | same | mean error | {h['position_error_m']:.3f} m | "
+        f"{m['position_error_m']:.3f} m |",
+        f"| ViT image -> yaw | same | mean circular error | {h['yaw_error_deg']:.1f} deg | {m['yaw_error_deg']:.1f} deg |",
+        "",
+        "## What the for-all-z certificate means here", "",
+        "z = [goal one-hot (3); goal centres (6); robot position (2); yaw (1)] copies the robot pose, so to a "
+        "for-all-z verifier z is an arbitrary pose, goal and goal layout. Indoor's safety input s is the LiDAR "
+        "(11 ranges), not the pose, so this is the paper's layout and it is sound and meaningful: a certified "
+        "LiDAR box is one where Module S's action is safe for EVERY value Module C could output -- a wrong goal, "
+        "a mislocalised robot, garbage. The guarantee therefore does not depend on the SFT accuracy above; the "
+        "SFT accuracy only affects task success.",
+    ]
