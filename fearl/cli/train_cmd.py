@@ -143,6 +143,29 @@ def sft(
     train_sft(env, cfg, out, log=typer.echo, config_text=text)
 
 
+@app.command("vla")
+@handle_errors
+def vla(
+    env: str = typer.Argument(..., help="indoor"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with VLATrainConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md)"),
+    backbone: Optional[str] = typer.Option(None, "--backbone",
+                                           help="local SmolVLM folder (e.g. SmolVLM2-256M-Video-Instruct); "
+                                                "default: the config's (a tiny random-init SmolVLM)"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto | cuda | cpu (default: the config's)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """PPO end to end through the VLA Module C (SmolVLM + LoRA on the LM attention + 2-layer MLP adapter)."""
+    from fearl.train.common import load_config
+    from fearl.train.vla import VLATrainConfig, train_vla
+
+    if device is not None and device not in ("auto", "cuda", "cpu"):
+        raise ConfigError(f"--device must be auto, cuda or cpu, got {device!r}")
+    cfg = load_config(VLATrainConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_vla(env, cfg, out, backbone=backbone, device=device, log=typer.echo, config_text=text)
+
+
 @app.command("card")
 @handle_errors
 def card(
