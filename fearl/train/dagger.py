@@ -45,6 +45,8 @@ from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings
 from fearl.train.teacher import TeacherConfig
 
+N_LABELS = 10  # outdoor_labels()
+
 
 class ResizeImage(gym.ObservationWrapper):
     """Downsample ``obs["image"]`` to ``size x size`` (torch bilinear, ``align_corners=False``, as Module C does).
@@ -73,22 +75,25 @@ class ResizeImage(gym.ObservationWrapper):
 
 
 def outdoor_labels(env) -> np.ndarray:
-    """Simulator labels for the ViT's auxiliary head (8): instructed target ``(x, y)``, robot ``(x, y)``
-    (all ``/8 - 1``), ``cos``/``sin`` yaw, and the target's offset in the robot frame ``/8``."""
+    """Simulator labels for the ViT's auxiliary head (10): instructed target ``(x, y)``, robot ``(x, y)``
+    (all ``/8 - 1``), ``cos``/``sin`` yaw, the target's offset in the robot frame ``/8``, and the
+    direction of that offset (``cos``/``sin`` of the heading error)."""
     from fearl.train.teacher import teacher_features
 
     f = teacher_features(env)
-    return np.concatenate([f[4:6], f[0:2], f[2:4], f[6:8]]).astype(np.float32)
+    d = float(np.hypot(f[6], f[7]))
+    err = f[6:8] / d if d > 1e-9 else np.array([1.0, 0.0], dtype=np.float32)
+    return np.concatenate([f[4:6], f[0:2], f[2:4], f[6:8], err]).astype(np.float32)
 
 
 def _student_cfg() -> ModuleCConfig:
-    return ModuleCConfig(d_c=128, vision=VisionConfig(image_size=64, patch_size=8, hidden=64, layers=2, heads=4,
-                                                      intermediate=128), aux_dim=8)
+    return ModuleCConfig(d_c=128, vision=VisionConfig(image_size=128, patch_size=16, hidden=64, layers=2, heads=4,
+                                                      intermediate=128), aux_dim=N_LABELS)
 
 
 def _imitation_cfg() -> ImitationConfig:
     return ImitationConfig(episodes=200, rounds=4, round_episodes=100, beta=0.5, max_steps=40, epochs=10,
-                           round_epochs=6, batch_size=64, lr=1e-3, aux_weight=1.0, aux_groups=(2, 4, 6),
+                           round_epochs=6, batch_size=64, lr=1e-3, aux_weight=1.0, aux_groups=(2, 4, 6, 8),
                            head_epochs=60, val_episodes=50)
 
 
@@ -100,11 +105,11 @@ class DAggerConfig:
         seed, threads: reproducibility, torch threads.
         spec: spec file (default: the env's shipped one).
         teacher: PPO of the low-dim teacher; ``teacher_path`` loads a saved ``teacher.zip`` instead.
-        module_c: the student's Module C (its ``aux_dim`` must be 8: :func:`outdoor_labels`).
+        module_c: the student's Module C (its ``aux_dim`` must be 10 or 0: :func:`outdoor_labels`).
         pi: Module S hidden widths.
         dagger: data collection and fitting (``episodes`` teacher-only episodes in round 0, ``rounds``
             rounds of ``round_episodes``, ``beta`` the teacher's share in round 1, the epochs, the
-            certified head stage ``head_*``); ``aux_groups`` split the 8 labels into 4 pairs.
+            certified head stage ``head_*``); ``aux_groups`` split the 10 labels into 5 pairs.
         beta_decay: ``beta_r = beta * beta_decay^(r-1)``.
         certified: the CROWN-IBP term settings (weight 0 turns the head stage's term off).
         max_steps: horizon ``T`` (paper: 40).
@@ -126,8 +131,8 @@ class DAggerConfig:
 
     def __post_init__(self) -> None:
         problems = []
-        if self.module_c.aux_dim not in (0, 8):
-            problems.append(f"module_c.aux_dim must be 0 or 8 (the outdoor labels), got {self.module_c.aux_dim}")
+        if self.module_c.aux_dim not in (0, N_LABELS):
+            problems.append(f"module_c.aux_dim must be 0 or {N_LABELS} (the outdoor labels), got {self.module_c.aux_dim}")
         if not 0.0 <= self.dagger.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             problems.append("dagger.beta and beta_decay must lie in [0, 1]")
         if problems:

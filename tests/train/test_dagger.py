@@ -19,7 +19,7 @@ val_episodes = 2
 
 [module_c]
 d_c = 128
-aux_dim = 8
+aux_dim = 10
 
 [module_c.text]
 backbone = "config"
