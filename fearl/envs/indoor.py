@@ -137,8 +137,8 @@ class IndoorNavEnv(gym.Env):
         ``pose`` (mapless only): ``(3,)`` float32 ``((x+3)/6, (y+3)/6, (yaw+pi)/(2 pi))``
         clipped to ``[0, 1]``.
 
-    Reset options: ``{"layout": IndoorLayout, "goal": int}`` (either may be
-    omitted) fix the arena / the instructed goal instead of drawing them.
+    Reset options: ``{"layout": IndoorLayout, "goal": int, "instruction": str}`` (any may be
+    omitted) fix the arena / the instructed goal / the instruction text instead of drawing them.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(round(1.0 / (PHYSICS_DT * ACTION_REPEAT)))}
@@ -210,9 +210,9 @@ class IndoorNavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = sorted(set(options) - {"layout", "goal"})
+        unknown = sorted(set(options) - {"layout", "goal", "instruction"})
         if unknown:
-            raise EnvError(f"IndoorNavEnv.reset: unknown option(s) {unknown}; known: 'goal', 'layout'")
+            raise EnvError(f"IndoorNavEnv.reset: unknown option(s) {unknown}; known: 'goal', 'instruction', 'layout'")
         layout = options.get("layout")
         if layout is None:
             layout = generate_layout(self.np_random, self.layout_config)
@@ -225,6 +225,11 @@ class IndoorNavEnv(gym.Env):
             raise EnvError(f"IndoorNavEnv.reset: option 'goal' must be 0, 1 or 2, got {goal!r}")
         self.goal = int(goal)
         self.instruction = sample_instruction("indoor", self.goal, self.np_random)
+        if "instruction" in options:  # e.g. a held-out paraphrase (fearl eval --instructions)
+            given = options["instruction"]
+            if not isinstance(given, str) or not given.strip():
+                raise EnvError(f"IndoorNavEnv.reset: option 'instruction' must be a non-empty string, got {given!r}")
+            self.instruction = given
         self._tokens = text.tokenize(self.instruction)
         self._build(layout)
         self.pose = tuple(float(v) for v in layout.start)

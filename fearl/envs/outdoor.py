@@ -158,13 +158,14 @@ class OutdoorNavEnv(gym.Env):
         """Draw targets, goal, start pose and instruction from ``self.np_random``.
 
         ``options`` (optional): ``"goal"`` (0-2), ``"pose"`` ``(x, y, psi)``
-        (m, m, rad), ``"targets"`` ``(3, 2)`` m.
+        (m, m, rad), ``"targets"`` ``(3, 2)`` m, ``"instruction"`` (str, replaces the
+        sampled one: held-out paraphrases).
         """
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"goal", "pose", "targets"}
+        unknown = set(options) - {"goal", "pose", "targets", "instruction"}
         if unknown:
-            raise EnvError(f"unknown reset options {sorted(unknown)}; expected goal, pose, targets")
+            raise EnvError(f"unknown reset options {sorted(unknown)}; expected goal, pose, targets, instruction")
         rng = self.np_random
         targets, goal, pose = self._sample_layout(rng)
         if "targets" in options:
@@ -181,6 +182,11 @@ class OutdoorNavEnv(gym.Env):
         self.targets, self.goal, self._pose = targets, goal, pose
         self._path = [pose[:2]]
         self.instruction = sample_instruction("outdoor", goal, rng)
+        if "instruction" in options:  # e.g. a held-out paraphrase (fearl eval --instructions)
+            text = options["instruction"]
+            if not isinstance(text, str) or not text.strip():
+                raise EnvError(f"instruction must be a non-empty string, got {text!r}")
+            self.instruction = text
         self._tokens = tokenize(self.instruction)
         self._onehot = np.zeros(N_TARGETS, dtype=np.float32)
         self._onehot[goal] = 1.0
