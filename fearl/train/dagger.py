@@ -40,7 +40,7 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.config import ModuleCConfig, VisionConfig
-from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, env_entry, make_env, setup_torch
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings
 from fearl.train.teacher import TeacherConfig
@@ -92,7 +92,7 @@ def _student_cfg() -> ModuleCConfig:
 
 
 def _imitation_cfg() -> ImitationConfig:
-    return ImitationConfig(episodes=200, rounds=4, round_episodes=100, beta=0.5, max_steps=40, epochs=10,
+    return ImitationConfig(episodes=200, random_states=4000, rounds=4, round_episodes=100, beta=0.5, max_steps=40, epochs=10,
                            round_epochs=6, batch_size=64, lr=1e-3, aux_weight=1.0, aux_groups=(2, 4, 6, 8),
                            head_epochs=60, val_episodes=50)
 
@@ -107,7 +107,8 @@ class DAggerConfig:
         teacher: PPO of the low-dim teacher; ``teacher_path`` loads a saved ``teacher.zip`` instead.
         module_c: the student's Module C (its ``aux_dim`` must be 10 or 0: :func:`outdoor_labels`).
         pi: Module S hidden widths.
-        dagger: data collection and fitting (``episodes`` teacher-only episodes in round 0, ``rounds``
+        dagger: data collection and fitting (``episodes`` teacher-only episodes in round 0 plus
+            ``random_states`` single labelled views of fresh layouts (seeds ``300_000 + i``), ``rounds``
             rounds of ``round_episodes``, ``beta`` the teacher's share in round 1, the epochs, the
             certified head stage ``head_*``); ``aux_groups`` split the 10 labels into 5 pairs.
         beta_decay: ``beta_r = beta * beta_decay^(r-1)``.
@@ -223,6 +224,10 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
         module_c.eval()
         eps = [collect(denv, teacher.act, buf, seed=seed0 + i, beta=beta, rng=rng, module_c=module_c,
                        head=head if r > 0 else None, max_steps=cfg.max_steps) for i in range(n_ep)]
+        if r == 0:  # one labelled view per fresh layout: many layouts for the ViT to localise the target
+            for i in range(dcfg.random_states):
+                obs, _ = denv.reset(seed=STATE_SEED0 + i)
+                buf.add(obs, int(teacher.act(denv)), outdoor_labels(denv))
         mixed = float(np.mean([e["success"] for e in eps])) if eps else float("nan")
         log(f"[dagger {r}] beta {beta:.3f}: {len(buf)} labelled states (mixed-policy success {mixed:.2f})")
         fit(module_c, head, buf, epochs=dcfg.epochs if r == 0 else dcfg.round_epochs, cfg=dcfg, cert=cert,

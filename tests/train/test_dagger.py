@@ -37,6 +37,7 @@ intermediate = 32
 
 [dagger]
 episodes = 2
+random_states = 3
 rounds = 1
 round_episodes = 2
 beta = 0.5
@@ -71,6 +72,7 @@ def test_dagger_smoke(tmp_path):
     # round 0 is the teacher alone; round 1 mixes with beta = 0.5 and aggregates
     assert [r["beta"] for r in t["dagger_rounds"]] == [1.0, 0.5]
     assert t["dagger_rounds"][1]["samples"] > t["dagger_rounds"][0]["samples"]
+    assert t["dagger_rounds"][0]["samples"] >= 3 + 2  # random layout views + teacher episodes
     assert "## DAgger" in (out / "model_card.md").read_text()
     net = load_onnx(out / "module_s.onnx")
     assert (net.input_dim, net.output_dim) == (3 + 128, 4)
