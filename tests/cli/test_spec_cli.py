@@ -28,7 +28,8 @@ def test_check_shipped_specs_prints_tables():
         assert name in r.stdout
     assert "forbid TurnLeft, Forward" in r.stdout and "lidar_9..lidar_11 in [0, 0.2]" in r.stdout
     assert "10%" in r.stdout and "36%" in r.stdout  # playground shares (one boundary strip; all four)
-    assert r.stdout.count("warning: conflict:") == 4  # indoor, acknowledged with (option conflicts warn)
+    # indoor and indoor-vla (same properties, z 12 / 16), acknowledged with (option conflicts warn)
+    assert r.stdout.count("warning: conflict:") == 8
     assert r.stderr == ""
 
 
