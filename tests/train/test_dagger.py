@@ -120,3 +120,64 @@ def test_resize_matches_module_c_resize():
     ref = torch.nn.functional.interpolate(t, size=(32, 32), mode="bilinear", align_corners=False)[0].permute(1, 2, 0)
     assert obs["image"].shape == (32, 32, 3)
     assert float((torch.from_numpy(obs["image"]).float() / 255.0 - ref).abs().max()) <= 0.5 / 255 + 1e-6
+
+
+def test_collect_executes_the_student_and_labels_with_the_teacher():
+    """beta = 0: every executed action is the student's; every visited state gets the teacher's label."""
+    import torch
+
+    from fearl.train.common import make_env
+    from fearl.train.dagger import collect
+    from fearl.train.imitation import Buffer
+
+    class ZeroC(torch.nn.Module):
+        d_c = 4
+
+        def forward(self, images, texts):
+            return torch.zeros(len(texts), 4)
+
+    head = torch.nn.Linear(3 + 4, 4)
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.copy_(torch.tensor([0.0, 5.0, 0.0, 0.0]))  # the student always walks Backward (1)
+    env = make_env("fearl/OutdoorNav-v0", max_steps=6, render_image=False)
+
+    def teacher(e):
+        return 2  # the teacher always says TurnLeft
+
+    buf = Buffer()
+    env = _NoImage(env)
+    ep = collect(env, teacher, buf, seed=0, beta=0.0, rng=np.random.default_rng(0), module_c=ZeroC(), head=head,
+                 max_steps=6)
+    assert ep["steps"] == len(buf) >= 1
+    assert set(buf.a) == {2}  # labels are the teacher's
+    # the executed actions were the student's: yaw never changed (no turns), the robot moved
+    pose = env.unwrapped.privileged_state()["pose"]
+    assert abs(float(pose[2]) - buf_yaw0(buf)) < 1e-5
+    start = (buf.aux[0][2:4] + 1.0) * 8.0  # robot (x, y) / 8 - 1 at the first state
+    assert float(np.hypot(*(pose[:2] - start))) > 0.4  # walked (Backward 0.5 m per step) instead of turning
+
+
+def buf_yaw0(buf):
+    # outdoor_labels()[4:6] are cos/sin of the yaw at each visited state
+    c, s = buf.aux[0][4], buf.aux[0][5]
+    return float(np.arctan2(s, c))
+
+
+class _NoImage:
+    """A stand-in image for an env built with render_image=False (collect stores obs['image'])."""
+
+    def __init__(self, env):
+        self.env = env
+        self.unwrapped = env.unwrapped
+
+    def _wrap(self, obs):
+        return {**obs, "image": np.zeros((8, 8, 3), dtype=np.uint8)}
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        return self._wrap(obs), info
+
+    def step(self, a):
+        obs, r, te, tr, info = self.env.step(a)
+        return self._wrap(obs), r, te, tr, info
