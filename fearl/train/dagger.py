@@ -105,12 +105,14 @@ class DAggerConfig:
         seed, threads: reproducibility, torch threads.
         spec: spec file (default: the env's shipped one).
         teacher: PPO of the low-dim teacher; ``teacher_path`` loads a saved ``teacher.zip`` instead.
-        module_c: the student's Module C (its ``aux_dim`` must be 10 or 0: :func:`outdoor_labels`).
+        module_c: the student's Module C; its aux head regresses the first ``aux_dim`` (0-10) of
+            :func:`outdoor_labels` (2 = the instructed target's position only).
         pi: Module S hidden widths.
         dagger: data collection and fitting (``episodes`` teacher-only episodes in round 0 plus
             ``random_states`` single labelled views of fresh layouts (seeds ``300_000 + i``), ``rounds``
             rounds of ``round_episodes``, ``beta`` the teacher's share in round 1, the epochs, the
-            certified head stage ``head_*``); ``aux_groups`` split the 10 labels into 5 pairs.
+            certified head stage ``head_*``; ``round_epochs = 0`` freezes Module C after round 0, so
+            later rounds train Module S alone on cached z); ``aux_groups`` split the labels into groups.
         beta_decay: ``beta_r = beta * beta_decay^(r-1)``.
         certified: the CROWN-IBP term settings (weight 0 turns the head stage's term off).
         max_steps: horizon ``T`` (paper: 40).
@@ -132,8 +134,9 @@ class DAggerConfig:
 
     def __post_init__(self) -> None:
         problems = []
-        if self.module_c.aux_dim not in (0, N_LABELS):
-            problems.append(f"module_c.aux_dim must be 0 or {N_LABELS} (the outdoor labels), got {self.module_c.aux_dim}")
+        if not 0 <= self.module_c.aux_dim <= N_LABELS:
+            problems.append(f"module_c.aux_dim must be in [0, {N_LABELS}] (a prefix of the outdoor labels), "
+                            f"got {self.module_c.aux_dim}")
         if not 0.0 <= self.dagger.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             problems.append("dagger.beta and beta_decay must lie in [0, 1]")
         if problems:

@@ -181,3 +181,13 @@ class _NoImage:
     def step(self, a):
         obs, r, te, tr, info = self.env.step(a)
         return self._wrap(obs), r, te, tr, info
+
+
+def test_aux_dim_is_a_prefix_of_the_outdoor_labels():
+    from fearl.errors import ConfigError
+    from fearl.policy.config import ModuleCConfig
+    from fearl.train.dagger import DAggerConfig
+
+    assert DAggerConfig(module_c=ModuleCConfig(d_c=128, aux_dim=2)).module_c.aux_dim == 2
+    with pytest.raises(ConfigError):
+        DAggerConfig(module_c=ModuleCConfig(d_c=128, aux_dim=11))
