@@ -114,6 +114,63 @@ def ppo(
     train_ppo(env, cfg, out, log=typer.echo, config_text=text)
 
 
+@app.command("dagger")
+@handle_errors
+def dagger(
+    env: str = typer.Argument(..., help="outdoor"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with DAggerConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, teacher/, model_card.md)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """PPO teacher on low-dim state, then DAgger into the ViT student (Module C + Module S)."""
+    from fearl.train.common import load_config
+    from fearl.train.dagger import DAggerConfig, train_dagger
+
+    cfg = load_config(DAggerConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_dagger(env, cfg, out, log=typer.echo, config_text=text)
+
+
+@app.command("sft")
+@handle_errors
+def sft(
+    env: str = typer.Argument(..., help="indoor"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with SFTConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md, ...)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """SFT of the structured Module C (LM + LoRA -> goal, ViT -> labels), then PPO of Module S on it frozen."""
+    from fearl.train.common import load_config
+    from fearl.train.sft import SFTConfig, train_sft
+
+    cfg = load_config(SFTConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_sft(env, cfg, out, log=typer.echo, config_text=text)
+
+
+@app.command("vla")
+@handle_errors
+def vla(
+    env: str = typer.Argument(..., help="indoor"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with VLATrainConfig fields"),
+    out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md)"),
+    backbone: Optional[str] = typer.Option(None, "--backbone",
+                                           help="local SmolVLM folder (e.g. SmolVLM2-256M-Video-Instruct); "
+                                                "default: the config's (a tiny random-init SmolVLM)"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto | cuda | cpu (default: the config's)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """PPO end to end through the VLA Module C (SmolVLM + LoRA on the LM attention + 2-layer MLP adapter)."""
+    from fearl.train.common import load_config
+    from fearl.train.vla import VLATrainConfig, train_vla
+
+    if device is not None and device not in ("auto", "cuda", "cpu"):
+        raise ConfigError(f"--device must be auto, cuda or cpu, got {device!r}")
+    cfg = load_config(VLATrainConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if config is not None and seed is None else None
+    train_vla(env, cfg, out, backbone=backbone, device=device, log=typer.echo, config_text=text)
+
+
 @app.command("card")
 @handle_errors
 def card(
