@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -34,6 +33,9 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
+    from fearl.bench import BenchRun
+
+    run = BenchRun("vla", args)
 
     from fearl.train.common import setup_torch
 
@@ -61,11 +63,11 @@ def main() -> None:
            "parameters": n_params, "trainable_parameters": n_train, "image_tokens": int(mc.backbone.image_seq_len),
            "threads": args.threads, "build_s": round(build_s, 2), "infer_s": round(infer_s, 3),
            "train_s_per_sample": round(train_s, 3), "ppo_epochs": args.epochs,
-           "per_env_step_s": round(infer_s + args.epochs * train_s, 3), "machine": platform.processor() or platform.machine(),
+           "per_env_step_s": round(infer_s + args.epochs * train_s, 3),
            "note": "shared 2-core machine; upper bounds of cost"}
     print(json.dumps(res, indent=1))
     out = Path(__file__).parent / "results" / "vla.json"
-    out.write_text(json.dumps(res, indent=1) + "\n")
+    run.write(out, **res)
 
 
 if __name__ == "__main__":

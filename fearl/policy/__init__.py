@@ -20,4 +20,5 @@ Nothing here is imported by ``import fearl`` or by the verifier: torch stays
 out of the verification path (``tests/test_imports.py``).
 """
 
-__all__ = ["acting", "config", "deployed", "lora", "module_c", "module_s", "sb3", "text", "vision"]
+__all__ = ["acting", "config", "deployed", "lora", "module_c", "module_s", "registry", "sb3", "structured", "text",
+           "vision", "vla"]

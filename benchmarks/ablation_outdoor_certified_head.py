@@ -6,7 +6,7 @@ Loads a round checkpoint's Module C (CKPT/module_c), collects 150 teacher episod
 for 100 epochs), then reports greedy validation success (30 episodes, seeds 900_000 + i) and
 the sampled CROWN-IBP certified share.
 
-Usage: python benchmarks/bench_outdoor_certified_head.py CKPT TEACHER
+Usage: python benchmarks/ablation_outdoor_certified_head.py CKPT TEACHER
 Measured 2026-12-15 on the first run's round-0 checkpoint (ViT 64 px, 4 k states): every
 certified setting reached a sampled share of 100 % (and `fearl verify --backend enumerate`
 proves the weight-1 head for all z in 0.6 s) with per-step accuracy 0.195 and 0 % success;

@@ -6,7 +6,7 @@ from the simulator, 200 episodes per round, beta = 0.5^r, 150 epochs per round, 
 validation on seeds 900_000 + i (50 episodes).  Needs a teacher: TEACHER (default
 out/teacher_saved/teacher.zip, written by `fearl train dagger outdoor`).
 
-Usage: python benchmarks/bench_outdoor_privileged_head.py [TEACHER]
+Usage: python benchmarks/ablation_outdoor_privileged_head.py [TEACHER]
 Measured 2026-12-15 (shared 2-core machine): target: round 0 50 %, rounds 1-3 100 %;
 local: 100 % from round 0.
 """
