@@ -75,7 +75,14 @@ MODELS = {"playground": "playground", "indoor_nav": "indoor", "outdoor_nav": "ou
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_export_writes_one_file_per_property_box(path, tmp_path):
     spec = load_spec(path)
-    model = ROOT / "models" / MODELS[path.stem] / "module_s.onnx"
+    if path.stem in MODELS:
+        model = ROOT / "models" / MODELS[path.stem] / "module_s.onnx"
+    else:  # a spec without a shipped model (indoor_nav_vla): a random head of its input size
+        from fearl.nn import Network
+        from fearl.nn.onnx_io import save_onnx
+
+        model = tmp_path / "module_s.onnx"
+        save_onnx(Network.random([spec.d_s + spec.d_c, 32, 32, len(spec.output_names)], seed=0), model)
     files = export_vnnlib(spec, tmp_path / "out", model=str(model), timeout_s=30)
     assert len(files) == sum(len(p.sensor_boxes) for p in spec.properties)
     rows = (tmp_path / "out" / "instances.csv").read_text().splitlines()
