@@ -35,7 +35,7 @@ import numpy as np
 from fearl.nn.network import Network
 from fearl.result import EXACT, Result, Status
 from fearl.solvers import bounds as bd
-from fearl.solvers.falsify import _first_replayed, pgd, scores
+from fearl.solvers.margin import first_replayed, pgd, scores
 from fearl.solvers.query import Query
 
 
@@ -90,7 +90,51 @@ def _unstable_counts(layer_bounds) -> np.ndarray:
 
 
 def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.random.Generator):
-    """The BaB loop; returns ``(status, cex, reason, stats)``."""
+    """The BaB loop; returns ``(status, cex, reason, stats)``.
+
+    With ``cfg.portfolio`` the root-box MILP races beside the loop
+    (:class:`fearl.solvers.portfolio.MilpRace`); whichever engine decides first
+    answers and the other is cancelled.
+    """
+    box: list = [None]  # the race, once _search has started it
+    try:
+        st, cex, why, stats = _search(net, query, cfg, deadline, rng, box)
+        race = box[0]
+        if race is not None and st is Status.UNKNOWN and race.running:
+            # the search could not decide (an answer inside the MILP margin): let the MILP finish
+            wait = None if deadline is None else max(0.0, deadline - time.perf_counter())
+            got = _race_answer(net, query, race, wait if wait is not None else 1e9, stats)
+            if got is not None:
+                return got
+        if race is not None:
+            stats.setdefault("winner", "bab")
+            stats["race_milp"] = "cancelled" if race.running else race.answer[0].value
+        return st, cex, why, stats
+    finally:
+        if box[0] is not None:
+            box[0].cancel()
+
+
+def _race_answer(net, query, race, wait: float, stats: dict):
+    """The raced MILP's decision as a search result (its witness re-replayed here), or ``None``."""
+    ans = race.poll(wait)
+    if ans is None:
+        return None
+    st, x, why, ms = ans
+    if st is Status.HOLDS:
+        out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0))
+        return Status.HOLDS, None, "", out
+    if st is Status.VIOLATED and x is not None:
+        from fearl.solvers.replay import replay
+
+        cex, _ = replay(net, query, x)
+        if cex is not None:
+            out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0))
+            return Status.VIOLATED, cex, "", out
+    return None
+
+
+def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.random.Generator, race_box: list):
     from fearl.solvers import milp
 
     t_start = time.perf_counter()
@@ -103,6 +147,14 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
 
     def timed_out() -> bool:
         return deadline is not None and time.perf_counter() >= deadline
+
+    def raced():
+        """The raced MILP's decision, if it has one now (``None`` otherwise)."""
+        race = race_box[0]
+        if race is None or not race.running:
+            return None
+        got = _race_answer(net, query, race, 0.0, _fin(stats, t_start))
+        return got
 
     # root falsification (corners, samples, PGD)
     t = time.perf_counter()
@@ -118,6 +170,9 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
     per_node = 0.0  # worst seconds of bounding per node seen so far
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
     while lo_s.shape[0]:
+        got = raced()
+        if got is not None:
+            return got
         if timed_out():
             return Status.TIMEOUT, None, f"deadline reached with {lo_s.shape[0]} open boxes", _fin(stats, t_start)
         stats["levels"] += 1
@@ -158,19 +213,28 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
                 owner.append(rep)
             X, own = np.vstack(pts), np.concatenate(owner)
             S, _ = scores(net, X, A, b, sl)
-            cex = _first_replayed(net, query, X, S)
+            cex = first_replayed(net, query, X, S)
             if cex is None and cfg.pgd_steps:
                 top = np.argsort(S, kind="stable")[: min(8, S.size)]
                 Xp = pgd(net, X[top], lo[own[top]], hi[own[top]], A, b, sl, max(3, cfg.pgd_steps // 4))
                 Sp, _ = scores(net, Xp, A, b, sl)
-                cex = _first_replayed(net, query, Xp, Sp)
+                cex = first_replayed(net, query, Xp, Sp)
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
+        if (cfg.portfolio and race_box[0] is None and stats["levels"] == 1 and not leaf[0]
+                and time.perf_counter() - t_start >= cfg.portfolio_after):
+            from fearl.solvers.portfolio import MilpRace
+
+            race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=[(p[0], q[0]) for p, q in lbs])
+            stats["race_started"] = round(time.perf_counter() - t_start, 6)
         for i in np.flatnonzero(leaf):
+            got = raced()
+            if got is not None:
+                return got
             if timed_out():
                 return Status.TIMEOUT, None, "deadline reached before a leaf MILP", _fin(stats, t_start)
             t = time.perf_counter()

@@ -158,7 +158,15 @@ class BabConfig:
             Measured (load ~4): on 2x32 Module S boxes with z over all of Z,
             1.0 needed about half the nodes of 0.0; on ACAS Xu 1_1 prop 3,
             0.0-0.3 needed ~5,800 nodes and 1.0 about 23,000.
-        milp: configuration of the leaf MILPs.
+        portfolio: race the MILP on the whole box in a child process beside
+            the search (:mod:`fearl.solvers.portfolio`) once the root is
+            neither proved nor a MILP leaf; the first decision wins, the
+            other engine is killed.  The status does not depend on it; the
+            witness may (``False``: bit-reproducible single-process runs).
+        portfolio_after: seconds of search before the race may start (it
+            starts at the end of the first level, if this much time has
+            passed by then; otherwise no race).
+        milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
     split: str = "smart"
@@ -169,6 +177,8 @@ class BabConfig:
     samples_per_node: int = 4
     pgd_steps: int = 20
     unstable_weight: float = 1.0
+    portfolio: bool = True
+    portfolio_after: float = 0.0
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:
@@ -178,5 +188,7 @@ class BabConfig:
             raise ValueError("milp_unstable >= 0, max_depth >= 1 and batch >= 1 are required")
         if self.unstable_weight < 0:
             raise ValueError("unstable_weight must be >= 0")
+        if not self.portfolio_after >= 0:
+            raise ValueError("portfolio_after must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
             raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")

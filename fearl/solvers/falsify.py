@@ -5,7 +5,9 @@ projected sign-gradient attack (PGD) on the margin of the *most violated*
 unsafe polytope.  The margin of polytope ``k`` at ``x`` is
 ``max_i (A_k,i f(x) - b_k,i)`` (``<= 0``: ``f(x)`` is inside, i.e. unsafe);
 the net is piecewise linear so its gradient is one backward matrix pass per
-point.  Everything is batched numpy; only witnesses that pass
+point.  Everything is batched numpy (margin, gradient and PGD live in
+:mod:`fearl.solvers.margin`, shared with the for-all-z decisions: BLAS
+screening, sign-exact against the canonical forward); only witnesses that pass
 :func:`fearl.solvers.replay.replay` are returned.
 """
 
@@ -15,8 +17,10 @@ import numpy as np
 
 from fearl.nn.network import Network
 from fearl.result import Counterexample
+from fearl.solvers.margin import first_replayed, gradients, pgd, scores
 from fearl.solvers.query import Query
-from fearl.solvers.replay import replay
+
+__all__ = ["falsify", "gradients", "pgd", "scores"]
 
 
 def _stack(query_or_unsafe):
@@ -24,39 +28,6 @@ def _stack(query_or_unsafe):
 
     unsafe = getattr(query_or_unsafe, "unsafe", query_or_unsafe)
     return _rows(unsafe)
-
-
-def scores(net: Network, X: np.ndarray, A: np.ndarray, b: np.ndarray, sl: list[slice]):
-    """Unsafe score of points ``X`` ``(P, n_in)``: ``min_k margin_k`` (``<= 0``: unsafe).
-
-    Returns ``(score (P,), row (P,))`` where ``row`` is the stacked row index
-    attaining the max of the minimising polytope (``-1`` for a row-less one).
-    """
-    Y = net.forward(X)
-    R = Y @ A.T - b if A.shape[0] else np.zeros((X.shape[0], 0))
-    P = X.shape[0]
-    best = np.full(P, np.inf)
-    row = np.full(P, -1, dtype=np.int64)
-    for s in sl:
-        if s.stop == s.start:  # every output is unsafe
-            m = np.full(P, -np.inf)
-            r = np.full(P, -1, dtype=np.int64)
-        else:
-            r = s.start + np.argmax(R[:, s], axis=1)
-            m = R[np.arange(P), r]
-        better = m < best
-        best = np.where(better, m, best)
-        row = np.where(better, r, row)
-    return best, row
-
-
-def gradients(net: Network, X: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """``d (C_p f(x_p)) / d x_p`` for points ``X (P, n_in)`` and rows ``C (P, n_out)``."""
-    masks = [p > 0.0 for p in net.pre_activations(X)[:-1]]
-    g = C @ net.weights[-1]
-    for j in range(net.n_layers - 2, -1, -1):
-        g = (g * masks[j]) @ net.weights[j]
-    return g
 
 
 def _corners(lo: np.ndarray, hi: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -68,40 +39,6 @@ def _corners(lo: np.ndarray, hi: np.ndarray, k: int, rng: np.random.Generator) -
     else:
         bits = rng.random((k, n)) < 0.5
     return np.where(bits, hi, lo)
-
-
-def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, steps: int) -> np.ndarray:
-    """Sign-gradient descent on the unsafe score, projected into each point's box.
-
-    ``lo``/``hi`` are ``(n_in,)`` or per point ``(P, n_in)``.  Step sizes go
-    from 10% to 0.5% of the box width (geometric).
-    """
-    if steps <= 0 or X.shape[0] == 0 or A.shape[0] == 0:
-        return X
-    width = hi - lo
-    alphas = np.geomspace(0.1, 0.005, steps)
-    best_x = X.copy()
-    best_s, _ = scores(net, X, A, b, sl)
-    for a in alphas:
-        _, row = scores(net, X, A, b, sl)
-        C = A[np.maximum(row, 0)]
-        g = gradients(net, X, C)
-        X = np.clip(X - a * width * np.sign(g), lo, hi)
-        s, _ = scores(net, X, A, b, sl)
-        imp = s < best_s
-        best_x[imp] = X[imp]
-        best_s[imp] = s[imp]
-    return best_x
-
-
-def _first_replayed(net, query, X, s) -> Counterexample | None:
-    for i in np.argsort(s, kind="stable"):
-        if s[i] > 0:
-            break
-        cex, _ = replay(net, query, X[i])
-        if cex is not None:
-            return cex
-    return None
 
 
 def falsify(
@@ -156,10 +93,10 @@ def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_star
         cands.append(lo + rng.random((n_samples, lo.size)) * (hi - lo))
     X = np.vstack(cands)
     S = np.concatenate([scores(net, X[i : i + batch], A, b, sl)[0] for i in range(0, X.shape[0], batch)])
-    cex = _first_replayed(net, query, X, S)
+    cex = first_replayed(net, query, X, S)
     if cex is not None or pgd_steps <= 0 or pgd_starts <= 0:
         return cex
     start = X[np.argsort(S, kind="stable")[:pgd_starts]]
     Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps)
     Sp, _ = scores(net, Xp, A, b, sl)
-    return _first_replayed(net, query, Xp, Sp)
+    return first_replayed(net, query, Xp, Sp)

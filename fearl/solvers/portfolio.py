@@ -1,0 +1,142 @@
+"""A second engine raced beside the branch and bound: the MILP on the whole box.
+
+The input-splitting search (:mod:`fearl.solvers.bab`) and the big-M MILP
+(:mod:`fearl.solvers.milp`) are each fast where the other is slow: the search
+proves wide, nearly linear boxes with a few bound calls; the MILP finds deep,
+corner-located violations in 2x32 heads over wide context boxes that the
+search needs 10^5 nodes for (the "new user" playground property: 60 s timeout
+vs 4 s).  :class:`MilpRace` runs :func:`fearl.solvers.milp.decide_box` on the
+root box in a forked child process while the parent keeps searching; the
+parent polls it between search levels, takes its answer if it is a decision,
+and kills it (``SIGKILL`` on the child's pid) as soon as either side decides.
+
+Soundness is unchanged: the child's ``HOLDS`` is the MILP's own (margin-
+enlarged unsafe set, trust range, exact z3 re-check; docs/soundness.md), and
+its witness is replayed again in the parent (canonical float64 forward) before
+it is reported.  An ``UNKNOWN``/``TIMEOUT``/``ERROR`` from the child is
+ignored: the search goes on alone.
+
+Determinism: both engines are deterministic and complete, so the *status* does
+not depend on which finishes first (except answers inside the MILP's margin,
+which are ``UNKNOWN`` either way or re-decided exactly); the witness and the
+statistics may (``stats["winner"]`` says which engine answered).  Set
+``BabConfig.portfolio = False`` for bit-reproducible runs.
+
+Only on POSIX (``os.fork``); elsewhere, or if the fork fails, there is no race.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import select
+import signal
+import time
+
+from fearl.result import Status
+
+
+class MilpRace:
+    """The root-box MILP in a child process.
+
+    Args:
+        net: the network.
+        query: the whole query (box + unsafe set).
+        cfg: :class:`fearl.solvers.configs.MilpConfig` of the MILP.
+        deadline: absolute ``time.perf_counter()`` limit (the clock is
+            system-wide, so the child honours the same deadline).
+        layer_bounds: optional neuron bounds of the root box (big-M constants).
+    """
+
+    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None) -> None:
+        self.pid: int | None = None
+        self.fd: int | None = None
+        self.started = time.perf_counter()
+        self.answer: tuple | None = None
+        if not hasattr(os, "fork"):
+            return
+        r, w = os.pipe()
+        try:
+            pid = os.fork()
+        except OSError:
+            os.close(r)
+            os.close(w)
+            return
+        if pid == 0:  # child: decide, send, exit without running any of the parent's cleanup
+            code = 0
+            try:
+                os.close(r)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                from fearl.solvers import milp
+                from fearl.solvers.bounds import single_blas
+
+                try:
+                    with single_blas():
+                        st, cex, why, stats = milp.decide_box(net, query, cfg, deadline, layer_bounds=layer_bounds)
+                    payload = (st.value, None if cex is None else cex.x, why, stats)
+                except Exception as exc:  # reported as an error answer, which the parent ignores
+                    payload = (Status.ERROR.value, None, f"{type(exc).__name__}: {exc}", {})
+                data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+                with os.fdopen(w, "wb") as f:
+                    f.write(data)
+            except BaseException:
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(w)
+        self.pid, self.fd = pid, r
+
+    @property
+    def running(self) -> bool:
+        return self.pid is not None and self.answer is None
+
+    def poll(self, wait: float = 0.0):
+        """The child's answer ``(status, x or None, reason, stats)`` once it has one, else ``None``.
+
+        Args:
+            wait: seconds to block waiting for it (0: just look).
+        """
+        if self.answer is not None or self.fd is None:
+            return self.answer
+        ready, _, _ = select.select([self.fd], [], [], max(0.0, wait))
+        if not ready:
+            return None
+        chunks = []
+        while True:
+            b = os.read(self.fd, 1 << 16)
+            if not b:
+                break
+            chunks.append(b)
+        self._reap(kill=False)
+        try:
+            st, x, why, stats = pickle.loads(b"".join(chunks))
+            self.answer = (Status(st), x, why, stats)
+        except Exception:  # the child died without an answer (killed, out of memory)
+            self.answer = (Status.ERROR, None, "portfolio MILP process ended without an answer", {})
+        return self.answer
+
+    def cancel(self) -> None:
+        """Kill the child (if still running) and release its resources."""
+        self._reap(kill=True)
+
+    def _reap(self, kill: bool) -> None:
+        if self.pid is not None:
+            if kill:
+                try:
+                    os.kill(self.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            try:
+                os.waitpid(self.pid, 0)
+            except ChildProcessError:
+                pass
+            self.pid = None
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+    def __del__(self) -> None:  # never leave a child behind
+        try:
+            self.cancel()
+        except Exception:
+            pass
