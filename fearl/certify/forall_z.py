@@ -28,6 +28,7 @@ import numpy as np
 
 from fearl.box import Box
 from fearl.nn.network import Network
+from fearl.solvers.margin import margin_and_grad, unsafe_margin
 from fearl.spec.property import UnsafeSet
 
 
@@ -53,51 +54,18 @@ class PointVerdicts:
 
 
 # --------------------------------------------------------------------------- margins
-def _rows(unsafe: UnsafeSet):
-    polys = unsafe.polytopes
-    return [(p.A, p.b) for p in polys]
-
-
-def unsafe_margin(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> np.ndarray:
-    """``min_k max_i (A_ki f(x) - b_ki)`` per row of ``x``: ``<= 0`` iff unsafe (float64)."""
-    y = net.forward(x)
-    best = np.full(x.shape[0], np.inf)
-    for A, b in _rows(unsafe):
-        if A.shape[0] == 0:
-            return np.full(x.shape[0], -np.inf)
-        best = np.minimum(best, np.max(y @ A.T - b, axis=1))
-    return best
+# One implementation of the margin and its gradient: fearl.solvers.margin
+# (unsafe_margin is re-exported here for the certification modules).
+__all__ = ["PointVerdicts", "decide_points", "falsify_points", "joint_points_safe", "prove_points",
+           "split_z_prove", "unsafe_margin"]
 
 
 def _margin_and_grad(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray]:
     """Unsafe margin and its (sub)gradient w.r.t. the inputs, batched (``(B,)``, ``(B, n_in)``)."""
-    hs, masks = [], []
-    h = x
-    last = net.n_layers - 1
-    for i, (w, b) in enumerate(zip(net.weights, net.biases)):
-        h = h @ w.T + b
-        if i < last:
-            masks.append(h > 0)
-            h = np.maximum(h, 0.0)
-    y = h
-    B = x.shape[0]
-    best = np.full(B, np.inf)
-    row = np.zeros((B, y.shape[1]))
-    for A, b in _rows(unsafe):
-        if A.shape[0] == 0:
-            continue
-        v = y @ A.T - b
-        i = np.argmax(v, axis=1)
-        m = v[np.arange(B), i]
-        better = m < best
-        best = np.where(better, m, best)
-        row[better] = A[i[better]]
-    g = row
-    for k in range(last, -1, -1):
-        g = g @ net.weights[k]
-        if k > 0:
-            g = g * masks[k - 1]
-    return best, g
+    from fearl.solvers.bounds import unsafe_rows
+
+    A, b, sl = unsafe_rows(unsafe)
+    return margin_and_grad(net, x, A, b, sl)
 
 
 # --------------------------------------------------------------------------- stages

@@ -225,6 +225,14 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
+        if stats["levels"] == 1 and not leaf[0] and cfg.root_pgd_starts:
+            # the root is open and no MILP leaf: a wider attack before splitting (~0.1 s on a 66-32-32-4 head)
+            t = time.perf_counter()
+            cex = falsify(net, query, rng=rng, n_samples=4 * cfg.root_pgd_starts, pgd_steps=cfg.root_pgd_steps,
+                          max_corners=cfg.root_pgd_starts, pgd_starts=cfg.root_pgd_starts)
+            stats["t_falsify"] += time.perf_counter() - t
+            if cex is not None:
+                return Status.VIOLATED, cex, "", _fin(stats, t_start)
         if (cfg.portfolio and race_box[0] is None and stats["levels"] == 1 and not leaf[0]
                 and time.perf_counter() - t_start >= cfg.portfolio_after):
             from fearl.solvers.portfolio import MilpRace

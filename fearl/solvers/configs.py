@@ -158,6 +158,12 @@ class BabConfig:
             Measured (load ~4): on 2x32 Module S boxes with z over all of Z,
             1.0 needed about half the nodes of 0.0; on ACAS Xu 1_1 prop 3,
             0.0-0.3 needed ~5,800 nodes and 1.0 about 23,000.
+        root_pgd_starts: when the root box is neither proved nor a MILP leaf,
+            a second, wider root attack: PGD from this many of the best of
+            ``4 x`` as many uniform samples and as many corners (0: none).
+            Measured: the playground "new user" property's violation is found
+            by 256 starts x 100 steps in ~0.1 s, not by 64 x 50.
+        root_pgd_steps: PGD steps of that attack.
         portfolio: race the MILP on the whole box in a child process beside
             the search (:mod:`fearl.solvers.portfolio`) once the root is
             neither proved nor a MILP leaf; the first decision wins, the
@@ -177,6 +183,8 @@ class BabConfig:
     samples_per_node: int = 4
     pgd_steps: int = 20
     unstable_weight: float = 1.0
+    root_pgd_starts: int = 256
+    root_pgd_steps: int = 100
     portfolio: bool = True
     portfolio_after: float = 0.0
     milp: MilpConfig = MilpConfig()
@@ -190,5 +198,7 @@ class BabConfig:
             raise ValueError("unstable_weight must be >= 0")
         if not self.portfolio_after >= 0:
             raise ValueError("portfolio_after must be >= 0")
+        if self.root_pgd_starts < 0 or self.root_pgd_steps < 0:
+            raise ValueError("root_pgd_starts and root_pgd_steps must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
             raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")

@@ -104,9 +104,10 @@ def test_leaves_go_to_milp_and_widest_split_is_also_exact():
 def test_deterministic_for_seed_and_stats():
     net = Network.random([4, 12, 12, 3], 11)
     q = Query(Box(-0.6 * np.ones(4), 0.6 * np.ones(4)), UnsafeSet.from_forbidden_actions([1], 3))
-    a = bab.decide(net, q, seed=5)
-    b = bab.decide(net, q, seed=5)
-    assert a.status is b.status
+    # the portfolio's winner depends on timing: bit-reproducible statistics need it off
+    a = bab.decide(net, q, seed=5, config={"portfolio": False})
+    b = bab.decide(net, q, seed=5, config={"portfolio": False})
+    assert a.status is b.status is bab.decide(net, q, seed=5).status
     for k in ("nodes", "proved", "max_depth", "milp_calls", "levels"):
         assert a.stats[k] == b.stats[k]
     if a.counterexample is not None:
