@@ -1,10 +1,13 @@
 """FEARL-shaped hard queries: exact (portfolio) vs milp alone vs Marabou, side by side.
 
-Family: generated (He-initialised, NOT trained) 2x32 heads ``[d_s + d_c, 32, 32, 4]``
-with ``d_s`` in {2, 3, 11} sensors and ``d_c`` in {8, 12, 64} context inputs.
-Query: a sensor sub-box (side 0.25, 0.2 for 11 sensors, at a seeded corner of
-``[0, 1]^d_s``) times the WHOLE context box ``[-1, 1]^d_c``; action 0 forbidden
-(unsafe iff ``y_0 >= y_j`` for every ``j``, ties unsafe).  Thin margins: a
+Family (24 queries): 2x32 heads of two kinds: generated (He-initialised,
+biases N(0, 1), NOT trained) ``[d_s + 8, 32, 32, 4]`` with ``d_s`` in {2, 3, 11},
+and the three shipped trained Module S heads (indoor d_s 11 / d_c 12, outdoor
+3 / 128, playground 2 / 64).  Query: a sensor sub-box (side 0.25, 0.2 for 11
+sensors, at a seeded corner of ``[0, 1]^d_s``) times the WHOLE context box
+``[-1, 1]^d_c`` ("full") or a seeded half-width sub-box of it ("part"); one
+seeded forbidden action (unsafe iff its score is >= every other, ties
+unsafe).  Thin margins: a
 strong falsifier (PGD from 256 starts) finds the most unsafe point it can;
 the forbidden action's bias is then shifted so that this point is unsafe by
 ``eps`` ("fail" instances, violated for sure) or safe by ``eps`` ("thin"
@@ -39,30 +42,56 @@ from fearl.solvers.query import Query
 from fearl.spec.property import UnsafeSet
 
 N_ACT = 4
-UNSAFE = UnsafeSet.from_forbidden_actions([0], N_ACT)
 
 
-def instance(d_s: int, d_c: int, kind: str, seed: int, eps: float = 0.01) -> tuple[Network, Query]:
-    """One generated head and its query (see the module docstring)."""
+MODELS = {"indoor": (11, 12), "outdoor": (3, 128), "playground": (2, 64)}
+
+
+def base_net(source: str, d_s: int, d_c: int, seed: int) -> Network:
+    """A shipped trained head (``source`` a model name) or a generated one (``"generated"``).
+
+    Generated heads are He-initialised ``[d_s + d_c, 32, 32, 4]`` nets with
+    biases ~ N(0, 1) (a random net with small biases has nearly every neuron
+    unstable on any box, unlike a trained head).
+    """
+    if source != "generated":
+        from fearl.nn.onnx_io import load_network
+
+        return load_network(Path(__file__).resolve().parents[1] / "models" / source / "module_s.onnx")
+    rng = np.random.default_rng([seed, d_s, d_c])
+    net = Network.random([d_s + d_c, 32, 32, N_ACT], rng)
+    return Network(net.weights, tuple(rng.normal(0.0, 1.0, b.shape) for b in net.biases), name="generated")
+
+
+def instance(source: str, d_s: int, d_c: int, kind: str, seed: int, *, z_part: bool = False,
+             eps: float = 0.01) -> tuple[Network, Query]:
+    """One head and its query (see the module docstring)."""
     from fearl.solvers.bounds import unsafe_rows
     from fearl.solvers.falsify import pgd, scores
 
-    rng = np.random.default_rng([seed, d_s, d_c])
-    net = Network.random([d_s + d_c, 32, 32, N_ACT], rng)
+    net = base_net(source, d_s, d_c, seed)
+    n_act = net.output_dim
+    rng = np.random.default_rng([seed, d_s, d_c, int(z_part), 7])
     side = 0.2 if d_s > 3 else 0.25
     s_lo = rng.uniform(0, 1 - side, d_s)
-    lo = np.concatenate([s_lo, -np.ones(d_c)])
-    hi = np.concatenate([s_lo + side, np.ones(d_c)])
-    A, b, sl = unsafe_rows(UNSAFE)
+    z_lo, z_hi = -np.ones(d_c), np.ones(d_c)
+    if z_part:  # a random half-width sub-box of Z
+        z_lo = rng.uniform(-1, 0, d_c)
+        z_hi = z_lo + 1.0
+    lo, hi = np.concatenate([s_lo, z_lo]), np.concatenate([s_lo + side, z_hi])
+    forbid = int(rng.integers(n_act))
+    unsafe = UnsafeSet.from_forbidden_actions([forbid], n_act)
+    A, b, sl = unsafe_rows(unsafe)
     X = lo + rng.random((2048, lo.size)) * (hi - lo)
     S, _ = scores(net, X, A, b, sl)
     Xp = pgd(net, X[np.argsort(S, kind="stable")[:256]], lo, hi, A, b, sl, 100)
     best = float(scores(net, Xp, A, b, sl)[0].min())  # <= 0: unsafe by |best|
     delta = best + eps if kind == "fail" else best - eps  # new score of that point: -eps / +eps
     bs = [np.array(x) for x in net.biases]
-    bs[-1][0] += delta
-    net = Network(net.weights, tuple(bs), name=f"hard-{d_s}-{d_c}-{kind}-{seed}")
-    return net, Query(Box(lo, hi), UNSAFE, name=net.name, d_s=d_s)
+    bs[-1][forbid] += delta
+    name = f"{source}-{d_s}-{d_c}-{'zpart' if z_part else 'zfull'}-{kind}-{seed}"
+    net = Network(net.weights, tuple(bs), name=name)
+    return net, Query(Box(lo, hi), unsafe, name=name, d_s=d_s)
 
 
 def _marabou(net: Network, q: Query, timeout: float) -> str:
@@ -99,11 +128,12 @@ def _marabou(net: Network, q: Query, timeout: float) -> str:
             iq.setLowerBound(p, 0.0)
         prev = post
     y = prev
-    for j in range(1, N_ACT):  # unsafe: y_j - y_0 <= 0 for all j
+    (P,) = q.polytopes  # one forbidden action: one polytope A y <= b
+    for a_row, b_i in zip(P.A, P.b):
         eq = MarabouCore.Equation(MarabouCore.Equation.LE)
-        eq.addAddend(1.0, y[j])
-        eq.addAddend(-1.0, y[0])
-        eq.setScalar(0.0)
+        for j in np.flatnonzero(a_row):
+            eq.addAddend(float(a_row[j]), y[j])
+        eq.setScalar(float(b_i))
         iq.addEquation(eq)
     opts = Marabou.createOptions(timeoutInSeconds=int(max(1, timeout)), verbosity=0)
     code, vals, _ = MarabouCore.solve(iq, opts, "")
@@ -157,24 +187,29 @@ def main() -> None:
     engines = [e for e in args.engines.split(",") if e]
     if "marabou" in engines:
         try:
-            import maraboupy  # noqa: F401
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "Tensorflow parser is unavailable"
+                import maraboupy.Marabou  # noqa: F401
         except ImportError:
             print("maraboupy not installed: Marabou skipped")
             engines.remove("marabou")
     run = BenchRun("fearl_hard", args)
+    cells = [("generated", d_s, 8) for d_s in (2, 3, 11)] + [(m, *MODELS[m]) for m in MODELS]
     rows = []
-    for d_s in (2, 3, 11):
-        for d_c in (8, 12, 64):
+    for source, d_s, d_c in cells:
+        for z_part in (False, True):
             for kind in ("fail", "thin"):
-                net, q = instance(d_s, d_c, kind, args.seed)
-                row = {"d_s": d_s, "d_c": d_c, "kind": kind}
+                net, q = instance(source, d_s, d_c, kind, args.seed, z_part=z_part)
+                row = {"source": source, "d_s": d_s, "d_c": d_c, "z": "part" if z_part else "full", "kind": kind}
                 for e in engines:
                     st, dt = timed(e, net, q, args.timeout)
                     row[e] = {"status": st, "seconds": round(dt, 3)}
                 decided = {row[e]["status"] for e in engines} & {"holds", "violated"}
                 row["truth"] = decided.pop() if len(decided) == 1 else ("disagree" if decided else "undecided")
                 rows.append(row)
-                print(f"d_s={d_s:2d} d_c={d_c:2d} {kind:4s} truth={row['truth']:9s} "
+                print(f"{source:10s} d_s={d_s:2d} d_c={d_c:3d} z={row['z']} {kind:4s} truth={row['truth']:9s} "
                       + "  ".join(f"{e}={row[e]['status']}/{row[e]['seconds']:.2f}s" for e in engines), flush=True)
     summary = {}
     for e in engines:
