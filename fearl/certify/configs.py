@@ -43,7 +43,11 @@ class EproveConfig:
         sample_from_depth: boxes shallower than this that bounds cannot prove
             are split without sampling (a bounds call per box is thousands of
             times cheaper than ``n`` forall-z point decisions); needs
-            ``prove_boxes``.
+            ``prove_boxes``.  Measured on the shipped Indoor model (paper
+            settings, 60 s cap, loaded 2-core machine): 4 -> 64 % certified in
+            140 s before; 12 -> 61 %, 16 -> 77 %, 20 -> 74 % in 60 s (the
+            sampled points were 99.7 % proved by bounds anyway: whole
+            sub-boxes are decided far more cheaply than 3500 points).
         z_split_rounds: rounds of batched z-splitting (all open points of a
             chunk together, one bounds call per round) after the falsifier.
         rescue_max: a box with more points open after bounds than this gets
@@ -70,7 +74,7 @@ class EproveConfig:
     drop_share: float = 0.01
     split: str = "distr"
     prove_boxes: bool = True
-    sample_from_depth: int = 4
+    sample_from_depth: int = 16
     z_split_rounds: int = 2
     rescue_max: int = 64
     exact_points: bool = True

@@ -50,5 +50,6 @@ def spec_of(net: Network, *props: Property, digest: str = "d" * 64) -> Spec:
 
 
 #: Small but valid probabilistic settings: 500 points cover 243 boxes at rho 2 %, delta 99 %.
-SMALL_EPROVE = {"n_points": 500, "rho": 0.02, "delta": 0.99, "max_depth": 10}
+# sample_from_depth 4 (the default before issue 12): these tests exercise the sampling stages
+SMALL_EPROVE = {"n_points": 500, "rho": 0.02, "delta": 0.99, "max_depth": 10, "sample_from_depth": 4}
 
