@@ -151,10 +151,9 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     def raced():
         """The raced MILP's decision, if it has one now (``None`` otherwise)."""
         race = race_box[0]
-        if race is None or not race.running:
+        if race is None or (race.answer is None and not race.running):
             return None
-        got = _race_answer(net, query, race, 0.0, _fin(stats, t_start))
-        return got
+        return _race_answer(net, query, race, 0.0, _fin(stats, t_start))
 
     # root falsification (corners, samples, PGD)
     t = time.perf_counter()
@@ -225,20 +224,25 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
-        if stats["levels"] == 1 and not leaf[0] and cfg.root_pgd_starts:
-            # the root is open and no MILP leaf: a wider attack before splitting (~0.1 s on a 66-32-32-4 head)
-            t = time.perf_counter()
-            cex = falsify(net, query, rng=rng, n_samples=4 * cfg.root_pgd_starts, pgd_steps=cfg.root_pgd_steps,
-                          max_corners=cfg.root_pgd_starts, pgd_starts=cfg.root_pgd_starts)
-            stats["t_falsify"] += time.perf_counter() - t
-            if cex is not None:
-                return Status.VIOLATED, cex, "", _fin(stats, t_start)
         if (cfg.portfolio and race_box[0] is None and stats["levels"] == 1 and not leaf[0]
                 and time.perf_counter() - t_start >= cfg.portfolio_after):
             from fearl.solvers.portfolio import MilpRace
 
             race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=[(p[0], q[0]) for p, q in lbs])
             stats["race_started"] = round(time.perf_counter() - t_start, 6)
+        if stats["levels"] == 1 and not leaf[0] and cfg.root_pgd_starts:
+            # the root is open and no MILP leaf: a wider attack before splitting (~0.1 s on a 66-32-32-4 head)
+            t = time.perf_counter()
+            race = race_box[0]
+            stop = None if race is None else (lambda: race.poll() is not None)
+            cex = falsify(net, query, rng=rng, n_samples=4 * cfg.root_pgd_starts, pgd_steps=cfg.root_pgd_steps,
+                          max_corners=cfg.root_pgd_starts, pgd_starts=cfg.root_pgd_starts, stop=stop)
+            stats["t_falsify"] += time.perf_counter() - t
+            if cex is not None:
+                return Status.VIOLATED, cex, "", _fin(stats, t_start)
+        got = raced()
+        if got is not None:
+            return got
         for i in np.flatnonzero(leaf):
             got = raced()
             if got is not None:

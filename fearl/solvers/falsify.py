@@ -52,6 +52,7 @@ def falsify(
     max_corners: int = 64,
     pgd_starts: int = 16,
     config=None,
+    stop=None,
 ) -> Counterexample | None:
     """Look for an input of ``query.box`` whose output is unsafe.
 
@@ -66,6 +67,8 @@ def falsify(
         pgd_starts: number of PGD starting points.
         config: a :class:`fearl.solvers.configs.FalsifyConfig` (or mapping);
             when given, its values replace the keyword arguments above.
+        stop: optional callable, checked between PGD steps: true ends the
+            search early (another engine has answered).
 
     Returns:
         A replayed :class:`~fearl.result.Counterexample`, or ``None`` (which
@@ -79,10 +82,10 @@ def falsify(
         c = resolve(FalsifyConfig, config, "falsify")
         n_samples, pgd_steps, batch, max_corners, pgd_starts = c.n_samples, c.pgd_steps, c.batch, c.max_corners, c.pgd_starts
     with single_blas():
-        return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts)
+        return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop)
 
 
-def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts):
+def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None):
     box = query.box
     lo, hi = box.lo, box.hi
     if box.is_empty or not query.polytopes:
@@ -97,6 +100,6 @@ def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_star
     if cex is not None or pgd_steps <= 0 or pgd_starts <= 0:
         return cex
     start = X[np.argsort(S, kind="stable")[:pgd_starts]]
-    Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps)
+    Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps, stop=stop)
     Sp, _ = scores(net, Xp, A, b, sl)
     return first_replayed(net, query, Xp, Sp)

@@ -162,12 +162,14 @@ def margin_and_grad(net: Network, X: np.ndarray, A: np.ndarray, b: np.ndarray, s
     return s, gradients(net, X, C)
 
 
-def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, steps: int) -> np.ndarray:
+def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, steps: int,
+        stop=None) -> np.ndarray:
     """Sign-gradient descent on the unsafe score, projected into each point's box.
 
     ``lo``/``hi`` are ``(n_in,)`` or per point ``(P, n_in)``.  Step sizes go
     from 10% to 0.5% of the box width (geometric).  Returns the best point of
-    each trajectory.
+    each trajectory.  ``stop``: optional callable checked before every step;
+    when it returns true the search ends early (with the best points so far).
     """
     if steps <= 0 or X.shape[0] == 0 or A.shape[0] == 0:
         return X
@@ -177,6 +179,8 @@ def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, s
     s, g = margin_and_grad(net, X, A, b, sl)
     best_s = s.copy()
     for a in alphas:
+        if stop is not None and stop():
+            break
         X = np.clip(X - a * width * np.sign(g), lo, hi)
         s, g = margin_and_grad(net, X, A, b, sl)
         imp = s < best_s
