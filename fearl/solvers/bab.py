@@ -168,10 +168,20 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
     per_node = 0.0  # worst seconds of bounding per node seen so far
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
+    t_level = time.perf_counter()
     while lo_s.shape[0]:
+        race = race_box[0]
+        if race is not None and race.running and _cores_busy():
+            # no free core: give the raced MILP the CPU for as long as the last level took
+            # (else the two engines halve each other and exact falls behind milp alone)
+            wait = time.perf_counter() - t_level
+            if deadline is not None:
+                wait = min(wait, max(0.0, deadline - time.perf_counter()))
+            race.poll(wait)
         got = raced()
         if got is not None:
             return got
+        t_level = time.perf_counter()
         if timed_out():
             return Status.TIMEOUT, None, f"deadline reached with {lo_s.shape[0]} open boxes", _fin(stats, t_start)
         stats["levels"] += 1
@@ -290,6 +300,17 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     if unknown:
         return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats
     return Status.HOLDS, None, "", stats
+
+
+def _cores_busy() -> bool:
+    """Whether the machine has no idle core (1-minute load average >= usable cores - 0.5)."""
+    import os
+
+    try:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return n < 2 or os.getloadavg()[0] >= n - 0.5
+    except OSError:
+        return False
 
 
 def _fin(stats: dict, t0: float) -> dict:
