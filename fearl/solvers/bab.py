@@ -35,7 +35,7 @@ import numpy as np
 from fearl.nn.network import Network
 from fearl.result import EXACT, Result, Status
 from fearl.solvers import bounds as bd
-from fearl.solvers.falsify import _first_replayed, pgd, scores
+from fearl.solvers.margin import first_replayed, pgd, scores
 from fearl.solvers.query import Query
 
 
@@ -90,7 +90,51 @@ def _unstable_counts(layer_bounds) -> np.ndarray:
 
 
 def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.random.Generator):
-    """The BaB loop; returns ``(status, cex, reason, stats)``."""
+    """The BaB loop; returns ``(status, cex, reason, stats)``.
+
+    With ``cfg.portfolio`` the root-box MILP races beside the loop
+    (:class:`fearl.solvers.portfolio.MilpRace`); whichever engine decides first
+    answers and the other is cancelled.
+    """
+    box: list = [None]  # the race, once _search has started it
+    try:
+        st, cex, why, stats = _search(net, query, cfg, deadline, rng, box)
+        race = box[0]
+        if race is not None and st is Status.UNKNOWN and race.running:
+            # the search could not decide (an answer inside the MILP margin): let the MILP finish
+            wait = None if deadline is None else max(0.0, deadline - time.perf_counter())
+            got = _race_answer(net, query, race, wait if wait is not None else 1e9, stats)
+            if got is not None:
+                return got
+        if race is not None:
+            stats.setdefault("winner", "bab")
+            stats["race_milp"] = "cancelled" if race.running else race.answer[0].value
+        return st, cex, why, stats
+    finally:
+        if box[0] is not None:
+            box[0].cancel()
+
+
+def _race_answer(net, query, race, wait: float, stats: dict):
+    """The raced MILP's decision as a search result (its witness re-replayed here), or ``None``."""
+    ans = race.poll(wait)
+    if ans is None:
+        return None
+    st, x, why, ms = ans
+    if st is Status.HOLDS:
+        out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0))
+        return Status.HOLDS, None, "", out
+    if st is Status.VIOLATED and x is not None:
+        from fearl.solvers.replay import replay
+
+        cex, _ = replay(net, query, x)
+        if cex is not None:
+            out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0))
+            return Status.VIOLATED, cex, "", out
+    return None
+
+
+def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.random.Generator, race_box: list):
     from fearl.solvers import milp
 
     t_start = time.perf_counter()
@@ -103,6 +147,13 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
 
     def timed_out() -> bool:
         return deadline is not None and time.perf_counter() >= deadline
+
+    def raced():
+        """The raced MILP's decision, if it has one now (``None`` otherwise)."""
+        race = race_box[0]
+        if race is None or (race.answer is None and not race.running):
+            return None
+        return _race_answer(net, query, race, 0.0, _fin(stats, t_start))
 
     # root falsification (corners, samples, PGD)
     t = time.perf_counter()
@@ -117,7 +168,20 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
     per_node = 0.0  # worst seconds of bounding per node seen so far
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
+    t_level = time.perf_counter()
     while lo_s.shape[0]:
+        race = race_box[0]
+        if race is not None and race.running and _cores_busy():
+            # no free core: give the raced MILP the CPU for as long as the last level took
+            # (else the two engines halve each other and exact falls behind milp alone)
+            wait = time.perf_counter() - t_level
+            if deadline is not None:
+                wait = min(wait, max(0.0, deadline - time.perf_counter()))
+            race.poll(wait)
+        got = raced()
+        if got is not None:
+            return got
+        t_level = time.perf_counter()
         if timed_out():
             return Status.TIMEOUT, None, f"deadline reached with {lo_s.shape[0]} open boxes", _fin(stats, t_start)
         stats["levels"] += 1
@@ -158,19 +222,41 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
                 owner.append(rep)
             X, own = np.vstack(pts), np.concatenate(owner)
             S, _ = scores(net, X, A, b, sl)
-            cex = _first_replayed(net, query, X, S)
+            cex = first_replayed(net, query, X, S)
             if cex is None and cfg.pgd_steps:
                 top = np.argsort(S, kind="stable")[: min(8, S.size)]
                 Xp = pgd(net, X[top], lo[own[top]], hi[own[top]], A, b, sl, max(3, cfg.pgd_steps // 4))
                 Sp, _ = scores(net, Xp, A, b, sl)
-                cex = _first_replayed(net, query, Xp, Sp)
+                cex = first_replayed(net, query, Xp, Sp)
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
+        if (cfg.portfolio and race_box[0] is None and stats["levels"] == 1 and not leaf[0]
+                and time.perf_counter() - t_start >= cfg.portfolio_after):
+            from fearl.solvers.portfolio import MilpRace
+
+            race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=[(p[0], q[0]) for p, q in lbs])
+            stats["race_started"] = round(time.perf_counter() - t_start, 6)
+        if stats["levels"] == 1 and not leaf[0] and cfg.root_pgd_starts:
+            # the root is open and no MILP leaf: a wider attack before splitting (~0.1 s on a 66-32-32-4 head)
+            t = time.perf_counter()
+            race = race_box[0]
+            stop = None if race is None else (lambda: race.poll() is not None)
+            cex = falsify(net, query, rng=rng, n_samples=4 * cfg.root_pgd_starts, pgd_steps=cfg.root_pgd_steps,
+                          max_corners=cfg.root_pgd_starts, pgd_starts=cfg.root_pgd_starts, stop=stop)
+            stats["t_falsify"] += time.perf_counter() - t
+            if cex is not None:
+                return Status.VIOLATED, cex, "", _fin(stats, t_start)
+        got = raced()
+        if got is not None:
+            return got
         for i in np.flatnonzero(leaf):
+            got = raced()
+            if got is not None:
+                return got
             if timed_out():
                 return Status.TIMEOUT, None, "deadline reached before a leaf MILP", _fin(stats, t_start)
             t = time.perf_counter()
@@ -214,6 +300,17 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
     if unknown:
         return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats
     return Status.HOLDS, None, "", stats
+
+
+def _cores_busy() -> bool:
+    """Whether the machine has no idle core (1-minute load average >= usable cores - 0.5)."""
+    import os
+
+    try:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return n < 2 or os.getloadavg()[0] >= n - 0.5
+    except OSError:
+        return False
 
 
 def _fin(stats: dict, t0: float) -> dict:
