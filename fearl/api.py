@@ -57,8 +57,8 @@ from fearl.result import (
     GuaranteeKind,
     Result,
     Status,
-    _jsonable,
     combine,
+    jsonable,
 )
 from fearl.solvers import registry
 from fearl.solvers.query import Query
@@ -196,7 +196,7 @@ class VerificationReport:
             "seconds": round(self.seconds, 6),
             "seed": self.seed,
             "versions": dict(self.versions),
-            "config": _jsonable(dict(self.config)),
+            "config": jsonable(dict(self.config)),
             "counts": {s.value: sum(p.status is s for p in self.properties) for s in Status},
             "n_boxes": sum(len(p.boxes) for p in self.properties),
             "properties": [p.to_json(self.output_names) for p in self.properties],
@@ -216,7 +216,7 @@ def _result_json(r: Result, names: tuple[str, ...]) -> dict:
         "guarantee": r.guarantee.to_json(),
         "backend": r.backend,
         "seconds": round(r.seconds, 6),
-        "stats": _jsonable(dict(r.stats)),
+        "stats": jsonable(dict(r.stats)),
     }
     if r.reason:
         d["reason"] = r.reason

@@ -187,7 +187,7 @@ class Result:
             "backend": self.backend,
             "seconds": round(self.seconds, 6),
             "seed": self.seed,
-            "stats": _jsonable(dict(self.stats)),
+            "stats": jsonable(dict(self.stats)),
             "versions": dict(self.versions),
         }
         if self.reason:
@@ -211,5 +211,3 @@ def jsonable(v):
         return None
     return v
 
-
-_jsonable = jsonable

@@ -42,11 +42,8 @@ TRAINING_SIDE = ("fearl.envs", "fearl.train", "fearl.policy", "fearl.evaluation"
 #: Cycles closed only by function-level imports that are known and owned elsewhere
 #: (issue 9 item 3 untangled the spec stages).  Remove an entry when it is fixed: the test says so.
 KNOWN_DEFERRED_CYCLES: list[frozenset[str]] = []
-#: Private names still imported across packages (owned by files other helpers edit this round).
-KNOWN_PRIVATE_IMPORTS = {
-    ("fearl.api", "fearl.result", "_jsonable"),
-    ("fearl.certify.enumerate", "fearl.solvers.bounds", "_rows"),
-}
+#: Private names still imported across packages (none left; keep it that way).
+KNOWN_PRIVATE_IMPORTS: set[tuple[str, str, str]] = set()
 
 
 @dataclass(frozen=True)

@@ -236,7 +236,7 @@ class PropertyCertificate:
             "undecided": [r.to_json() for r in self.undecided],
         }
         if self.false_positive_check is not None:
-            d["false_positive_check"] = _jsonable(dict(self.false_positive_check))
+            d["false_positive_check"] = jsonable(dict(self.false_positive_check))
         return d
 
 
@@ -315,7 +315,7 @@ class Certificate:
             "model": dict(self.model),
             "spec": dict(self.spec),
             "backend": self.backend,
-            "config": _jsonable(dict(self.config)),
+            "config": jsonable(dict(self.config)),
             "seed": self.seed,
             "versions": dict(self.versions),
             "timings": {k: float(v) for k, v in self.timings.items()},
@@ -324,7 +324,7 @@ class Certificate:
             "properties": [p.to_json() for p in self.properties],
         }
         if self.extra:
-            d["extra"] = _jsonable(dict(self.extra))
+            d["extra"] = jsonable(dict(self.extra))
         return d
 
     @classmethod
@@ -402,7 +402,7 @@ class Certificate:
                 "conflict_boxes": p.conflict_boxes,
             }
             if p.false_positive_check is not None:
-                entry["false_positive_check"] = _jsonable(dict(p.false_positive_check))
+                entry["false_positive_check"] = jsonable(dict(p.false_positive_check))
             props.append(entry)
         cc = self.config.get("cross_check") if isinstance(self.config, Mapping) else None
         return {
@@ -416,7 +416,7 @@ class Certificate:
             "seconds": round(self.seconds, 6),
             "seed": self.seed,
             "versions": dict(self.versions),
-            "config": _jsonable(dict(self.config)),
+            "config": jsonable(dict(self.config)),
             "counts": {s.value: sum(p.status is s for p in self.properties) for s in Status},
             "n_boxes": sum(p.n_boxes for p in self.properties),
             "properties": props,
@@ -675,6 +675,3 @@ def _parse_certificate(data: Any, where: str) -> Certificate:
         schema_version=sv,  # type: ignore[arg-type]
         extra=data.get("extra", {}) if isinstance(data.get("extra", {}), dict) else {},
     )
-
-
-_jsonable = jsonable

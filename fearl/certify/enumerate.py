@@ -44,11 +44,11 @@ def falsify_boxes(
     Returns ``(found (B,), x (B, n_in))``; ``found[i]``: ``x[i]`` is in box ``i``
     and its float64 output is unsafe (the caller replays it).
     """
-    from fearl.solvers.bounds import _rows
+    from fearl.solvers.bounds import unsafe_rows
     from fearl.solvers.falsify import pgd, scores
 
     B, n_in = lo.shape
-    A, b, sl = _rows(unsafe)
+    A, b, sl = unsafe_rows(unsafe)
     found = np.zeros(B, dtype=bool)
     best = 0.5 * (lo + hi)
     if B == 0:
@@ -84,14 +84,14 @@ def split_smart(net: Network, nd: Node, x_best: np.ndarray, wit, Z, unsafe) -> t
     the falsifier's best point), normalised, plus a 0.1-weighted relative
     width so that no side is starved; midpoint cut.
     """
-    from fearl.solvers.bounds import _rows
+    from fearl.solvers.bounds import unsafe_rows
     from fearl.solvers.falsify import gradients, scores
 
     w = nd.hi - nd.lo
     act = (w > 0) & (nd.root_w > 0)
     if not np.any(act):
         return split_widest(nd)
-    A, b, sl = _rows(unsafe)
+    A, b, sl = unsafe_rows(unsafe)
     x = (wit.x if wit is not None else x_best)[None, :]
     if A.shape[0] == 0:
         return split_widest(nd)
@@ -112,9 +112,9 @@ def prove_all_unsafe(net: Network, s_lo: np.ndarray, s_hi: np.ndarray, z: np.nda
     ``A_r f(s, z_i) - b_r`` at most 0 over the box (ties count as unsafe).
     Such a refuted box is wholly unsafe: splitting it cannot certify anything.
     """
-    from fearl.solvers.bounds import _rows, linear_lower_bounds
+    from fearl.solvers.bounds import unsafe_rows, linear_lower_bounds
 
-    A, b, sl = _rows(unsafe)
+    A, b, sl = unsafe_rows(unsafe)
     B = s_lo.shape[0]
     if B == 0 or A.shape[0] == 0:
         return np.zeros(B, dtype=bool)

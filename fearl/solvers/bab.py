@@ -138,7 +138,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     from fearl.solvers import milp
 
     t_start = time.perf_counter()
-    A, b, sl = bd._rows(query.unsafe)
+    A, b, sl = bd.unsafe_rows(query.unsafe)
     box = query.box
     n = box.dim
     stats = {"nodes": 0, "proved": 0, "max_depth": 0, "milp_calls": 0, "milp_nodes": 0, "levels": 0,

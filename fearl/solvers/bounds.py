@@ -374,7 +374,6 @@ def unsafe_rows(unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray, list[slice]]
     return A, b, sl
 
 
-_rows = unsafe_rows  # used by other modules under this name
 
 
 def _group(row_margin: np.ndarray, sl: list[slice]) -> np.ndarray:
@@ -451,7 +450,7 @@ def margins(net: Network, lo, hi, unsafe: UnsafeSet, *, method: Method = "crown"
         Array of shape ``(B, K)`` (``K`` = number of polytopes).
     """
     lo, hi = _batch(lo, hi)
-    A, b, sl = _rows(unsafe)
+    A, b, sl = unsafe_rows(unsafe)
     res = np.full((lo.shape[0], len(sl)), -np.inf)  # not proved
     empty = np.any(lo > hi, axis=1)
     res[empty] = np.inf  # an empty box reaches nothing

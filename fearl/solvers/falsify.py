@@ -24,10 +24,10 @@ __all__ = ["falsify", "gradients", "pgd", "scores"]
 
 
 def _stack(query_or_unsafe):
-    from fearl.solvers.bounds import _rows
+    from fearl.solvers.bounds import unsafe_rows
 
     unsafe = getattr(query_or_unsafe, "unsafe", query_or_unsafe)
-    return _rows(unsafe)
+    return unsafe_rows(unsafe)
 
 
 def _corners(lo: np.ndarray, hi: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:

@@ -307,7 +307,7 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         lb_fn = bd.crown_layer_bounds if cfg.bounds == "crown" else bd.interval_bounds
         layer_bounds = [(p[0], q[0]) for p, q in lb_fn(net, lo[None], hi[None])]
     if disjuncts is None:
-        A, b, sl = bd._rows(query.unsafe)
+        A, b, sl = bd.unsafe_rows(query.unsafe)
         # rows of each disjunct proved by the output bounds need no MILP
         yl, yu = layer_bounds[-1]
         row = bd._interval_row_lb(A, yl[None], yu[None])[0] - b if A.shape[0] else np.zeros(0)
