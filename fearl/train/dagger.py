@@ -91,10 +91,14 @@ def _student_cfg() -> ModuleCConfig:
                                                       intermediate=128), aux_dim=N_LABELS)
 
 
-def _imitation_cfg() -> ImitationConfig:
+def imitation_cfg() -> ImitationConfig:
+    """The default DAgger data collection and fitting settings of :class:`DAggerConfig` (Outdoor)."""
     return ImitationConfig(episodes=200, random_states=4000, rounds=4, round_episodes=100, beta=0.5, max_steps=40, epochs=10,
                            round_epochs=6, batch_size=64, lr=1e-3, aux_weight=1.0, aux_groups=(2, 4, 6, 8),
                            head_epochs=60, val_episodes=50)
+
+
+_imitation_cfg = imitation_cfg  # old private name, still used by benchmarks/ablation_outdoor_certified_head.py
 
 
 @dataclass(frozen=True)
@@ -126,7 +130,7 @@ class DAggerConfig:
     teacher_path: str | None = None
     module_c: ModuleCConfig = field(default_factory=_student_cfg)
     pi: tuple[int, ...] = (32, 32)
-    dagger: ImitationConfig = field(default_factory=_imitation_cfg)
+    dagger: ImitationConfig = field(default_factory=imitation_cfg)
     beta_decay: float = 0.5
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
     max_steps: int = 40

@@ -119,7 +119,16 @@ class PPOConfig:
             raise ConfigError("PPOConfig: " + "; ".join(problems))
 
 
-def _make_certified_ppo():
+def make_certified_ppo():
+    """The :class:`CertifiedPPO` class (SB3 ``PPO`` + CROWN-IBP steps on Module S after each update).
+
+    Built on call so that importing this module does not import stable-baselines3.
+    Set ``certified`` (a :class:`~fearl.train.losses.CertifiedTerm`), ``cert_steps`` and
+    ``cert_opt`` on the instance to turn the steps on.
+
+    Returns:
+        The ``CertifiedPPO`` class.
+    """
     from stable_baselines3 import PPO
 
     from fearl.policy.sb3 import module_s_of
@@ -149,8 +158,16 @@ def _make_certified_ppo():
     return CertifiedPPO
 
 
-def _copy_head(src, policy) -> None:
-    """Load a :class:`~fearl.policy.module_s.ModuleS` into SB3's ``policy_net`` + ``action_net``."""
+_make_certified_ppo = make_certified_ppo  # old private name, still used by benchmarks/bench_train.py
+
+
+def copy_head(src, policy) -> None:
+    """Load a :class:`~fearl.policy.module_s.ModuleS` into SB3's ``policy_net`` + ``action_net``.
+
+    Args:
+        src: the Module S whose weights are copied.
+        policy: an SB3 policy whose policy head is a Module S of the same shape.
+    """
     import torch
 
     from fearl.policy.module_s import linears_of
@@ -222,14 +239,14 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     # 4. PPO with the certified term
     venv = make_vec_env(lambda: SB3Observation(make_env(env_id, max_steps=cfg.max_steps)), n_envs=cfg.n_envs,
                         seed=PPO_SEED0 + 1000 * cfg.seed)
-    CertifiedPPO = _make_certified_ppo()
+    CertifiedPPO = make_certified_ppo()
     model = CertifiedPPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
                          batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
                          gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
                          vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
                          policy_kwargs=policy_kwargs(module_c, cfg.pi, cfg.vf), seed=cfg.seed, device="cpu",
                          verbose=0)
-    _copy_head(head, model.policy)
+    copy_head(head, model.policy)
     sb3_head = module_s_of(model.policy)
     if cert is not None:
         model.certified = cert

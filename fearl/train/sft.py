@@ -266,7 +266,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import Buffer, fit_head, run_episode, validate
     from fearl.train.losses import CertifiedTerm
-    from fearl.train.ppo import _copy_head, _make_certified_ppo
+    from fearl.train.ppo import copy_head, make_certified_ppo
 
     if env != "indoor":
         raise ConfigError(f"fearl train sft supports 'indoor' (the structured 12-D Module C), got {env!r}")
@@ -324,13 +324,13 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     p = cfg.ppo
     venv = make_vec_env(lambda: FrozenContext(small_env(), module_c, spec.d_s), n_envs=p.n_envs,
                         seed=PPO_SEED0 + 1000 * cfg.seed)
-    CertifiedPPO = _make_certified_ppo()
+    CertifiedPPO = make_certified_ppo()
     model = CertifiedPPO("MlpPolicy", venv, learning_rate=p.lr, n_steps=p.n_steps, batch_size=p.batch_size,
                          n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
                          ent_coef=p.ent_coef, target_kl=p.target_kl, seed=cfg.seed, device="cpu", verbose=0,
                          policy_kwargs=dict(net_arch=dict(pi=list(cfg.pi), vf=list(p.vf)), activation_fn=nn.ReLU,
                                             ortho_init=False))
-    _copy_head(head, model.policy)
+    copy_head(head, model.policy)
     sb3_head = module_s_of(model.policy)
     if cert is not None:
         model.certified, model.cert_steps = cert, cfg.certified.steps_per_update

@@ -116,7 +116,7 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import validate
     from fearl.train.losses import CertifiedTerm
-    from fearl.train.ppo import _make_certified_ppo
+    from fearl.train.ppo import make_certified_ppo
 
     if env != "indoor":
         raise ConfigError(f"fearl train vla supports 'indoor', got {env!r}")
@@ -143,7 +143,7 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
 
     # 2. PPO end to end
     venv = make_vec_env(lambda: SB3Observation(small_env()), n_envs=cfg.n_envs, seed=PPO_SEED0 + 1000 * cfg.seed)
-    CertifiedPPO = _make_certified_ppo()
+    CertifiedPPO = make_certified_ppo()
     model = CertifiedPPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
                          batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
                          gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
