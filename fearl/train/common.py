@@ -22,6 +22,8 @@ evaluation             ``1_000_000 + ...``          ``fearl eval`` only
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
@@ -51,6 +53,52 @@ def env_entry(env: str) -> tuple[str, str]:
         return ENVS[env]
     except KeyError:
         raise ConfigError(f"unknown environment {env!r}; known: {', '.join(ENVS)}") from None
+
+
+@dataclass(frozen=True)
+class RunStart:
+    """What every ``train_<name>`` sets up first (see :func:`start_run`).
+
+    Attributes:
+        t0: ``time.perf_counter()`` at the start of the run.
+        out: the output folder (created).
+        env_id: the gymnasium id of the env.
+        spec_path: the spec file used.
+        spec: the loaded spec.
+    """
+
+    t0: float
+    out: Path
+    env_id: str
+    spec_path: str
+    spec: Any
+
+
+def start_run(env: str, spec: str | None, out: str | Path, *, d_c: int,
+              d_c_source: str = "module_c.d_c =") -> RunStart:
+    """Start the clock, create ``out``, resolve the env and load the spec; check the spec's ``d_c``.
+
+    Args:
+        env: short env name (a key of :data:`ENVS`).
+        spec: the spec file; ``None`` (or empty) takes the env's shipped one.
+        out: the output folder, created with its parents.
+        d_c: the context dimension of the Module C to be trained.
+        d_c_source: how the error names where ``d_c`` comes from.
+
+    Raises:
+        ConfigError: unknown env, or the spec's context dimension is not ``d_c``.
+    """
+    from fearl.spec import load_spec
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_id, default_spec = env_entry(env)
+    spec_path = spec or default_spec
+    loaded = load_spec(spec_path)
+    if loaded.d_c != d_c:
+        raise ConfigError(f"{d_c_source} {d_c} but {spec_path} declares context z {loaded.d_c}")
+    return RunStart(t0=t0, out=out, env_id=env_id, spec_path=spec_path, spec=loaded)
 
 
 def load_config(cls: type[T], path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> T:

@@ -40,7 +40,7 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.config import ModuleCConfig, VisionConfig
-from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings
 from fearl.train.teacher import TeacherConfig
@@ -173,7 +173,6 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     torch = setup_torch(cfg.seed, cfg.threads)
     from fearl.policy.module_c import ModuleC
     from fearl.policy.module_s import ModuleS, export_onnx
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.imitation import Buffer, fit, fit_head, validate
     from fearl.train.losses import CertifiedTerm
@@ -181,14 +180,8 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
 
     if env != "outdoor":
         raise ConfigError(f"fearl train dagger supports 'outdoor' (a low-dim PPO teacher), got {env!r}")
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, default_spec = env_entry(env)
-    spec_path = cfg.spec or default_spec
-    spec = load_spec(spec_path)
-    if spec.d_c != cfg.module_c.d_c:
-        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {spec_path} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
+    t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
     history: list[dict] = []
 
     # 1. teacher

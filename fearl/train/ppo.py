@@ -33,7 +33,7 @@ import numpy as np
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.config import LoRASettings, ModuleCConfig
-from fearl.train.common import PPO_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import PPO_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 
 
@@ -197,19 +197,12 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     from fearl.policy.module_c import ModuleC
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.policy.sb3 import SB3Observation, module_s_of, policy_kwargs
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.imitation import imitate, validate
     from fearl.train.losses import CertifiedTerm
 
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, default_spec = env_entry(env)
-    spec_path = cfg.spec or default_spec
-    spec = load_spec(spec_path)
-    if spec.d_c != cfg.module_c.d_c:
-        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {spec_path} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
+    t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
 
     # 1. the policy
     module_c = ModuleC(cfg.module_c)

@@ -36,7 +36,7 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.structured import StructuredCConfig
-from fearl.train.common import EXPERT_SEED0, PPO_SEED0, STATE_SEED0, VAL_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import EXPERT_SEED0, PPO_SEED0, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings
 
@@ -261,7 +261,6 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.policy.sb3 import module_s_of
     from fearl.policy.structured import StructuredModuleC
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import Buffer, fit_head, run_episode, validate
@@ -270,14 +269,8 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
 
     if env != "indoor":
         raise ConfigError(f"fearl train sft supports 'indoor' (the structured 12-D Module C), got {env!r}")
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, default_spec = env_entry(env)
-    spec_path = cfg.spec or default_spec
-    spec = load_spec(spec_path)
-    if spec.d_c != StructuredModuleC.d_c:
-        raise ConfigError(f"the structured Module C gives d_c = 12 but {spec_path} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=StructuredModuleC.d_c, d_c_source="the structured Module C gives d_c =")
+    t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
     g = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     history: list[dict] = []

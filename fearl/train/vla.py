@@ -28,7 +28,7 @@ from typing import Callable
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.vla import VLAConfig
-from fearl.train.common import PPO_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import PPO_SEED0, make_env, setup_torch, start_run
 from fearl.train.ppo import CertifiedSettings
 
 VLA_SPEC = "specs/indoor_nav_vla.spec"
@@ -111,7 +111,6 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
     from fearl.policy.module_s import export_onnx
     from fearl.policy.sb3 import SB3Observation, module_s_of, policy_kwargs
     from fearl.policy.vla import VLAModuleC
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import validate
@@ -125,13 +124,8 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
     if device is not None:
         cfg = replace(cfg, device=device)
     dev = resolve_device(cfg.device)
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, _ = env_entry(env)
-    spec = load_spec(cfg.spec)
-    if spec.d_c != cfg.module_c.d_c:
-        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {cfg.spec} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
+    t0, out, env_id, spec = run.t0, run.out, run.env_id, run.spec
 
     # 1. the VLA Module C
     module_c = VLAModuleC(cfg.module_c)
