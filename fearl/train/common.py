@@ -56,6 +56,36 @@ def env_entry(env: str) -> tuple[str, str]:
 
 
 @dataclass(frozen=True)
+class PPOHyper:
+    """The SB3 PPO hyper-parameters every PPO-based procedure shares (inherited, so TOML keys stay flat).
+
+    Subclasses (:class:`fearl.train.ppo.PPOConfig`, :class:`fearl.train.vla.VLATrainConfig`,
+    :class:`fearl.train.sft.FrozenPPO`) re-declare the defaults that differ.
+
+    Attributes:
+        total_timesteps: PPO env steps (0 skips PPO).
+        n_envs, n_steps: parallel envs and rollout length per env (``batch_size`` must divide their product).
+        batch_size, n_epochs, lr: PPO's minibatch, epochs per update and Adam learning rate.
+        gamma, gae_lambda: discount and GAE parameter.
+        clip_range, ent_coef, target_kl: PPO's clip, entropy weight and early-stop KL (``None`` = none).
+        vf: hidden widths of the value net.
+    """
+
+    total_timesteps: int = 50_000
+    n_envs: int = 8
+    n_steps: int = 64
+    batch_size: int = 256
+    n_epochs: int = 4
+    lr: float = 1e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    target_kl: float | None = 0.03
+    vf: tuple[int, ...] = (64, 64)
+
+
+@dataclass(frozen=True)
 class RunStart:
     """What every ``train_<name>`` sets up first (see :func:`start_run`).
 

@@ -33,7 +33,7 @@ import numpy as np
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.config import LoRASettings, ModuleCConfig
-from fearl.train.common import PPO_SEED0, make_env, setup_torch, start_run
+from fearl.train.common import PPO_SEED0, PPOHyper, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 
 
@@ -61,7 +61,7 @@ class CertifiedSettings:
 
 
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(PPOHyper):
     """``fearl train ppo`` (one TOML file; unknown keys are errors).
 
     Attributes:
@@ -69,9 +69,9 @@ class PPOConfig:
         spec: the spec file (default: the env's shipped one).
         module_c, lora, warm, certified: the nested sections.
         use_lora: put LoRA on the backbones before PPO (after the warm start).
-        pi, vf: hidden widths of Module S and of the value net.
-        total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma,
-        gae_lambda, clip_range, ent_coef, vf_coef, max_grad_norm, target_kl: PPO.
+        pi: hidden widths of Module S (``vf``, the value net's, and the other PPO
+            hyper-parameters: :class:`~fearl.train.common.PPOHyper`).
+        vf_coef, max_grad_norm: PPO's value-loss weight and gradient clip.
         max_steps: episode horizon ``T``.
         val_every: validation every this many PPO updates; ``val_episodes`` each.
         time_budget_s: stop PPO when the run's wall time passes this (0 = none).
@@ -87,20 +87,8 @@ class PPOConfig:
     warm: ImitationConfig = field(default_factory=ImitationConfig)
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
     pi: tuple[int, ...] = (32, 32)
-    vf: tuple[int, ...] = (64, 64)
-    total_timesteps: int = 50_000
-    n_envs: int = 8
-    n_steps: int = 64
-    batch_size: int = 256
-    n_epochs: int = 4
-    lr: float = 1e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
-    target_kl: float | None = 0.03
     max_steps: int = 500
     val_every: int = 5
     val_episodes: int = 30

@@ -36,7 +36,7 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.structured import StructuredCConfig
-from fearl.train.common import EXPERT_SEED0, PPO_SEED0, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
+from fearl.train.common import EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings
 
@@ -65,21 +65,16 @@ class VisionSFT:
 
 
 @dataclass(frozen=True)
-class FrozenPPO:
-    """PPO of Module S on the frozen Module C (SB3 ``MlpPolicy`` on ``[s; z]``)."""
+class FrozenPPO(PPOHyper):
+    """PPO of Module S on the frozen Module C (SB3 ``MlpPolicy`` on ``[s; z]``).
+
+    The fields are :class:`~fearl.train.common.PPOHyper`'s; the defaults that differ are re-declared here.
+    """
 
     total_timesteps: int = 100_000
     n_envs: int = 4
     n_steps: int = 256
-    batch_size: int = 256
-    n_epochs: int = 4
     lr: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    target_kl: float | None = 0.03
-    vf: tuple[int, ...] = (64, 64)
 
 
 def _warm() -> ImitationConfig:

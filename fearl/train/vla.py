@@ -28,14 +28,14 @@ from typing import Callable
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.vla import VLAConfig
-from fearl.train.common import PPO_SEED0, make_env, setup_torch, start_run
+from fearl.train.common import PPO_SEED0, PPOHyper, make_env, setup_torch, start_run
 from fearl.train.ppo import CertifiedSettings
 
 VLA_SPEC = "specs/indoor_nav_vla.spec"
 
 
 @dataclass(frozen=True)
-class VLATrainConfig:
+class VLATrainConfig(PPOHyper):
     """``fearl train vla`` (one TOML file; unknown keys are errors).
 
     Attributes:
@@ -45,8 +45,9 @@ class VLATrainConfig:
         module_c: the VLA Module C (``backbone`` is overridden by ``--backbone``).
         env_image_size: images are downsampled to this side before they enter SB3's buffers
             (a real SmolVLM processor then resizes to its own input size).
-        pi, vf, total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma, gae_lambda,
-        clip_range, ent_coef, max_grad_norm, target_kl: PPO.
+        pi: Module S widths.
+        max_grad_norm: PPO's gradient clip (the other PPO hyper-parameters:
+            :class:`~fearl.train.common.PPOHyper`; here ``n_envs = 4``, ``n_steps = 128``, ``batch_size = 64``).
         max_steps: horizon ``T`` (paper: 500).
         val_episodes: greedy validation episodes after training.
         certified: the CROWN-IBP term on Module S.
@@ -59,19 +60,10 @@ class VLATrainConfig:
     module_c: VLAConfig = field(default_factory=VLAConfig)
     env_image_size: int = 64
     pi: tuple[int, ...] = (32, 32)
-    vf: tuple[int, ...] = (64, 64)
-    total_timesteps: int = 50_000
     n_envs: int = 4
     n_steps: int = 128
     batch_size: int = 64
-    n_epochs: int = 4
-    lr: float = 1e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
     max_grad_norm: float = 0.5
-    target_kl: float | None = 0.03
     max_steps: int = 500
     val_episodes: int = 20
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)

@@ -31,3 +31,36 @@ def _d_c(env: str) -> int:
     from fearl.spec import load_spec
 
     return load_spec(ENVS[env][1]).d_c
+
+
+@pytest.mark.parametrize("cls_path", ["fearl.train.ppo:PPOConfig", "fearl.train.vla:VLATrainConfig",
+                                      "fearl.train.sft:FrozenPPO"])
+def test_ppo_hyper_fields_load_flat_from_a_mapping(cls_path):
+    import dataclasses
+    import importlib
+
+    from fearl.config import from_mapping
+    from fearl.train.common import PPOHyper
+
+    mod, name = cls_path.split(":")
+    cls = getattr(importlib.import_module(mod), name)
+    assert issubclass(cls, PPOHyper)
+    assert {f.name for f in dataclasses.fields(PPOHyper)} <= {f.name for f in dataclasses.fields(cls)}
+    cfg = from_mapping(cls, {"lr": 1, "vf": [16, 16], "target_kl": 0.05, "n_envs": 2, "n_steps": 32, "batch_size": 64})
+    assert (cfg.lr, cfg.vf, cfg.target_kl, cfg.n_envs) == (1.0, (16, 16), 0.05, 2)
+    assert isinstance(cfg.lr, float)
+    with pytest.raises(ConfigError, match="unknown key 'n_env'"):
+        from_mapping(cls, {"n_env": 2})
+    with pytest.raises(ConfigError, match="expected int"):
+        from_mapping(cls, {"n_epochs": 1.5})
+
+
+def test_per_procedure_defaults_are_kept():
+    from fearl.train.ppo import PPOConfig
+    from fearl.train.sft import FrozenPPO
+    from fearl.train.vla import VLATrainConfig
+
+    assert (PPOConfig().n_envs, PPOConfig().n_steps, PPOConfig().batch_size, PPOConfig().lr) == (8, 64, 256, 1e-4)
+    assert (VLATrainConfig().n_envs, VLATrainConfig().n_steps, VLATrainConfig().batch_size) == (4, 128, 64)
+    f = FrozenPPO()
+    assert (f.total_timesteps, f.n_envs, f.n_steps, f.batch_size, f.lr) == (100_000, 4, 256, 256, 3e-4)
