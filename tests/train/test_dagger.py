@@ -54,16 +54,12 @@ samples = 8
 """
 
 
-def test_dagger_smoke(tmp_path):
+def test_dagger_smoke(train_tiny):
     from fearl.nn.onnx_io import load_onnx
     from fearl.policy.deployed import DeployedPolicy
-    from fearl.train.common import load_config
     from fearl.train.dagger import DAggerConfig, train_dagger
 
-    (tmp_path / "tiny.toml").write_text(TINY)
-    cfg = load_config(DAggerConfig, tmp_path / "tiny.toml")
-    card = train_dagger("outdoor", cfg, tmp_path / "out", log=lambda m: None, config_text=TINY)
-    out = tmp_path / "out"
+    card, out = train_tiny(train_dagger, DAggerConfig, "outdoor", TINY)
     for f in ("module_s.onnx", "module_c/module_c.json", "teacher/teacher.zip", "model_card.md",
               "training_curve.png", "train_config.toml", "checkpoints/round1/module_s.onnx"):
         assert (out / f).is_file(), f

@@ -54,22 +54,13 @@ final_steps = 5
 """
 
 
-def _train(tmp_path, name):
-    from fearl.train.common import load_config
-    from fearl.train.ppo import PPOConfig, train_ppo
-
-    (tmp_path / "tiny.toml").write_text(TINY)
-    cfg = load_config(PPOConfig, tmp_path / "tiny.toml")
-    return train_ppo("playground", cfg, tmp_path / name, log=lambda m: None, config_text=TINY)
-
-
 @pytest.mark.slow
-def test_ppo_smoke_and_determinism(tmp_path):
+def test_ppo_smoke_and_determinism(train_tiny, tmp_path):
     from fearl.nn.onnx_io import load_onnx
     from fearl.policy.deployed import DeployedPolicy
+    from fearl.train.ppo import PPOConfig, train_ppo
 
-    card = _train(tmp_path, "a")
-    out = tmp_path / "a"
+    card, out = train_tiny(train_ppo, PPOConfig, "playground", TINY, "a")
     for f in ("module_s.onnx", "module_c/module_c.json", "module_c/module_c.safetensors", "model_card.md",
               "model_card.json", "training_history.json", "training_curve.png", "train_config.toml"):
         assert (out / f).is_file(), f
@@ -87,7 +78,7 @@ def test_ppo_smoke_and_determinism(tmp_path):
     obs, _ = gym.make("fearl/Playground-v0").reset(seed=3)
     assert pol.scores([obs]).shape == (1, 4)
     # same seed, same config -> same Module S
-    _train(tmp_path, "b")
+    train_tiny(train_ppo, PPOConfig, "playground", TINY, "b")
     assert load_onnx(tmp_path / "b" / "module_s.onnx").digest == net.digest
     hist = json.loads((out / "training_history.json").read_text())
     assert any(h["stage"] == "ppo" for h in hist) and hist[-1]["stage"] == "final"

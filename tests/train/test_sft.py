@@ -54,16 +54,13 @@ steps_per_update = 1
 """
 
 
-def test_sft_then_ppo_on_frozen_c(tmp_path):
+def test_sft_then_ppo_on_frozen_c(train_tiny):
     from fearl.nn.onnx_io import load_onnx
     from fearl.policy.deployed import DeployedPolicy
-    from fearl.train.common import load_config, make_env
+    from fearl.train.common import make_env
     from fearl.train.sft import SFTConfig, train_sft
 
-    (tmp_path / "tiny.toml").write_text(TINY)
-    cfg = load_config(SFTConfig, tmp_path / "tiny.toml")
-    card = train_sft("indoor", cfg, tmp_path / "out", log=lambda m: None, config_text=TINY)
-    out = tmp_path / "out"
+    card, out = train_tiny(train_sft, SFTConfig, "indoor", TINY)
     t = card["training"]
     assert t["sft_text"]["held_out_instructions"] == 6 and t["sft_text"]["train_instructions"] == 18
     assert 0.0 <= t["sft_text"]["held_out_accuracy"] <= 1.0

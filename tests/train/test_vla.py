@@ -51,15 +51,13 @@ def test_vla_module_c_lora_targets_and_frozen_vision():
     assert not torch.allclose(a, b)
 
 
-def test_vla_pipeline_end_to_end(tmp_path):
+def test_vla_pipeline_end_to_end(train_tiny, tmp_path):
     from fearl.nn.onnx_io import load_onnx
     from fearl.policy.deployed import DeployedPolicy
-    from fearl.train.common import load_config, make_env
+    from fearl.train.common import make_env
     from fearl.train.vla import VLATrainConfig, train_vla
 
-    (tmp_path / "tiny.toml").write_text(TINY)
-    cfg = load_config(VLATrainConfig, tmp_path / "tiny.toml")
-    card = train_vla("indoor", cfg, tmp_path / "out", log=lambda m: None, config_text=TINY)
+    card, _ = train_tiny(train_vla, VLATrainConfig, "indoor", TINY)
     t = card["training"]
     assert t["ppo_timesteps"] >= 32 and t["seconds_per_env_step"] > 0 and t["device"] == "cpu"
     assert "RANDOM-INIT" in (tmp_path / "out" / "model_card.md").read_text()
