@@ -42,7 +42,7 @@ from fearl.errors import ConfigError
 from fearl.policy.config import ModuleCConfig, VisionConfig
 from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
-from fearl.train.ppo import CertifiedSettings
+from fearl.train.ppo import CertifiedSettings, certified_term
 from fearl.train.teacher import TeacherConfig
 
 N_LABELS = 10  # outdoor_labels()
@@ -175,7 +175,6 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.train import model_card
     from fearl.train.imitation import Buffer, fit, fit_head, validate
-    from fearl.train.losses import CertifiedTerm
     from fearl.train.teacher import Teacher, train_teacher, validate_teacher
 
     if env != "outdoor":
@@ -198,11 +197,7 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     # 2. student
     module_c = ModuleC(cfg.module_c)
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     dcfg = cfg.dagger if cert is not None else replace(cfg.dagger, spec_weight=0.0, head_spec_weight=0.0)
     module_c.text.requires_grad_(False)
     module_c.text.eval()

@@ -60,6 +60,43 @@ class CertifiedSettings:
     final_steps: int = 500
 
 
+def certified_term(settings: CertifiedSettings, spec, d_c: int, *, seed: int):
+    """The CROWN-IBP term of ``settings`` on ``spec`` (context dimension ``d_c``); ``None`` when its weight is 0.
+
+    Args:
+        settings: the ``[certified]`` section.
+        spec: the loaded spec.
+        d_c: Module C's context dimension.
+        seed: the term's sub-box sampling seed.
+
+    Returns:
+        A :class:`~fearl.train.losses.CertifiedTerm`, or ``None`` (the term is off).
+    """
+    if not settings.weight > 0:
+        return None
+    from fearl.train.losses import CertifiedTerm
+
+    lo, hi = settings.box_log2
+    return CertifiedTerm(spec, d_c, samples=settings.samples, min_log2=lo, max_log2=hi, margin=settings.margin,
+                         seed=seed)
+
+
+def attach_certified(model, cert, settings: CertifiedSettings) -> None:
+    """Turn on the CROWN-IBP steps after each update of a :func:`make_certified_ppo` model.
+
+    Args:
+        model: a ``CertifiedPPO`` instance.
+        cert: the term (from :func:`certified_term`).
+        settings: ``steps_per_update`` and ``lr`` (Adam on the policy head, Module S).
+    """
+    import torch
+
+    from fearl.policy.sb3 import module_s_of
+
+    model.certified, model.cert_steps = cert, settings.steps_per_update
+    model.cert_opt = torch.optim.Adam(module_s_of(model.policy).parameters(), lr=settings.lr)
+
+
 @dataclass(frozen=True)
 class PPOConfig(PPOHyper):
     """``fearl train ppo`` (one TOML file; unknown keys are errors).
@@ -187,7 +224,6 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     from fearl.policy.sb3 import SB3Observation, module_s_of, policy_kwargs
     from fearl.train import model_card
     from fearl.train.imitation import imitate, validate
-    from fearl.train.losses import CertifiedTerm
 
     run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
     t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
@@ -195,11 +231,7 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     # 1. the policy
     module_c = ModuleC(cfg.module_c)
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     history: list[dict] = []
     val_env = make_env(env_id, max_steps=cfg.max_steps)
 
@@ -230,9 +262,7 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     copy_head(head, model.policy)
     sb3_head = module_s_of(model.policy)
     if cert is not None:
-        model.certified = cert
-        model.cert_steps = cfg.certified.steps_per_update
-        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+        attach_certified(model, cert, cfg.certified)
 
     def snapshot() -> dict:
         return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}

@@ -38,7 +38,7 @@ from fearl.errors import ConfigError
 from fearl.policy.structured import StructuredCConfig
 from fearl.train.common import EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
-from fearl.train.ppo import CertifiedSettings
+from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 
 
 @dataclass(frozen=True)
@@ -259,7 +259,6 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     from fearl.train import model_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import Buffer, fit_head, run_episode, validate
-    from fearl.train.losses import CertifiedTerm
     from fearl.train.ppo import copy_head, make_certified_ppo
 
     if env != "indoor":
@@ -288,11 +287,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     module_c.requires_grad_(False)
     module_c.eval()
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     t_sft = time.perf_counter() - t0
 
     # 4. warm start of Module S on cached [s; z]
@@ -321,8 +316,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     copy_head(head, model.policy)
     sb3_head = module_s_of(model.policy)
     if cert is not None:
-        model.certified, model.cert_steps = cert, cfg.certified.steps_per_update
-        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+        attach_certified(model, cert, cfg.certified)
     t_ppo0 = time.perf_counter()
     if p.total_timesteps > 0:
         model.learn(total_timesteps=p.total_timesteps)

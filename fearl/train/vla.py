@@ -29,7 +29,7 @@ from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.vla import VLAConfig
 from fearl.train.common import PPO_SEED0, PPOHyper, make_env, setup_torch, start_run
-from fearl.train.ppo import CertifiedSettings
+from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 
 VLA_SPEC = "specs/indoor_nav_vla.spec"
 
@@ -106,7 +106,6 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
     from fearl.train import model_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import validate
-    from fearl.train.losses import CertifiedTerm
     from fearl.train.ppo import make_certified_ppo
 
     if env != "indoor":
@@ -136,13 +135,9 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
                          max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
                          policy_kwargs=policy_kwargs(module_c, cfg.pi, cfg.vf), seed=cfg.seed, device=dev, verbose=0)
     sb3_head = module_s_of(model.policy)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
-        model.certified, model.cert_steps = cert, cfg.certified.steps_per_update
-        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
+    if cert is not None:
+        attach_certified(model, cert, cfg.certified)
     t1 = time.perf_counter()
     if cfg.total_timesteps > 0:
         model.learn(total_timesteps=cfg.total_timesteps)
