@@ -56,19 +56,18 @@ def env_entry(env: str) -> tuple[str, str]:
 
 
 @dataclass(frozen=True)
-class PPOHyper:
-    """The SB3 PPO hyper-parameters every PPO-based procedure shares (inherited, so TOML keys stay flat).
+class PPOCore:
+    """The SB3 PPO hyper-parameters every PPO run shares (inherited, so TOML keys stay flat).
 
-    Subclasses (:class:`fearl.train.ppo.PPOConfig`, :class:`fearl.train.vla.VLATrainConfig`,
-    :class:`fearl.train.sft.FrozenPPO`) re-declare the defaults that differ.
+    Subclasses (:class:`PPOHyper`, :class:`fearl.train.teacher.TeacherConfig`) re-declare the
+    defaults that differ.
 
     Attributes:
         total_timesteps: PPO env steps (0 skips PPO).
         n_envs, n_steps: parallel envs and rollout length per env (``batch_size`` must divide their product).
         batch_size, n_epochs, lr: PPO's minibatch, epochs per update and Adam learning rate.
         gamma, gae_lambda: discount and GAE parameter.
-        clip_range, ent_coef, target_kl: PPO's clip, entropy weight and early-stop KL (``None`` = none).
-        vf: hidden widths of the value net.
+        clip_range, ent_coef: PPO's clip and entropy weight.
     """
 
     total_timesteps: int = 50_000
@@ -81,6 +80,20 @@ class PPOHyper:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
+
+
+@dataclass(frozen=True)
+class PPOHyper(PPOCore):
+    """:class:`PPOCore` + early-stop KL and value-net widths: the PPO of Module S.
+
+    Subclasses (:class:`fearl.train.ppo.PPOConfig`, :class:`fearl.train.vla.VLATrainConfig`,
+    :class:`fearl.train.sft.FrozenPPO`) re-declare the defaults that differ.
+
+    Attributes:
+        target_kl: PPO's early-stop KL (``None`` = none).
+        vf: hidden widths of the value net.
+    """
+
     target_kl: float | None = 0.03
     vf: tuple[int, ...] = (64, 64)
 

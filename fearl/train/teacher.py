@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from fearl.train.common import PPO_SEED0, VAL_SEED0, make_env
+from fearl.train.common import PPO_SEED0, VAL_SEED0, PPOCore, make_env
 
 FEATURES = 8
 
@@ -52,25 +52,20 @@ class TeacherObservation(gym.ObservationWrapper):
 
 
 @dataclass(frozen=True)
-class TeacherConfig:
+class TeacherConfig(PPOCore):
     """PPO of the low-dim teacher (SB3 ``MlpPolicy``, ReLU).
 
     Attributes:
-        total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma, gae_lambda,
-        clip_range, ent_coef: PPO.
+        total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma, gae_lambda, clip_range,
+            ent_coef: PPO (:class:`~fearl.train.common.PPOCore`; the defaults that differ are re-declared here).
         hidden: widths of the policy and value nets.
         val_episodes: greedy validation episodes (seeds ``900_000 + i``) after training.
     """
 
     total_timesteps: int = 300_000
-    n_envs: int = 8
     n_steps: int = 128
-    batch_size: int = 256
     n_epochs: int = 10
     lr: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
     ent_coef: float = 0.01
     hidden: tuple[int, ...] = (64, 64)
     val_episodes: int = 100

@@ -64,3 +64,19 @@ def test_per_procedure_defaults_are_kept():
     assert (VLATrainConfig().n_envs, VLATrainConfig().n_steps, VLATrainConfig().batch_size) == (4, 128, 64)
     f = FrozenPPO()
     assert (f.total_timesteps, f.n_envs, f.n_steps, f.batch_size, f.lr) == (100_000, 4, 256, 256, 3e-4)
+
+
+def test_teacher_config_shares_the_ppo_core():
+    import dataclasses
+
+    from fearl.config import from_mapping
+    from fearl.train.common import PPOCore
+    from fearl.train.teacher import TeacherConfig
+
+    assert issubclass(TeacherConfig, PPOCore)
+    t = TeacherConfig()
+    assert (t.total_timesteps, t.n_envs, t.n_steps, t.n_epochs, t.lr, t.ent_coef) == (300_000, 8, 128, 10, 3e-4, 0.01)
+    assert "target_kl" not in {f.name for f in dataclasses.fields(TeacherConfig)}
+    with pytest.raises(ConfigError, match="unknown key 'target_kl'"):
+        from_mapping(TeacherConfig, {"target_kl": 0.1})
+    assert from_mapping(TeacherConfig, {"gamma": 1}).gamma == 1.0
