@@ -40,9 +40,9 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.config import ModuleCConfig, VisionConfig
-from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
-from fearl.train.ppo import CertifiedSettings
+from fearl.train.ppo import CertifiedSettings, certified_term
 from fearl.train.teacher import TeacherConfig
 
 N_LABELS = 10  # outdoor_labels()
@@ -91,10 +91,14 @@ def _student_cfg() -> ModuleCConfig:
                                                       intermediate=128), aux_dim=N_LABELS)
 
 
-def _imitation_cfg() -> ImitationConfig:
+def imitation_cfg() -> ImitationConfig:
+    """The default DAgger data collection and fitting settings of :class:`DAggerConfig` (Outdoor)."""
     return ImitationConfig(episodes=200, random_states=4000, rounds=4, round_episodes=100, beta=0.5, max_steps=40, epochs=10,
                            round_epochs=6, batch_size=64, lr=1e-3, aux_weight=1.0, aux_groups=(2, 4, 6, 8),
                            head_epochs=60, val_episodes=50)
+
+
+_imitation_cfg = imitation_cfg  # old private name, still used by benchmarks/ablation_outdoor_certified_head.py
 
 
 @dataclass(frozen=True)
@@ -126,7 +130,7 @@ class DAggerConfig:
     teacher_path: str | None = None
     module_c: ModuleCConfig = field(default_factory=_student_cfg)
     pi: tuple[int, ...] = (32, 32)
-    dagger: ImitationConfig = field(default_factory=_imitation_cfg)
+    dagger: ImitationConfig = field(default_factory=imitation_cfg)
     beta_decay: float = 0.5
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
     max_steps: int = 40
@@ -169,22 +173,14 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     torch = setup_torch(cfg.seed, cfg.threads)
     from fearl.policy.module_c import ModuleC
     from fearl.policy.module_s import ModuleS, export_onnx
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.imitation import Buffer, fit, fit_head, validate
-    from fearl.train.losses import CertifiedTerm
     from fearl.train.teacher import Teacher, train_teacher, validate_teacher
 
     if env != "outdoor":
         raise ConfigError(f"fearl train dagger supports 'outdoor' (a low-dim PPO teacher), got {env!r}")
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, default_spec = env_entry(env)
-    spec_path = cfg.spec or default_spec
-    spec = load_spec(spec_path)
-    if spec.d_c != cfg.module_c.d_c:
-        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {spec_path} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
+    t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
     history: list[dict] = []
 
     # 1. teacher
@@ -201,11 +197,7 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     # 2. student
     module_c = ModuleC(cfg.module_c)
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     dcfg = cfg.dagger if cert is not None else replace(cfg.dagger, spec_weight=0.0, head_spec_weight=0.0)
     module_c.text.requires_grad_(False)
     module_c.text.eval()

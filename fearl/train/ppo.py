@@ -33,7 +33,7 @@ import numpy as np
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.config import LoRASettings, ModuleCConfig
-from fearl.train.common import PPO_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import PPO_SEED0, PPOHyper, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 
 
@@ -60,8 +60,45 @@ class CertifiedSettings:
     final_steps: int = 500
 
 
+def certified_term(settings: CertifiedSettings, spec, d_c: int, *, seed: int):
+    """The CROWN-IBP term of ``settings`` on ``spec`` (context dimension ``d_c``); ``None`` when its weight is 0.
+
+    Args:
+        settings: the ``[certified]`` section.
+        spec: the loaded spec.
+        d_c: Module C's context dimension.
+        seed: the term's sub-box sampling seed.
+
+    Returns:
+        A :class:`~fearl.train.losses.CertifiedTerm`, or ``None`` (the term is off).
+    """
+    if not settings.weight > 0:
+        return None
+    from fearl.train.losses import CertifiedTerm
+
+    lo, hi = settings.box_log2
+    return CertifiedTerm(spec, d_c, samples=settings.samples, min_log2=lo, max_log2=hi, margin=settings.margin,
+                         seed=seed)
+
+
+def attach_certified(model, cert, settings: CertifiedSettings) -> None:
+    """Turn on the CROWN-IBP steps after each update of a :func:`make_certified_ppo` model.
+
+    Args:
+        model: a ``CertifiedPPO`` instance.
+        cert: the term (from :func:`certified_term`).
+        settings: ``steps_per_update`` and ``lr`` (Adam on the policy head, Module S).
+    """
+    import torch
+
+    from fearl.policy.sb3 import module_s_of
+
+    model.certified, model.cert_steps = cert, settings.steps_per_update
+    model.cert_opt = torch.optim.Adam(module_s_of(model.policy).parameters(), lr=settings.lr)
+
+
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(PPOHyper):
     """``fearl train ppo`` (one TOML file; unknown keys are errors).
 
     Attributes:
@@ -69,9 +106,9 @@ class PPOConfig:
         spec: the spec file (default: the env's shipped one).
         module_c, lora, warm, certified: the nested sections.
         use_lora: put LoRA on the backbones before PPO (after the warm start).
-        pi, vf: hidden widths of Module S and of the value net.
-        total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma,
-        gae_lambda, clip_range, ent_coef, vf_coef, max_grad_norm, target_kl: PPO.
+        pi: hidden widths of Module S (``vf``, the value net's, and the other PPO
+            hyper-parameters: :class:`~fearl.train.common.PPOHyper`).
+        vf_coef, max_grad_norm: PPO's value-loss weight and gradient clip.
         max_steps: episode horizon ``T``.
         val_every: validation every this many PPO updates; ``val_episodes`` each.
         time_budget_s: stop PPO when the run's wall time passes this (0 = none).
@@ -87,20 +124,8 @@ class PPOConfig:
     warm: ImitationConfig = field(default_factory=ImitationConfig)
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
     pi: tuple[int, ...] = (32, 32)
-    vf: tuple[int, ...] = (64, 64)
-    total_timesteps: int = 50_000
-    n_envs: int = 8
-    n_steps: int = 64
-    batch_size: int = 256
-    n_epochs: int = 4
-    lr: float = 1e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
-    target_kl: float | None = 0.03
     max_steps: int = 500
     val_every: int = 5
     val_episodes: int = 30
@@ -119,7 +144,16 @@ class PPOConfig:
             raise ConfigError("PPOConfig: " + "; ".join(problems))
 
 
-def _make_certified_ppo():
+def make_certified_ppo():
+    """The :class:`CertifiedPPO` class (SB3 ``PPO`` + CROWN-IBP steps on Module S after each update).
+
+    Built on call so that importing this module does not import stable-baselines3.
+    Set ``certified`` (a :class:`~fearl.train.losses.CertifiedTerm`), ``cert_steps`` and
+    ``cert_opt`` on the instance to turn the steps on.
+
+    Returns:
+        The ``CertifiedPPO`` class.
+    """
     from stable_baselines3 import PPO
 
     from fearl.policy.sb3 import module_s_of
@@ -149,8 +183,16 @@ def _make_certified_ppo():
     return CertifiedPPO
 
 
-def _copy_head(src, policy) -> None:
-    """Load a :class:`~fearl.policy.module_s.ModuleS` into SB3's ``policy_net`` + ``action_net``."""
+_make_certified_ppo = make_certified_ppo  # old private name, still used by benchmarks/bench_train.py
+
+
+def copy_head(src, policy) -> None:
+    """Load a :class:`~fearl.policy.module_s.ModuleS` into SB3's ``policy_net`` + ``action_net``.
+
+    Args:
+        src: the Module S whose weights are copied.
+        policy: an SB3 policy whose policy head is a Module S of the same shape.
+    """
     import torch
 
     from fearl.policy.module_s import linears_of
@@ -180,28 +222,16 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     from fearl.policy.module_c import ModuleC
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.policy.sb3 import SB3Observation, module_s_of, policy_kwargs
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.imitation import imitate, validate
-    from fearl.train.losses import CertifiedTerm
 
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, default_spec = env_entry(env)
-    spec_path = cfg.spec or default_spec
-    spec = load_spec(spec_path)
-    if spec.d_c != cfg.module_c.d_c:
-        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {spec_path} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
+    t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
 
     # 1. the policy
     module_c = ModuleC(cfg.module_c)
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     history: list[dict] = []
     val_env = make_env(env_id, max_steps=cfg.max_steps)
 
@@ -222,19 +252,17 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     # 4. PPO with the certified term
     venv = make_vec_env(lambda: SB3Observation(make_env(env_id, max_steps=cfg.max_steps)), n_envs=cfg.n_envs,
                         seed=PPO_SEED0 + 1000 * cfg.seed)
-    CertifiedPPO = _make_certified_ppo()
+    CertifiedPPO = make_certified_ppo()
     model = CertifiedPPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
                          batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
                          gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
                          vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
                          policy_kwargs=policy_kwargs(module_c, cfg.pi, cfg.vf), seed=cfg.seed, device="cpu",
                          verbose=0)
-    _copy_head(head, model.policy)
+    copy_head(head, model.policy)
     sb3_head = module_s_of(model.policy)
     if cert is not None:
-        model.certified = cert
-        model.cert_steps = cfg.certified.steps_per_update
-        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+        attach_certified(model, cert, cfg.certified)
 
     def snapshot() -> dict:
         return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}

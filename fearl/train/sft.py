@@ -36,9 +36,9 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.structured import StructuredCConfig
-from fearl.train.common import EXPERT_SEED0, PPO_SEED0, STATE_SEED0, VAL_SEED0, env_entry, make_env, setup_torch
+from fearl.train.common import EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
-from fearl.train.ppo import CertifiedSettings
+from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 
 
 @dataclass(frozen=True)
@@ -65,21 +65,16 @@ class VisionSFT:
 
 
 @dataclass(frozen=True)
-class FrozenPPO:
-    """PPO of Module S on the frozen Module C (SB3 ``MlpPolicy`` on ``[s; z]``)."""
+class FrozenPPO(PPOHyper):
+    """PPO of Module S on the frozen Module C (SB3 ``MlpPolicy`` on ``[s; z]``).
+
+    The fields are :class:`~fearl.train.common.PPOHyper`'s; the defaults that differ are re-declared here.
+    """
 
     total_timesteps: int = 100_000
     n_envs: int = 4
     n_steps: int = 256
-    batch_size: int = 256
-    n_epochs: int = 4
     lr: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    target_kl: float | None = 0.03
-    vf: tuple[int, ...] = (64, 64)
 
 
 def _warm() -> ImitationConfig:
@@ -261,23 +256,15 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.policy.sb3 import module_s_of
     from fearl.policy.structured import StructuredModuleC
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import Buffer, fit_head, run_episode, validate
-    from fearl.train.losses import CertifiedTerm
-    from fearl.train.ppo import _copy_head, _make_certified_ppo
+    from fearl.train.ppo import copy_head, make_certified_ppo
 
     if env != "indoor":
         raise ConfigError(f"fearl train sft supports 'indoor' (the structured 12-D Module C), got {env!r}")
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, default_spec = env_entry(env)
-    spec_path = cfg.spec or default_spec
-    spec = load_spec(spec_path)
-    if spec.d_c != StructuredModuleC.d_c:
-        raise ConfigError(f"the structured Module C gives d_c = 12 but {spec_path} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=StructuredModuleC.d_c, d_c_source="the structured Module C gives d_c =")
+    t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
     g = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     history: list[dict] = []
@@ -300,11 +287,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     module_c.requires_grad_(False)
     module_c.eval()
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     t_sft = time.perf_counter() - t0
 
     # 4. warm start of Module S on cached [s; z]
@@ -324,17 +307,16 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     p = cfg.ppo
     venv = make_vec_env(lambda: FrozenContext(small_env(), module_c, spec.d_s), n_envs=p.n_envs,
                         seed=PPO_SEED0 + 1000 * cfg.seed)
-    CertifiedPPO = _make_certified_ppo()
+    CertifiedPPO = make_certified_ppo()
     model = CertifiedPPO("MlpPolicy", venv, learning_rate=p.lr, n_steps=p.n_steps, batch_size=p.batch_size,
                          n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
                          ent_coef=p.ent_coef, target_kl=p.target_kl, seed=cfg.seed, device="cpu", verbose=0,
                          policy_kwargs=dict(net_arch=dict(pi=list(cfg.pi), vf=list(p.vf)), activation_fn=nn.ReLU,
                                             ortho_init=False))
-    _copy_head(head, model.policy)
+    copy_head(head, model.policy)
     sb3_head = module_s_of(model.policy)
     if cert is not None:
-        model.certified, model.cert_steps = cert, cfg.certified.steps_per_update
-        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+        attach_certified(model, cert, cfg.certified)
     t_ppo0 = time.perf_counter()
     if p.total_timesteps > 0:
         model.learn(total_timesteps=p.total_timesteps)

@@ -28,14 +28,14 @@ from typing import Callable
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.vla import VLAConfig
-from fearl.train.common import PPO_SEED0, env_entry, make_env, setup_torch
-from fearl.train.ppo import CertifiedSettings
+from fearl.train.common import PPO_SEED0, PPOHyper, make_env, setup_torch, start_run
+from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 
 VLA_SPEC = "specs/indoor_nav_vla.spec"
 
 
 @dataclass(frozen=True)
-class VLATrainConfig:
+class VLATrainConfig(PPOHyper):
     """``fearl train vla`` (one TOML file; unknown keys are errors).
 
     Attributes:
@@ -45,8 +45,9 @@ class VLATrainConfig:
         module_c: the VLA Module C (``backbone`` is overridden by ``--backbone``).
         env_image_size: images are downsampled to this side before they enter SB3's buffers
             (a real SmolVLM processor then resizes to its own input size).
-        pi, vf, total_timesteps, n_envs, n_steps, batch_size, n_epochs, lr, gamma, gae_lambda,
-        clip_range, ent_coef, max_grad_norm, target_kl: PPO.
+        pi: Module S widths.
+        max_grad_norm: PPO's gradient clip (the other PPO hyper-parameters:
+            :class:`~fearl.train.common.PPOHyper`; here ``n_envs = 4``, ``n_steps = 128``, ``batch_size = 64``).
         max_steps: horizon ``T`` (paper: 500).
         val_episodes: greedy validation episodes after training.
         certified: the CROWN-IBP term on Module S.
@@ -59,19 +60,10 @@ class VLATrainConfig:
     module_c: VLAConfig = field(default_factory=VLAConfig)
     env_image_size: int = 64
     pi: tuple[int, ...] = (32, 32)
-    vf: tuple[int, ...] = (64, 64)
-    total_timesteps: int = 50_000
     n_envs: int = 4
     n_steps: int = 128
     batch_size: int = 64
-    n_epochs: int = 4
-    lr: float = 1e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
     max_grad_norm: float = 0.5
-    target_kl: float | None = 0.03
     max_steps: int = 500
     val_episodes: int = 20
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
@@ -111,12 +103,10 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
     from fearl.policy.module_s import export_onnx
     from fearl.policy.sb3 import SB3Observation, module_s_of, policy_kwargs
     from fearl.policy.vla import VLAModuleC
-    from fearl.spec import load_spec
     from fearl.train import model_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import validate
-    from fearl.train.losses import CertifiedTerm
-    from fearl.train.ppo import _make_certified_ppo
+    from fearl.train.ppo import make_certified_ppo
 
     if env != "indoor":
         raise ConfigError(f"fearl train vla supports 'indoor', got {env!r}")
@@ -125,13 +115,8 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
     if device is not None:
         cfg = replace(cfg, device=device)
     dev = resolve_device(cfg.device)
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_id, _ = env_entry(env)
-    spec = load_spec(cfg.spec)
-    if spec.d_c != cfg.module_c.d_c:
-        raise ConfigError(f"module_c.d_c = {cfg.module_c.d_c} but {cfg.spec} declares context z {spec.d_c}")
+    run = start_run(env, cfg.spec, out, d_c=cfg.module_c.d_c)
+    t0, out, env_id, spec = run.t0, run.out, run.env_id, run.spec
 
     # 1. the VLA Module C
     module_c = VLAModuleC(cfg.module_c)
@@ -143,20 +128,16 @@ def train_vla(env: str, cfg: VLATrainConfig, out: str | Path, *, backbone: str |
 
     # 2. PPO end to end
     venv = make_vec_env(lambda: SB3Observation(small_env()), n_envs=cfg.n_envs, seed=PPO_SEED0 + 1000 * cfg.seed)
-    CertifiedPPO = _make_certified_ppo()
+    CertifiedPPO = make_certified_ppo()
     model = CertifiedPPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
                          batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
                          gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
                          max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
                          policy_kwargs=policy_kwargs(module_c, cfg.pi, cfg.vf), seed=cfg.seed, device=dev, verbose=0)
     sb3_head = module_s_of(model.policy)
-    cert = None
-    if cfg.certified.weight > 0:
-        lo, hi = cfg.certified.box_log2
-        cert = CertifiedTerm(spec, module_c.d_c, samples=cfg.certified.samples, min_log2=lo, max_log2=hi,
-                             margin=cfg.certified.margin, seed=cfg.seed)
-        model.certified, model.cert_steps = cert, cfg.certified.steps_per_update
-        model.cert_opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
+    cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
+    if cert is not None:
+        attach_certified(model, cert, cfg.certified)
     t1 = time.perf_counter()
     if cfg.total_timesteps > 0:
         model.learn(total_timesteps=cfg.total_timesteps)

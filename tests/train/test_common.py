@@ -1,0 +1,82 @@
+"""start_run: the run set-up every train_<name> shares."""
+
+import pytest
+
+from fearl.errors import ConfigError
+from fearl.train.common import ENVS, start_run
+
+
+def test_start_run_creates_out_and_loads_the_default_spec(tmp_path):
+    out = tmp_path / "a" / "b"
+    run = start_run("playground", None, out, d_c=_d_c("playground"))
+    assert out.is_dir() and run.out == out
+    assert (run.env_id, run.spec_path) == ENVS["playground"]
+    assert run.spec.d_c == _d_c("playground")
+
+
+def test_start_run_rejects_a_wrong_context_dimension(tmp_path):
+    d = _d_c("indoor")
+    with pytest.raises(ConfigError, match=rf"module_c.d_c = {d + 1} but specs/indoor_nav.spec declares context z {d}"):
+        start_run("indoor", None, tmp_path, d_c=d + 1)
+    with pytest.raises(ConfigError, match=rf"^the structured Module C gives d_c = {d + 1} but"):
+        start_run("indoor", None, tmp_path, d_c=d + 1, d_c_source="the structured Module C gives d_c =")
+
+
+def test_start_run_unknown_env(tmp_path):
+    with pytest.raises(ConfigError, match="unknown environment"):
+        start_run("moon", None, tmp_path, d_c=1)
+
+
+def _d_c(env: str) -> int:
+    from fearl.spec import load_spec
+
+    return load_spec(ENVS[env][1]).d_c
+
+
+@pytest.mark.parametrize("cls_path", ["fearl.train.ppo:PPOConfig", "fearl.train.vla:VLATrainConfig",
+                                      "fearl.train.sft:FrozenPPO"])
+def test_ppo_hyper_fields_load_flat_from_a_mapping(cls_path):
+    import dataclasses
+    import importlib
+
+    from fearl.config import from_mapping
+    from fearl.train.common import PPOHyper
+
+    mod, name = cls_path.split(":")
+    cls = getattr(importlib.import_module(mod), name)
+    assert issubclass(cls, PPOHyper)
+    assert {f.name for f in dataclasses.fields(PPOHyper)} <= {f.name for f in dataclasses.fields(cls)}
+    cfg = from_mapping(cls, {"lr": 1, "vf": [16, 16], "target_kl": 0.05, "n_envs": 2, "n_steps": 32, "batch_size": 64})
+    assert (cfg.lr, cfg.vf, cfg.target_kl, cfg.n_envs) == (1.0, (16, 16), 0.05, 2)
+    assert isinstance(cfg.lr, float)
+    with pytest.raises(ConfigError, match="unknown key 'n_env'"):
+        from_mapping(cls, {"n_env": 2})
+    with pytest.raises(ConfigError, match="expected int"):
+        from_mapping(cls, {"n_epochs": 1.5})
+
+
+def test_per_procedure_defaults_are_kept():
+    from fearl.train.ppo import PPOConfig
+    from fearl.train.sft import FrozenPPO
+    from fearl.train.vla import VLATrainConfig
+
+    assert (PPOConfig().n_envs, PPOConfig().n_steps, PPOConfig().batch_size, PPOConfig().lr) == (8, 64, 256, 1e-4)
+    assert (VLATrainConfig().n_envs, VLATrainConfig().n_steps, VLATrainConfig().batch_size) == (4, 128, 64)
+    f = FrozenPPO()
+    assert (f.total_timesteps, f.n_envs, f.n_steps, f.batch_size, f.lr) == (100_000, 4, 256, 256, 3e-4)
+
+
+def test_teacher_config_shares_the_ppo_core():
+    import dataclasses
+
+    from fearl.config import from_mapping
+    from fearl.train.common import PPOCore
+    from fearl.train.teacher import TeacherConfig
+
+    assert issubclass(TeacherConfig, PPOCore)
+    t = TeacherConfig()
+    assert (t.total_timesteps, t.n_envs, t.n_steps, t.n_epochs, t.lr, t.ent_coef) == (300_000, 8, 128, 10, 3e-4, 0.01)
+    assert "target_kl" not in {f.name for f in dataclasses.fields(TeacherConfig)}
+    with pytest.raises(ConfigError, match="unknown key 'target_kl'"):
+        from_mapping(TeacherConfig, {"target_kl": 0.1})
+    assert from_mapping(TeacherConfig, {"gamma": 1}).gamma == 1.0
