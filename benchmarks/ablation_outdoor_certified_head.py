@@ -17,7 +17,7 @@ import time, numpy as np, torch, sys
 from dataclasses import replace
 torch.set_num_threads(1)
 from fearl.train.common import make_env, EXPERT_SEED0
-from fearl.train.dagger import ResizeImage, collect, _imitation_cfg
+from fearl.train.dagger import ResizeImage, collect, imitation_cfg
 from fearl.train.teacher import Teacher
 from fearl.train.imitation import Buffer, fit_head, validate
 from fearl.train.losses import CertifiedTerm
@@ -36,7 +36,7 @@ for name, kw, cw in [("nospec", dict(head_spec_weight=0.0), 1.0), ("w1", {}, 1.0
     torch.manual_seed(0)
     head = ModuleS(3+128, (32,32), 4)
     cert = CertifiedTerm(spec, 128, samples=128, margin=cw, seed=0) if cw != 1.0 else CertifiedTerm(spec, 128, samples=128, margin=0.1, seed=0)
-    cfg = replace(_imitation_cfg(), **kw)
+    cfg = replace(imitation_cfg(), **kw)
     t=time.perf_counter()
     fit_head(mc, head, buf, cfg=cfg, cert=cert, g=torch.Generator().manual_seed(0), log=print, stage=name, history=[], t0=t)
     v = validate(env, mc, head, 30, max_steps=40)

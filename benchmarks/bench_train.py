@@ -62,10 +62,10 @@ def main() -> None:
 
     from fearl.policy.sb3 import SB3Observation, policy_kwargs
     from fearl.train.common import make_env
-    from fearl.train.ppo import _make_certified_ppo
+    from fearl.train.ppo import make_certified_ppo
 
     venv = make_vec_env(lambda: SB3Observation(make_env("fearl/Playground-v0", max_steps=500)), n_envs=8, seed=0)
-    PPO = _make_certified_ppo()
+    PPO = make_certified_ppo()
     model = PPO("MultiInputPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-4,
                 policy_kwargs=policy_kwargs(mc), device="cpu", seed=0)
     t = time.perf_counter()

@@ -98,7 +98,6 @@ def imitation_cfg() -> ImitationConfig:
                            head_epochs=60, val_episodes=50)
 
 
-_imitation_cfg = imitation_cfg  # old private name, still used by benchmarks/ablation_outdoor_certified_head.py
 
 
 @dataclass(frozen=True)

@@ -183,7 +183,6 @@ def make_certified_ppo():
     return CertifiedPPO
 
 
-_make_certified_ppo = make_certified_ppo  # old private name, still used by benchmarks/bench_train.py
 
 
 def copy_head(src, policy) -> None:
