@@ -53,3 +53,19 @@ def spec_of(net: Network, *props: Property, digest: str = "d" * 64) -> Spec:
 # sample_from_depth 4 (the default before issue 12): these tests exercise the sampling stages
 SMALL_EPROVE = {"n_points": 500, "rho": 0.02, "delta": 0.99, "max_depth": 10, "sample_from_depth": 4}
 
+
+def rederive(d: dict) -> None:
+    """Recompute the derived fields (shares, statuses, box counts) of a certificate dict in place,
+    as a careful forger would after editing its boxes."""
+    from fearl.certify.certificate import Certificate
+    from fearl.result import combine
+
+    for p in d["properties"]:
+        for k in ("certified_share", "refuted_share", "undecided_share", "status", "n_boxes"):
+            p.pop(k, None)
+    d.pop("status", None)
+    c = Certificate.from_json({**d, "status": "violated"})
+    for p, q in zip(d["properties"], c.properties):
+        p["certified_share"], p["refuted_share"], p["undecided_share"] = q.certified_share, q.refuted_share, q.undecided_share
+        p["status"], p["n_boxes"] = q.status.value, q.n_boxes
+    d["status"] = combine(q.status for q in c.properties).value

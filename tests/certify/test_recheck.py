@@ -9,7 +9,7 @@ from fearl.certify.eprove import COVERS_FORALL_Z
 from fearl.certify.recheck import recheck
 from fearl.errors import CertificateError
 
-from certify_nets import SMALL_EPROVE, halfplane_net, sliver_net, spec_of
+from certify_nets import SMALL_EPROVE, halfplane_net, rederive, sliver_net, spec_of
 
 
 @pytest.fixture
@@ -219,22 +219,8 @@ def _relabel(d, frm, to, guarantee=None):
     if guarantee is not None:
         r["guarantee"] = guarantee
     p[to].append(r)
-    _rederive(d)
+    rederive(d)
     return r
-
-
-def _rederive(d):
-    for p in d["properties"]:
-        for k in ("certified_share", "refuted_share", "undecided_share", "status", "n_boxes"):
-            p.pop(k, None)
-    d.pop("status", None)
-    c = Certificate.from_json({**d, "status": "violated"})
-    for p, q in zip(d["properties"], c.properties):
-        p["certified_share"], p["refuted_share"], p["undecided_share"] = q.certified_share, q.refuted_share, q.undecided_share
-        p["status"], p["n_boxes"] = q.status.value, q.n_boxes
-    from fearl.result import combine
-
-    d["status"] = combine(q.status for q in c.properties).value
 
 
 def test_relabelled_violation_caught_without_the_engine(enum_cert, monkeypatch):

@@ -21,10 +21,9 @@ from fearl.certify.certificate import Certificate
 from fearl.certify.eprove import COVERS_FORALL_Z, COVERS_JOINT
 from fearl.errors import CertificateError
 from fearl.certify.recheck import recheck
-from fearl.result import combine
 
 from box_oracle import partition_oracle
-from certify_nets import SMALL_EPROVE, halfplane_net, spec_of
+from certify_nets import SMALL_EPROVE, halfplane_net, rederive, spec_of
 
 VERDICTS = ("certified", "refuted", "undecided")
 PRE = Box([0, 0], [1, 1])  # the property's precondition
@@ -100,16 +99,6 @@ def still_true(c: Certificate, base: Certificate) -> bool | None:
 
 
 # --------------------------------------------------------------------------- mutations
-def _rederive(d):
-    for p in d["properties"]:
-        for k in ("certified_share", "refuted_share", "undecided_share", "status", "n_boxes"):
-            p.pop(k, None)
-    d.pop("status", None)
-    c = Certificate.from_json({**d, "status": "violated"})
-    for p, q in zip(d["properties"], c.properties):
-        p["certified_share"], p["refuted_share"], p["undecided_share"] = q.certified_share, q.refuted_share, q.undecided_share
-        p["status"], p["n_boxes"] = q.status.value, q.n_boxes
-    d["status"] = combine(q.status for q in c.properties).value
 
 
 def _guarantees(d):
@@ -196,7 +185,7 @@ def _fuzz(backend, data):
         _mutate(data, d)
     if data.draw(st.integers(0, 9)) > 0:  # mostly keep the derived fields consistent (a careful forger)
         try:
-            _rederive(d)
+            rederive(d)
         except CertificateError:
             return
     try:
@@ -233,5 +222,5 @@ def test_genuine_certificates_are_true_and_accepted(backend):
     base = Certificate.from_json(json.loads(text))
     assert still_true(base, base) is True
     d = json.loads(text)
-    _rederive(d)
+    rederive(d)
     assert recheck(Certificate.from_json(d), net, spec, timeout=60).accepted
