@@ -32,14 +32,39 @@ class PlaygroundExpert:
     ms) and the expert greedily descends it, so it reaches the goal whenever
     the goal is reachable under those rules.  If it is not, the expert takes
     the first allowed, non-colliding action (it never picks a forbidden one).
+
+    With ``clearance > 0`` the path keeps that many extra pixels from every
+    obstacle where it can: the potential is the distance on the lattice with
+    obstacles inflated by ``clearance`` where that reaches the goal, else a
+    large constant plus the plain distance (narrow corridors stay usable).
+    It still descends strictly at every step, so it still reaches the goal.
+
+    Args:
+        clearance: extra margin to obstacles in px (0 = the plain shortest path).
     """
 
-    def __init__(self):
+    def __init__(self, clearance: int = 0):
+        if clearance < 0:
+            raise EnvError(f"clearance must be >= 0 px, got {clearance}")
+        self.clearance = int(clearance)
         self._key = None
         self._dist = None
 
     def act(self, env) -> int:
         """The expert action for the env's current state (an ``int`` in 0..3)."""
+        return int(self._choose(env)[0])
+
+    def action_set(self, env) -> np.ndarray:
+        """Every action that is as good as the expert's own, shape ``(4,)`` bool.
+
+        The allowed, non-colliding actions that reach the lowest potential; in open
+        space there are usually two (the lattice distance has ties).  A learner
+        trained on the whole set is not penalised for the expert's arbitrary
+        tie-break.  Always contains :meth:`act`'s action.
+        """
+        return self._choose(env)[1]
+
+    def _choose(self, env) -> tuple[int, np.ndarray]:
         from fearl.envs import playground as pg
 
         e = _unwrap(env)
@@ -53,6 +78,8 @@ class PlaygroundExpert:
         s = np.array([x / pg.ARENA, y / pg.ARENA])
         forbidden = e.monitor.forbidden(s)
         best, best_d = None, math.inf
+        d_of = np.full(4, math.inf)
+        ok = np.zeros(4, dtype=bool)
         for a in range(4):
             if a in forbidden:
                 continue
@@ -61,7 +88,8 @@ class PlaygroundExpert:
                 continue
             if any(pg.disc_hits_rect(nx, ny, pg.AGENT_RADIUS, o) for o in st["obstacles"]):
                 continue
-            d = self._lookup(nx, ny)
+            d = d_of[a] = self._lookup(nx, ny)
+            ok[a] = True
             if best is None or d < best_d:
                 best, best_d = a, d
         if best is None:  # boxed in: any action the spec allows (the episode ends anyway)
@@ -69,7 +97,8 @@ class PlaygroundExpert:
             if not allowed:
                 raise EnvError(f"the playground spec forbids every action at s = {s.tolist()}")
             best = allowed[0]
-        return int(best)
+            return int(best), np.isin(np.arange(4), allowed)
+        return int(best), ok & (d_of == best_d)
 
     def _lookup(self, x: int, y: int) -> float:
         i, j = (x - self._ox) // 10, (y - self._oy) // 10
@@ -83,14 +112,8 @@ class PlaygroundExpert:
         xs = np.arange(ox, pg.ARENA + 1, step)
         ys = np.arange(oy, pg.ARENA + 1, step)
         X, Y = np.meshgrid(xs, ys, indexing="ij")
-        free = np.ones(X.shape, dtype=bool)
-        r = pg.AGENT_RADIUS
-        for x0, y0, x1, y1 in st["obstacles"]:
-            dx = X - np.clip(X, x0, x1)
-            dy = Y - np.clip(Y, y0, y1)
-            free &= dx * dx + dy * dy > r * r
         gx, gy = st["goals"][st["goal"]]
-        goal = free & ((X - gx) ** 2 + (Y - gy) ** 2 <= (pg.AGENT_RADIUS + pg.GOAL_RADIUS) ** 2)
+        near_goal = (X - gx) ** 2 + (Y - gy) ** 2 <= (pg.AGENT_RADIUS + pg.GOAL_RADIUS) ** 2
         # forbidden[a]: the spec forbids action a at the node (same boxes as SpecMonitor.active, vectorised)
         S = np.stack([X / pg.ARENA, Y / pg.ARENA], axis=-1)
         forbidden = np.zeros((4,) + X.shape, dtype=bool)
@@ -103,6 +126,22 @@ class PlaygroundExpert:
                 inside |= np.all((S >= b.lo) & (S <= b.hi), axis=-1)
             for a in acts:
                 forbidden[a] |= inside
+        dist = self._field(X, Y, st["obstacles"], pg.AGENT_RADIUS, near_goal, forbidden)
+        if self.clearance > 0:
+            wide = self._field(X, Y, st["obstacles"], pg.AGENT_RADIUS + self.clearance, near_goal, forbidden)
+            # strictly decreasing along the descent: clear nodes beat every other, then plain distance
+            dist = np.where(np.isfinite(wide), wide, 1e6 + dist)
+        self._ox, self._oy, self._dist = ox, oy, dist
+
+    @staticmethod
+    def _field(X, Y, obstacles, r, near_goal, forbidden) -> np.ndarray:
+        """Breadth-first distance (moves) to the goal nodes for an agent of radius ``r`` (inf = unreachable)."""
+        free = np.ones(X.shape, dtype=bool)
+        for x0, y0, x1, y1 in obstacles:
+            dx = X - np.clip(X, x0, x1)
+            dy = Y - np.clip(Y, y0, y1)
+            free &= dx * dx + dy * dy > r * r
+        goal = free & near_goal
         # allowed[a][i, j]: move a from node (i, j) is allowed and lands on a free node
         shifts = ((1, 0), (-1, 0), (0, 1), (0, -1))
         allowed = []
@@ -130,7 +169,7 @@ class PlaygroundExpert:
             new &= np.isinf(dist)
             dist[new] = k
             frontier = new
-        self._ox, self._oy, self._dist = ox, oy, dist
+        return dist
 
 
 class OutdoorExpert:
@@ -165,14 +204,17 @@ class OutdoorExpert:
 EXPERTS = {"playground": PlaygroundExpert, "outdoor": OutdoorExpert}
 
 
-def expert_for(env):
-    """A fresh expert for ``env`` (Playground, Outdoor, or Indoor via :mod:`fearl.envs.indoor_expert`)."""
+def expert_for(env, *, clearance: int = 0):
+    """A fresh expert for ``env`` (Playground, Outdoor, or Indoor via :mod:`fearl.envs.indoor_expert`).
+
+    ``clearance`` (px) is the Playground expert's margin to obstacles; other experts ignore it.
+    """
     from fearl.envs.outdoor import OutdoorNavEnv
     from fearl.envs.playground import PlaygroundEnv
 
     e = _unwrap(env)
     if isinstance(e, PlaygroundEnv):
-        return PlaygroundExpert()
+        return PlaygroundExpert(clearance=clearance)
     if isinstance(e, OutdoorNavEnv):
         return OutdoorExpert()
     if type(e).__name__ == "IndoorNavEnv":

@@ -35,6 +35,18 @@ class VisionConfig:
             no ViT weights exist offline) or a local folder for
             ``ViTModel.from_pretrained`` (its own image/patch sizes are used).
         image_size, patch_size, hidden, layers, heads, intermediate: the config ViT.
+        pixels: input normalisation: ``"signed"`` (``2 x - 1``, the ViT image
+            processor's mean/std 0.5) or ``"background"`` (``x`` minus the image's
+            per-channel median, so the uniform background is 0 and only objects
+            drive the patch embedding; a random-init ViT learns to localise far
+            faster this way on the rendered scenes).
+        readout: ``"cls"`` (the ``[CLS]`` output, width ``hidden``) or ``"tokens"``
+            (every patch token's output, flattened: ``hidden x patches`` features
+            that keep *where* things are; a from-scratch ``[CLS]`` learned no
+            positions on Playground).
+        condition: how the instruction enters: ``"token"`` (one extra token after
+            ``[CLS]``) or ``"token+add"`` (also added to every token, so each patch
+            can tell in the first layer whether it shows the instructed goal).
     """
 
     backbone: str = "config"
@@ -44,6 +56,19 @@ class VisionConfig:
     layers: int = 2
     heads: int = 4
     intermediate: int = 128
+    pixels: str = "signed"
+    readout: str = "cls"
+    condition: str = "token"
+
+    def __post_init__(self) -> None:
+        problems = [f"{name} must be one of {allowed}, got {value!r}" for name, value, allowed in (
+            ("pixels", self.pixels, ("signed", "background")), ("readout", self.readout, ("cls", "tokens")),
+            ("condition", self.condition, ("token", "token+add")))
+            if value not in allowed]
+        if problems:
+            from fearl.errors import ConfigError
+
+            raise ConfigError("VisionConfig: " + "; ".join(problems))
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,10 @@ student's) visits states that the expert labels.  The loss is
     cross-entropy(expert action) + aux_weight * MSE(aux head, simulator labels)
         [+ spec_weight * ramp * CROWN-IBP term on Module S],
 
-the auxiliary labels being the instructed goal's offset from the agent and the
+or, with ``labels = "set"``, ``-log P(action in the expert's set of equally
+good actions)`` in place of the cross-entropy (the lattice shortest path has
+ties; a learner should not be penalised for the expert's tie-break), the
+auxiliary labels being the instructed goal's offset from the agent and the
 env's privileged context (supervised pre-training of the ViT on simulator
 labels; the aux head is not part of ``z``).  After BC and after every DAgger
 round comes the *certified head stage* (:func:`fit_head`): Module C frozen,
@@ -29,7 +32,8 @@ from torch import nn
 from fearl.policy.acting import scores
 from fearl.policy.module_c import ModuleC
 from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, VAL_SEED0
-from fearl.train.losses import CertifiedTerm, aux_loss, imitation_loss
+from fearl.errors import ConfigError
+from fearl.train.losses import CertifiedTerm, aux_loss, imitation_loss, set_imitation_loss
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,10 @@ class ImitationConfig:
             long curriculum that certified training needs; trained jointly with the ViT from
             the start, the term drove the z-weights to zero and the task was lost.
         val_episodes: greedy validation episodes after each stage (seeds ``900_000 + i``).
+        labels: ``"action"`` (the expert's action) or ``"set"`` (every action the expert
+            rates equally best; needs an expert with ``action_set``).
+        expert_clearance: the Playground expert's extra margin to obstacles, px (0 = the
+            plain shortest path; see :class:`~fearl.envs.experts.PlaygroundExpert`).
     """
 
     episodes: int = 300
@@ -86,52 +94,98 @@ class ImitationConfig:
     head_spec_warmup: int = 10
     head_spec_ramp: int = 30
     val_episodes: int = 30
+    labels: str = "action"
+    expert_clearance: int = 0
+
+    def __post_init__(self) -> None:
+        if self.labels not in ("action", "set"):
+            raise ConfigError(f"ImitationConfig.labels must be 'action' or 'set', got {self.labels!r}")
+        if self.expert_clearance < 0:
+            raise ConfigError(f"ImitationConfig.expert_clearance must be >= 0 px, got {self.expert_clearance}")
 
 
 class Buffer:
-    """Labelled observations: images, instructions, ``s``, expert actions, aux labels."""
+    """Labelled observations: images, instructions, ``s``, expert actions, aux labels, action sets."""
 
     def __init__(self):
-        self.img, self.text, self.s, self.a, self.aux = [], [], [], [], []
+        self.img, self.text, self.s, self.a, self.aux, self.sets = [], [], [], [], [], []
 
-    def add(self, obs, action: int, aux: np.ndarray) -> None:
+    def add(self, obs, action: int, aux: np.ndarray, action_set: np.ndarray | None = None) -> None:
+        """One labelled state; ``action_set`` ``(A,)`` bool defaults to ``{action}`` (needs ``A``
+        known from an earlier set, else it is filled in by :meth:`arrays`)."""
         self.img.append(np.asarray(obs["image"]))
         self.text.append(str(obs["instruction"]))
         self.s.append(np.asarray(obs["safety"], dtype=np.float32))
         self.a.append(int(action))
         self.aux.append(np.asarray(aux, dtype=np.float32))
+        self.sets.append(None if action_set is None else np.asarray(action_set, dtype=bool))
 
     def __len__(self) -> int:
         return len(self.a)
+
+    def action_sets(self, n_actions: int) -> np.ndarray:
+        """``(N, n_actions)`` bool: the stored sets, ``{action}`` where none was stored."""
+        out = np.zeros((len(self.a), n_actions), dtype=bool)
+        for i, (a, m) in enumerate(zip(self.a, self.sets)):
+            if m is None:
+                out[i, a] = True
+            else:
+                out[i] = m
+        return out
 
     def arrays(self):
         return (np.stack(self.img), list(self.text), np.stack(self.s), np.array(self.a, dtype=np.int64),
                 np.stack(self.aux))
 
 
+def head_outputs(head: nn.Module) -> int:
+    """Number of actions (outputs of the last Linear layer of Module S)."""
+    return [m for m in head.modules() if isinstance(m, nn.Linear)][-1].out_features
+
+
+def label_loss(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | None) -> torch.Tensor:
+    """Cross-entropy to ``actions``, or to the action ``sets`` when given."""
+    return imitation_loss(logits, actions) if sets is None else set_imitation_loss(logits, sets)
+
+
+def correct(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | None) -> torch.Tensor:
+    """Per row: the greedy action is the expert's (or in the expert's set)."""
+    greedy = logits.argmax(1)
+    if sets is None:
+        return greedy == actions
+    return sets[torch.arange(len(greedy)), greedy]
+
+
 def aux_labels(env) -> np.ndarray:
-    """Simulator labels for the auxiliary head: (Playground) the instructed goal's offset from the
-    agent ``2 (goal - pos) / arena`` in ``[-2, 2]^2`` first, then the privileged context (23)."""
+    """Simulator labels for the auxiliary head (an ``aux_dim`` head regresses a prefix of them).
+
+    Playground (27): the instructed goal's centre ``2 g / arena - 1`` in ``[-1, 1]^2`` first (finding
+    the goal the instruction names is what the ViT must learn; Module S knows the agent's position
+    from ``s``), then its offset from the agent ``2 (g - pos) / arena`` in ``[-2, 2]^2``, then the
+    privileged context (23).  Other envs: the privileged context.
+    """
     from fearl.envs import playground as pg
 
     e = env.unwrapped
     ctx = np.asarray(e.privileged_context(), dtype=np.float64)
     if isinstance(e, pg.PlaygroundEnv):
         st = e.privileged_state()
-        return np.concatenate([2.0 * (st["goals"][st["goal"]] - st["pos"]) / pg.ARENA, ctx])
+        g = st["goals"][st["goal"]]
+        return np.concatenate([2.0 * g / pg.ARENA - 1.0, 2.0 * (g - st["pos"]) / pg.ARENA, ctx])
     return ctx
 
 
 def run_episode(env, *, seed: int, expert: Callable, module_c: ModuleC | None = None, head: nn.Module | None = None,
                 beta: float = 1.0, rng: np.random.Generator | None = None, buffer: Buffer | None = None,
-                max_steps: int = 500) -> dict:
-    """One episode; executes the expert with probability ``beta`` else the student; labels into ``buffer``."""
+                max_steps: int = 500, expert_set: Callable | None = None) -> dict:
+    """One episode; executes the expert with probability ``beta`` else the student; labels into ``buffer``
+    (with the expert's action set when ``expert_set`` is given)."""
     obs, info = env.reset(seed=seed)
     steps, success, violated, ret = 0, False, False, 0.0
     for _ in range(max_steps):
         a_exp = int(expert(env))
         if buffer is not None:
-            buffer.add(obs, a_exp, aux_labels(env))
+            buffer.add(obs, a_exp, aux_labels(env), None if expert_set is None else expert_set(env))
         if head is None or (rng is not None and rng.random() < beta):
             a = a_exp
         else:
@@ -162,6 +216,7 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
         stage: str, history: list, t0: float) -> None:
     """Minibatch Adam on the imitation loss over everything in ``buf``."""
     img, text, s, a, aux = buf.arrays()
+    sets = torch.from_numpy(buf.action_sets(head_outputs(head))) if cfg.labels == "set" else None
     params = [p for p in list(module_c.parameters()) + list(head.parameters()) if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr)
     module_c.train()
@@ -178,7 +233,7 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
             z, pa = module_c.forward_aux(torch.from_numpy(img[idx]), [text[j] for j in idx])
             logits = head(torch.cat([torch.from_numpy(s[idx]), z], 1))
             y = torch.from_numpy(a[idx])
-            ce = imitation_loss(logits, y)
+            ce = label_loss(logits, y, None if sets is None else sets[idx])
             la = aux_loss(pa, torch.from_numpy(aux[idx][:, : pa.shape[1]]) if pa is not None else torch.zeros(1),
                           groups=cfg.aux_groups)
             spec = cert(head, ramp) if (cert is not None and cfg.spec_weight > 0 and ramp > 0) else torch.zeros(())
@@ -190,7 +245,7 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
             tot["ce"] += float(ce.detach())
             tot["aux"] += float(la.detach())
             tot["spec"] += float(spec.detach())
-            tot["acc"] += float((logits.argmax(1) == y).float().mean())
+            tot["acc"] += float(correct(logits, y, None if sets is None else sets[idx]).float().mean())
             nb += 1
         row = {"stage": stage, "epoch": epoch0 + ep, "ramp": ramp, "samples": n,
                "wall_s": round(time.perf_counter() - t0, 1),
@@ -215,6 +270,7 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
     img, text, s, a, _ = buf.arrays()
     x = torch.cat([torch.from_numpy(s), _contexts(module_c, img, text)], 1)
     y = torch.from_numpy(a)
+    sets = torch.from_numpy(buf.action_sets(head_outputs(head))) if cfg.labels == "set" else None
     opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
     n = len(y)
     for ep in range(cfg.head_epochs):
@@ -224,7 +280,7 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
         nb = 0
         for i in range(0, n, cfg.head_batch):
             idx = perm[i : i + cfg.head_batch]
-            ce = imitation_loss(head(x[idx]), y[idx])
+            ce = label_loss(head(x[idx]), y[idx], None if sets is None else sets[idx])
             use = cert is not None and cfg.head_spec_weight > 0 and ramp > 0
             spec = cert(head, ramp) if use else torch.zeros((), dtype=torch.float64)
             loss = ce + cfg.head_spec_weight * ramp * spec.float()
@@ -235,7 +291,7 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
             tot_spec += float(spec.detach())
             nb += 1
     with torch.no_grad():
-        acc = float((head(x).argmax(1) == y).float().mean())
+        acc = float(correct(head(x), y, sets).float().mean())
     share = cert.share(head) if cert is not None else None
     row = {"stage": stage, "epoch": cfg.head_epochs, "ramp": ramp, "samples": n,
            "wall_s": round(time.perf_counter() - t0, 1), "ce": tot_ce / max(nb, 1), "aux": 0.0,
@@ -247,12 +303,19 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
 
 def imitate(env, expert: Callable, module_c: ModuleC, head: nn.Module, cfg: ImitationConfig, *,
             cert: CertifiedTerm | None, seed: int = 0, log: Callable[[str], None] = print,
-            history: list | None = None, t0: float | None = None) -> dict:
+            history: list | None = None, t0: float | None = None, expert_set: Callable | None = None) -> dict:
     """BC on expert demonstrations, then ``cfg.rounds`` DAgger rounds; returns a summary.
+
+    ``expert(env) -> int`` is the executed label; ``expert_set(env) -> (A,) bool`` the set of
+    equally good actions (required when ``cfg.labels == "set"``).
 
     Module C's text backbone is frozen here (its embeddings are cached); the
     ViT, the text projection, the adapter, the aux head and Module S train.
     """
+    if cfg.labels == "set" and expert_set is None:
+        raise ConfigError("labels = 'set' needs an expert that gives its set of equally good actions")
+    if cfg.labels != "set":
+        expert_set = None
     t0 = time.perf_counter() if t0 is None else t0
     history = [] if history is None else history
     g = torch.Generator().manual_seed(seed)
@@ -260,13 +323,14 @@ def imitate(env, expert: Callable, module_c: ModuleC, head: nn.Module, cfg: Imit
     module_c.text.requires_grad_(False)
     module_c.text.eval()
     buf = Buffer()
-    demos = [run_episode(env, seed=EXPERT_SEED0 + i, expert=expert, buffer=buf, max_steps=cfg.max_steps)
+    demos = [run_episode(env, seed=EXPERT_SEED0 + i, expert=expert, buffer=buf, max_steps=cfg.max_steps,
+                         expert_set=expert_set)
              for i in range(cfg.episodes)]
     summary = {"expert_episodes": cfg.episodes, "expert_success": float(np.mean([d["success"] for d in demos])),
                "expert_steps": len(buf), "random_states": cfg.random_states, "rounds": []}
     for i in range(cfg.random_states):
         obs, _ = env.reset(seed=STATE_SEED0 + i)
-        buf.add(obs, int(expert(env)), aux_labels(env))
+        buf.add(obs, int(expert(env)), aux_labels(env), None if expert_set is None else expert_set(env))
     log(f"[bc] {summary['expert_steps']} expert steps from {cfg.episodes} episodes (expert success "
         f"{summary['expert_success']:.2f}) + {cfg.random_states} random labelled states")
     fit(module_c, head, buf, epochs=cfg.epochs, cfg=cfg, cert=cert, epoch0=0, g=g, log=log, stage="bc",
@@ -279,7 +343,7 @@ def imitate(env, expert: Callable, module_c: ModuleC, head: nn.Module, cfg: Imit
     for r in range(1, cfg.rounds + 1):
         module_c.eval()
         eps = [run_episode(env, seed=DAGGER_SEED0 + 1000 * r + i, expert=expert, module_c=module_c, head=head,
-                           beta=cfg.beta, rng=rng, buffer=buf, max_steps=cfg.max_steps)
+                           beta=cfg.beta, rng=rng, buffer=buf, max_steps=cfg.max_steps, expert_set=expert_set)
                for i in range(cfg.round_episodes)]
         mixed = float(np.mean([e["success"] for e in eps]))
         log(f"[dagger {r}] {len(buf)} labelled steps (mixed-policy success {mixed:.2f})")

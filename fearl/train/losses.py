@@ -1,6 +1,7 @@
 """Losses shared by the training procedures (torch).
 
 * :func:`imitation_loss` -- cross-entropy to expert actions (BC, DAgger, SFT);
+* :func:`set_imitation_loss` -- the same to the *set* of equally good expert actions;
 * :func:`aux_loss` -- regression of an auxiliary head to simulator labels;
 * :class:`CertifiedTerm` -- the CROWN-IBP spec term of
   :mod:`fearl.train.certified` on Module S's layers (float64), with the usual
@@ -21,6 +22,19 @@ from fearl.train.certified import IBPSpecLoss
 def imitation_loss(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Mean cross-entropy of ``logits`` ``(B, A)`` to expert ``actions`` ``(B,)``."""
     return nn.functional.cross_entropy(logits, actions)
+
+
+def set_imitation_loss(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    """Mean ``-log P(a in allowed)`` under ``softmax(logits)``.
+
+    Args:
+        logits: ``(B, A)`` scores.
+        allowed: ``(B, A)`` bool, at least one ``True`` per row: the actions the
+            expert rates equally best (ties of its cost-to-go).  With one ``True``
+            per row this is the cross-entropy of :func:`imitation_loss`.
+    """
+    inside = torch.logsumexp(logits.masked_fill(~allowed, float("-inf")), dim=1)
+    return (torch.logsumexp(logits, dim=1) - inside).mean()
 
 
 def aux_loss(pred: torch.Tensor | None, target: torch.Tensor, groups: tuple[int, ...] = ()) -> torch.Tensor:

@@ -118,7 +118,7 @@ class PPOConfig(PPOHyper):
     seed: int = 0
     threads: int = 1
     spec: str | None = None
-    module_c: ModuleCConfig = field(default_factory=lambda: ModuleCConfig(aux_dim=25))
+    module_c: ModuleCConfig = field(default_factory=lambda: ModuleCConfig(aux_dim=2))
     lora: LoRASettings = field(default_factory=LoRASettings)
     use_lora: bool = True
     warm: ImitationConfig = field(default_factory=ImitationConfig)
@@ -237,10 +237,11 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     # 2. warm start by imitation of the privileged expert
     warm = None
     if cfg.warm.episodes > 0:
-        expert = expert_for(val_env)
+        expert = expert_for(val_env, clearance=cfg.warm.expert_clearance)
         warm = imitate(val_env, lambda e: expert.act(e.unwrapped), module_c, head,
                        cfg.warm if cert is not None else _no_spec(cfg.warm), cert=cert, seed=cfg.seed, log=log,
-                       history=history, t0=t0)
+                       history=history, t0=t0,
+                       expert_set=(lambda e: expert.action_set(e.unwrapped)) if hasattr(expert, "action_set") else None)
     t_warm = time.perf_counter() - t0
 
     # 3. LoRA on the backbones

@@ -219,6 +219,37 @@ def test_expert_reaches_goal_and_never_breaks_the_spec():
     assert successes >= 19
 
 
+def test_expert_action_set_holds_every_tie_and_clearance_keeps_a_margin():
+    e = pg.PlaygroundEnv(render_image=False)
+    # open arena, goal up and to the right: Right and Up are both on a shortest path
+    place(e, 400, 400, goal=0, layout={"goals": [[700, 700], [150, 150], [150, 900]], "obstacles": []})
+    ex = PlaygroundExpert()
+    assert ex.action_set(e).tolist() == [True, False, True, False]
+    assert ex.act(e) == 0  # the deterministic tie-break is unchanged
+    # an obstacle right of the corridor: the plain path hugs it, the clearance path keeps >= 20 px more
+    layout = {"goals": [[700, 900], [150, 150], [150, 900]], "obstacles": [[560, 300, 680, 700]]}
+    gaps = {}
+    for c in (0, 20):
+        place(e, 600, 200, goal=0, layout=layout)
+        ex, gap, info = PlaygroundExpert(clearance=c), np.inf, {}
+        for _ in range(200):
+            m = ex.action_set(e)
+            a = ex.act(e)
+            assert m[a] and m.any()
+            obs, r, term, trunc, info = e.step(a)
+            x, y = info["privileged"]["pos"]
+            dx = max(560 - x, 0, x - 680)
+            dy = max(300 - y, 0, y - 700)
+            gap = min(gap, float(np.hypot(dx, dy)) - pg.AGENT_RADIUS)
+            if term:
+                break
+        assert info["success"]
+        gaps[c] = gap
+    assert gaps[0] <= 10 < 20 <= gaps[20]
+    with pytest.raises(EnvError):
+        PlaygroundExpert(clearance=-1)
+
+
 def test_expert_avoids_forbidden_action_in_the_band(env):
     # start inside the right band (s_x = 0.916): the goal is up and to the right, but Right is
     # forbidden here, so the only spec-abiding shortest path is straight Up (16 steps)

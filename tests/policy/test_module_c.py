@@ -58,3 +58,45 @@ def test_save_load_roundtrip(tiny_cfg, images, tmp_path):
 def test_load_rejects_a_non_folder(tmp_path):
     with pytest.raises(ConfigError):
         ModuleC.load(tmp_path)
+
+
+def test_token_readout_background_pixels_and_added_condition(tiny_cfg, images, tmp_path):
+    import dataclasses
+
+    vis = dataclasses.replace(tiny_cfg.vision, pixels="background", readout="tokens", condition="token+add")
+    cfg = dataclasses.replace(tiny_cfg, vision=vis)
+    torch.manual_seed(0)
+    mc = ModuleC(cfg).eval()
+    assert mc.vision.dim == 16 * (96 // 16) ** 2  # every patch token's output, flattened
+    with torch.no_grad():
+        z, aux = mc.forward_aux(images, ["go to red"] * 4)
+        # a uniform shift of every pixel is the background moving: the median subtraction removes it
+        shifted = (images.int() // 2 + 40).to(torch.uint8)
+        h1 = mc.encode(shifted, ["go to red"] * 4)
+        h2 = mc.encode((shifted.int() + 30).to(torch.uint8), ["go to red"] * 4)
+    assert z.shape == (4, 8) and aux.shape == (4, 3)
+    assert torch.allclose(h1, h2, atol=1e-4)
+    # the readout keeps where things are: moving one bright square changes the features
+    img = torch.zeros(1, 96, 96, 3, dtype=torch.uint8)
+    a, b = img.clone(), img.clone()
+    a[0, 4:12, 4:12] = 255
+    b[0, 60:68, 60:68] = 255
+    with torch.no_grad():
+        fa, fb = mc.encode(a, ["x"]), mc.encode(b, ["x"])
+    assert not torch.allclose(fa, fb)
+    # the config round-trips through the saved folder
+    mc.save(tmp_path / "c")
+    again = ModuleC.load(tmp_path / "c")
+    assert again.cfg.vision == vis
+    with torch.no_grad():
+        assert torch.equal(again(images, ["go to red"] * 4), mc(images, ["go to red"] * 4))
+
+
+@pytest.mark.parametrize("field,value", [("pixels", "raw"), ("readout", "mean"), ("condition", "film")])
+def test_vision_config_rejects_unknown_modes(field, value):
+    import dataclasses
+
+    from fearl.policy.config import VisionConfig
+
+    with pytest.raises(ConfigError, match=field):
+        dataclasses.replace(VisionConfig(), **{field: value})
