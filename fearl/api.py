@@ -66,7 +66,7 @@ from fearl.spec.property import Property
 from fearl.versions import versions
 
 __all__ = ["verify", "VerificationReport", "PropertyReport", "BoxReport", "lower_queries", "safe_decide",
-           "reconcile", "check_dims"]
+           "reconcile", "check_dims", "verify_property_item"]
 
 
 
@@ -246,7 +246,8 @@ def _guarantee(results) -> Guarantee:
 
 # --- the entry point ---------------------------------------------------------------
 def verify(model, spec, backend: str = "exact", *, timeout: float | None = None, config=None, seed: int = 0,
-           cross_check: str | None = None, progress: bool = False, **kw):
+           cross_check: str | None = None, progress: bool = False, workers: int | None = 1,
+           ray: str | None = None, **kw):
     """Verify every property of ``spec`` on ``model`` for every context ``z``.
 
     Args:
@@ -263,6 +264,13 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
             that re-decides every box; two different decided answers make that
             box ``ERROR`` with both answers in the reason.
         progress: show a progress bar on stderr.
+        workers: properties decided at once, each in its own process
+            (:mod:`fearl.parallel`); ``1`` (default): one process, every box
+            sharing one fair clock; ``None``: one per core.  With several
+            workers each property gets its fair share of the time left
+            (weighted by its boxes) when it starts.  Same answers either way.
+        ray: a Ray address (``"auto"``, ``"local"``, ``"host:6379"``): decide
+            the properties on that cluster (needs ``fearl[distributed]``).
         **kw: ``cross_check_config`` (config of the second engine),
             ``model_path`` / ``spec_path`` (recorded in the report when objects
             are passed), ``ort_replay`` (``None``: automatic -- witnesses of a
@@ -296,6 +304,9 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         raise ConfigError(f"verify: {backend!r} is a certification backend; call fearl.certify.certify(model, spec, "
                           f"backend={backend!r}) (it returns a Certificate)")
     registry.check_backend(backend, "query")
+    from fearl.parallel import check_workers
+
+    check_workers(workers, "verify: workers")
 
     from fearl.solvers.semantics import SEMANTICS
 
@@ -310,62 +321,40 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
 
     if cross_check is not None:
         registry.check_backend(cross_check, "query", what="cross-check backend")
-    decide = registry.get_backend(backend)
+    registry.get_backend(backend)  # the workers look the backends up by name
     cfg = registry.resolve_config(backend, config)
-    decide2 = registry.get_backend(cross_check) if cross_check else None
+    if cross_check:
+        registry.get_backend(cross_check)
     cfg2 = registry.resolve_config(cross_check, kw.get("cross_check_config")) if cross_check else None
 
-    ort_model = _ort_model(kw.get("ort_replay"), model_path, spec_path)
+    ort_path = model_path if _ort_model(kw.get("ort_replay"), model_path, spec_path, probe=True) else None
     # under float32 semantics a witness is also evaluated by onnxruntime (the deployment runtime) when possible
-    sem_eval = _ort_model(True, model_path, None) if semantics == "float32" else None
-    if sem_eval is not None and sem_eval.dtype is not np.float32:
-        sem_eval = None
+    sem_path = model_path if semantics == "float32" and _ort_model(True, model_path, None, probe=True) else None
+    job = _VerifyJob(net, spec_obj, backend, cfg, cross_check, cfg2, semantics, ort_path, sem_path)
     work = [(p, lower_queries(p)) for p in spec_obj.properties]
     n_boxes = sum(len(qs) for _, qs in work)
-    clock = FairDeadline(timeout, (2 if cross_check else 1) * n_boxes, start=t_start)
+    units = 2 if cross_check else 1
 
-    bar = ProgressBar(progress, deadline=clock.deadline)
+    bar = ProgressBar(progress, deadline=None if timeout is None else t_start + timeout)
     advance = bar.task(work[0][0].name if work else "verifying", n_boxes)
-    reports = []
     try:
-        for prop, queries in work:
-            tp = time.perf_counter()
-            boxes = []
-            for k, q in enumerate(queries):
-                if clock.expired():
-                    r, r2 = timeout_result(backend, q, seed), None
-                    clock.done(2 if cross_check else 1)
-                else:
-                    qd, why = _semantic_query(net, q, semantics)
-                    r = (safe_decide(decide, backend, net, qd, config=cfg, deadline=clock.slot(), seed=seed)
-                         if why is None else _range_result(backend, q, seed, why))
-                    r = _in_semantics(net, q, r, semantics, sem_eval)
-                    clock.done()
-                    r2 = None
-                    if decide2 is not None:
-                        if clock.expired():
-                            r2 = timeout_result(cross_check, q, seed)
-                        elif why is not None:
-                            r2 = _range_result(cross_check, q, seed, why)
-                        else:
-                            r2 = safe_decide(decide2, cross_check, net, qd, config=cfg2, deadline=clock.slot(),
-                                             seed=seed)
-                            r2 = _in_semantics(net, q, r2, semantics, sem_eval)
-                        clock.done()
-                        r = reconcile(r, r2)
-                    if ort_model is not None:
-                        r = ort_replay(ort_model, q, r)
-                conflict = spec_obj.conflict_at(r.counterexample.x) if r.status is Status.VIOLATED else ()
-                boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2, conflict))
-                if advance is not None:
-                    advance(name=prop.name)
-            status = combine(b.result.status for b in boxes)
-            first = next((b for b in boxes if b.result.status is Status.VIOLATED), None)
-            reports.append(PropertyReport(
-                prop.name, status, time.perf_counter() - tp, tuple(boxes),
-                first.result.counterexample if first is not None else None,
-                _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE,
-                first.spec_conflict if first is not None else ()))
+        from fearl.parallel import Failed, executor
+
+        with executor(workers, ray) as ex:
+            if ex.workers == 1 and ray is None or len(work) <= 1:
+                # one process: every box of every property shares one fair clock (today's path)
+                clock = FairDeadline(timeout, units * n_boxes, start=t_start)
+                reports = [_decide_property(job, i, qs, clock, advance, seed=seed) for i, (_, qs) in enumerate(work)]
+            else:
+                # one property per worker; each gets its fair share of the time left (weighted by its boxes)
+                def done(i: int, rep) -> None:
+                    if advance is not None:
+                        advance(len(work[i][1]), name=work[i][0].name)
+
+                got = ex.map(verify_property_item, range(len(work)), shared=job, seed=seed, timeout=timeout,
+                             start=t_start, weights=[max(len(qs), 1) for _, qs in work], on_done=done)
+                reports = [_failed_property(job, work[i][0], work[i][1], seed, r.reason) if isinstance(r, Failed)
+                           else r for i, r in enumerate(got)]
     finally:
         bar.close()
 
@@ -384,6 +373,106 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
         cross_check=cross_check,
         output_names=tuple(spec_obj.output_names),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _VerifyJob:
+    """What every property of one ``verify`` call shares (sent once per worker; see :mod:`fearl.parallel`)."""
+
+    net: Network
+    spec: Any
+    backend: str
+    cfg: Any
+    cross_check: str | None
+    cfg2: Any
+    semantics: str
+    ort_path: str | None  # onnxruntime replay of witnesses (VNN-LIB tolerance), or None
+    sem_path: str | None  # onnxruntime evaluation under float32 semantics, or None
+
+    def runtimes(self):
+        """``(ort_model, sem_eval)``, built once per process (onnxruntime sessions do not pickle)."""
+        cache = self.__dict__.get("_rt")
+        if cache is None:
+            ort_model = _ort_model(True, self.ort_path, None) if self.ort_path else None
+            sem = _ort_model(True, self.sem_path, None) if self.sem_path else None
+            if sem is not None and sem.dtype is not np.float32:
+                sem = None
+            cache = (ort_model, sem)
+            object.__setattr__(self, "_rt", cache)
+        return cache
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_rt"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+
+
+def verify_property_item(job: _VerifyJob, index: int, seed: int, slot) -> "PropertyReport":
+    """Property ``index`` of ``job.spec`` within ``slot``: the unit of :func:`verify` on several workers."""
+    prop = job.spec.properties[index]
+    queries = lower_queries(prop)
+    clock = FairDeadline(slot.item_s, (2 if job.cross_check else 1) * len(queries))
+    return _decide_property(job, index, queries, clock, None, seed=seed)
+
+
+def _decide_property(job: _VerifyJob, index: int, queries, clock: FairDeadline, advance, *,
+                     seed: int) -> "PropertyReport":
+    """Decide every box of property ``index`` under ``clock`` (the one loop of both paths)."""
+    prop = job.spec.properties[index]
+    net, backend, cross_check, semantics = job.net, job.backend, job.cross_check, job.semantics
+    decide = registry.get_backend(backend)
+    decide2 = registry.get_backend(cross_check) if cross_check else None
+    cfg, cfg2 = job.cfg, job.cfg2
+    ort_model, sem_eval = job.runtimes()
+    tp = time.perf_counter()
+    boxes = []
+    for k, q in enumerate(queries):
+        if clock.expired():
+            r, r2 = timeout_result(backend, q, seed), None
+            clock.done(2 if cross_check else 1)
+        else:
+            qd, why = _semantic_query(net, q, semantics)
+            r = (safe_decide(decide, backend, net, qd, config=cfg, deadline=clock.slot(), seed=seed)
+                 if why is None else _range_result(backend, q, seed, why))
+            r = _in_semantics(net, q, r, semantics, sem_eval)
+            clock.done()
+            r2 = None
+            if decide2 is not None:
+                if clock.expired():
+                    r2 = timeout_result(cross_check, q, seed)
+                elif why is not None:
+                    r2 = _range_result(cross_check, q, seed, why)
+                else:
+                    r2 = safe_decide(decide2, cross_check, net, qd, config=cfg2, deadline=clock.slot(), seed=seed)
+                    r2 = _in_semantics(net, q, r2, semantics, sem_eval)
+                clock.done()
+                r = reconcile(r, r2)
+            if ort_model is not None:
+                r = ort_replay(ort_model, q, r)
+        conflict = job.spec.conflict_at(r.counterexample.x) if r.status is Status.VIOLATED else ()
+        boxes.append(BoxReport(k, prop.sensor_boxes[k], r, r2, conflict))
+        if advance is not None:
+            advance(name=prop.name)
+    return _property_report(prop, boxes, time.perf_counter() - tp)
+
+
+def _property_report(prop: Property, boxes, seconds: float) -> "PropertyReport":
+    status = combine(b.result.status for b in boxes)
+    first = next((b for b in boxes if b.result.status is Status.VIOLATED), None)
+    return PropertyReport(
+        prop.name, status, seconds, tuple(boxes),
+        first.result.counterexample if first is not None else None,
+        _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE,
+        first.spec_conflict if first is not None else ())
+
+
+def _failed_property(job: _VerifyJob, prop: Property, queries, seed: int, reason: str) -> "PropertyReport":
+    """Every box ``ERROR``: the worker deciding this property died."""
+    boxes = [BoxReport(k, prop.sensor_boxes[k], Result(Status.ERROR, backend=job.backend, name=q.name, seed=seed,
+                                                        reason=reason))
+             for k, q in enumerate(queries)]
+    return _property_report(prop, boxes, 0.0)
 
 
 def _semantic_query(net: Network, q: Query, semantics: str) -> tuple[Query, str | None]:
@@ -447,8 +536,11 @@ def _in_semantics(net: Network, q: Query, r: Result, semantics: str, runtime=Non
                   seed=r.seed, reason=r.reason, stats=stats, versions=r.versions)
 
 
-def _ort_model(flag, model_path, spec_path):
-    """onnxruntime model for the VNN-COMP replay, or ``None`` when not wanted / not possible."""
+def _ort_model(flag, model_path, spec_path, *, probe: bool = False):
+    """onnxruntime model for the VNN-COMP replay, or ``None`` when not wanted / not possible.
+
+    With ``probe`` only whether one is wanted (``True`` / ``None``), nothing is loaded.
+    """
     def is_onnx(p):
         return p is not None and (str(p).endswith(".onnx") or str(p).endswith(".onnx.gz"))
 
@@ -457,6 +549,8 @@ def _ort_model(flag, model_path, spec_path):
 
     if flag is False or not is_onnx(model_path) or (flag is None and not is_vnnlib(spec_path)):
         return None
+    if probe:
+        return True
     from fearl.nn.ort import OrtModel
 
     return OrtModel(model_path)

@@ -39,7 +39,7 @@ from fearl.solvers.query import Query
 
 __all__ = ["VNNCOMP_ATOL", "InstanceResult", "OrtModel", "ort_check", "solve_instance", "format_result",
            "write_result", "run_instance", "Instance", "read_instances_csv", "solve_instances", "RESULT_WORDS",
-           "RESULTS_CSV_HEADER", "write_results_csv"]
+           "RESULTS_CSV_HEADER", "write_results_csv", "solve_sweep_item"]
 
 #: The words of a VNN-COMP result file / results.csv, in summary order.
 RESULT_WORDS = ("sat", "unsat", "unknown", "timeout", "error")
@@ -254,7 +254,8 @@ def read_instances_csv(path, *, check_files: bool = True) -> list[Instance]:
 
 
 def solve_instances(instances, *, backend: str = "exact", timeout_scale: float = 1.0, config=None, seed: int = 0,
-                    results_dir=None, on_result=None) -> list[tuple[Instance, InstanceResult]]:
+                    results_dir=None, on_result=None, workers: int | None = 1,
+                    ray: str | None = None) -> list[tuple[Instance, InstanceResult]]:
     """Decide every instance with its own (scaled) timeout; a failing instance is an ``error`` row.
 
     Args:
@@ -263,31 +264,67 @@ def solve_instances(instances, *, backend: str = "exact", timeout_scale: float =
         timeout_scale: each instance gets ``timeout * timeout_scale`` seconds.
         results_dir: if given, one VNN-COMP result file per instance is written
             there (``<line>_<onnx stem>_<vnnlib stem>.txt``).
-        on_result: called with ``(instance, result)`` after each instance.
+        on_result: called with ``(instance, result)`` after each instance
+            (in completion order when several run at once).
+        workers: instances decided at once, each in its own process
+            (:mod:`fearl.parallel`; 1: one after the other in this process,
+            ``None``: one per core).  Each still gets its own timeout.
+        ray: a Ray address (``"auto"``...): send the instances to that cluster
+            instead (the files must be readable at the same paths there).
 
     Returns:
-        ``(instance, result)`` pairs in file order.
+        ``(instance, result)`` pairs in file order (the same answers for any
+        ``workers`` / ``ray``).
     """
-    from fearl.errors import FearlError
+    from fearl.parallel import Failed, executor
 
-    rows = []
-    for inst in instances:
-        t0 = time.perf_counter()
-        try:
-            res = solve_instance(inst.onnx, inst.vnnlib, backend=backend, timeout=inst.timeout * timeout_scale,
-                                 config=config, seed=seed)
-        except FearlError as exc:
-            res = InstanceResult(Status.ERROR, reason=str(exc).splitlines()[0], seconds=time.perf_counter() - t0)
-        except Exception as exc:  # noqa: BLE001 - a bug on one instance must not lose the others' rows
-            res = InstanceResult(Status.ERROR, reason=f"internal error: {type(exc).__name__}: {exc}",
-                                 seconds=time.perf_counter() - t0)
+    instances = list(instances)
+    job = _SweepJob(backend, float(timeout_scale), config)
+
+    def done(i: int, res) -> None:
+        inst = instances[i]
+        if isinstance(res, Failed):
+            res = InstanceResult(Status.ERROR, reason=res.reason)
         if results_dir is not None:
             name = f"{inst.line}_{_stem(inst.onnx)}_{_stem(inst.vnnlib)}.txt"
             write_result(Path(results_dir) / name, res)
-        rows.append((inst, res))
+        results[i] = res
         if on_result is not None:
             on_result(inst, res)
-    return rows
+
+    results: list = [None] * len(instances)
+    with executor(workers, ray) as ex:
+        ex.map(solve_sweep_item, instances, shared=job, seed=seed, on_done=done)
+    return list(zip(instances, results))
+
+
+@dataclass(frozen=True)
+class _SweepJob:
+    """What every instance of a sweep shares (sent once per worker)."""
+
+    backend: str
+    timeout_scale: float
+    config: Any = None
+
+
+def solve_sweep_item(job: _SweepJob, inst: Instance, seed: int, slot=None) -> InstanceResult:
+    """One instance of :func:`solve_instances` (the unit of its :mod:`fearl.parallel` map).
+
+    Its own ``timeout * timeout_scale`` applies from the moment it starts; any
+    error becomes an ``error`` result (a bug on one instance must not lose the
+    others' rows).
+    """
+    from fearl.errors import FearlError
+
+    t0 = time.perf_counter()
+    try:
+        return solve_instance(inst.onnx, inst.vnnlib, backend=job.backend, timeout=inst.timeout * job.timeout_scale,
+                              config=job.config, seed=seed)
+    except FearlError as exc:
+        return InstanceResult(Status.ERROR, reason=str(exc).splitlines()[0], seconds=time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - a bug on one instance must not lose the others' rows
+        return InstanceResult(Status.ERROR, reason=f"internal error: {type(exc).__name__}: {exc}",
+                              seconds=time.perf_counter() - t0)
 
 
 def _stem(p: Path) -> str:

@@ -23,7 +23,7 @@ PKG = ROOT / "fearl"
 LAYERS: dict[str, int] = {
     # 0: foundations (data types, errors, config, versions, package data)
     "fearl.errors": 0, "fearl.config": 0, "fearl.versions": 0, "fearl.box": 0, "fearl.result": 0,
-    "fearl.resources": 0,
+    "fearl.resources": 0, "fearl.parallel": 0,
     # 1: inputs: the spec language and the networks
     "fearl.spec": 1, "fearl.nn": 1,
     # 2: decision procedures for one query, and the one orchestration loop built on them
@@ -175,6 +175,16 @@ def test_one_orchestration_loop():
     assert not copies, f"copies of fearl.pipeline parts: {copies}"
     # the orchestration modules do not import each other
     assert not [e for e in EDGES if {e.src, e.dst} <= {"fearl.api", "fearl.vnncomp"} and e.src != e.dst]
+
+
+def test_one_executor():
+    # scale-out (issue 12 item 5): the sweep, verify and certify spread their work through fearl.parallel only
+    for mod in ("fearl.api", "fearl.vnncomp", "fearl.certify.api"):
+        assert any(e.src == mod and e.dst == "fearl.parallel" for e in EDGES), mod
+    pools = ("ProcessPoolExecutor", "multiprocessing.Pool", "import ray", "from ray")
+    users = sorted({m for m, p in MODULES.items() if _layer_key(m) not in TRAINING_SIDE
+                    and any(t in p.read_text() for t in pools)})
+    assert users == ["fearl.parallel"], users
 
 
 def test_one_onnxruntime_helper():

@@ -42,6 +42,8 @@ def certify(
     cross_check=None,
     progress: bool = False,
     model_path: str | None = None,
+    workers: int | None = 1,
+    ray: str | None = None,
 ) -> Certificate:
     """Certify the forall-z safe sensor region of every property of ``spec``.
 
@@ -64,6 +66,13 @@ def certify(
             rate in each property's ``false_positive_check``.
         progress: show a rich progress bar with the certified share so far.
         model_path: recorded as ``model.path`` (default: the network's name).
+        workers: properties certified at once, each in its own process
+            (:mod:`fearl.parallel`); ``1`` (default): one after the other
+            here; ``None``: one per core.  Each property draws from its own
+            seeded stream, so the certificate is the same (timings aside);
+            each gets its fair share of the time left when it starts.
+        ray: a Ray address (``"auto"``, ``"local"``, ``"host:6379"``): certify
+            the properties on that cluster (needs ``fearl[distributed]``).
 
     Returns:
         The :class:`Certificate` (``.status``, ``.to_result_json()``, ``.save()``).
@@ -76,6 +85,9 @@ def certify(
     if timeout is not None and not timeout > 0:
         raise ConfigError(f"certify: timeout must be > 0 seconds, got {timeout!r}")
     registry.check_backend(backend, "certify", what="certify backend")
+    from fearl.parallel import check_workers
+
+    check_workers(workers, "certify: workers")
     net, model_path = load_model(net, model_path)
     spec, spec_path = load_spec(spec)
     check_dims(net, spec)
@@ -91,32 +103,43 @@ def certify(
         resolved = cfg.resolved()
     cc = _cross_check_config(cross_check)
     timings: dict[str, float] = {}
-    props = []
+    job = CertifyJob(net, spec, backend, cfg, cc)
     bar = ProgressBar(progress, certified=True)
-    # fair share: each property gets the remaining time divided by the properties left
-    clock = FairDeadline(timeout, len(spec.properties), start=t_start)
-    deadline = clock.deadline
     try:
-        for prop in spec.properties:
-            cb = bar.task(prop.name, 1.0)
-            p_deadline = clock.slot()
-            if backend == "enumerate":
-                from fearl.certify.enumerate import enumerate_property
+        from fearl.parallel import Failed, executor
 
-                pc = enumerate_property(net, prop, cfg, seed=seed, deadline=p_deadline, progress=cb, timings=timings)
+        with executor(workers, ray) as ex:
+            if ex.workers == 1 and ray is None or len(spec.properties) <= 1:
+                # one process, in spec order: each property gets the time left divided by the properties left
+                clock = FairDeadline(timeout, len(spec.properties), start=t_start)
+                props = []
+                for i, prop in enumerate(spec.properties):
+                    cb = bar.task(prop.name, 1.0)
+                    props.append(certify_one(job, i, seed, clock.slot(), clock.deadline, cb, timings))
+                    clock.done()
             else:
-                from fearl.certify.eprove import eprove_property
+                # one property per worker (its own seeded stream: the same certificate as in one process)
+                cbs = [bar.task(p.name, 1.0) for p in spec.properties]
 
-                pc = eprove_property(net, prop, cfg, seed=seed, deadline=p_deadline, progress=cb, timings=timings)
-            if cc is not None:
-                from fearl.certify.crosscheck import cross_check_property
+                def done(i: int, got) -> None:
+                    if cbs[i] is not None and not isinstance(got, Failed):
+                        pc = got[0]
+                        cbs[i](pc.certified_share, 1.0)
 
-                ts = time.perf_counter()
-                fp = cross_check_property(net, prop, pc, cc, seed=seed, deadline=deadline)
-                timings["cross_check"] = timings.get("cross_check", 0.0) + time.perf_counter() - ts
-                pc = dataclasses.replace(pc, false_positive_check=fp)
-            props.append(_label_conflicts(spec, pc))
-            clock.done()
+                got = ex.map(certify_property_item, range(len(spec.properties)), shared=job, seed=seed,
+                             timeout=timeout, start=t_start, on_done=done)
+                lost = [spec.properties[i].name for i, g in enumerate(got) if isinstance(g, Failed)]
+                if lost:
+                    from fearl.errors import VerificationError
+
+                    why = next(g.reason for g in got if isinstance(g, Failed))
+                    raise VerificationError(f"certify: the worker of propert{'y' if len(lost) == 1 else 'ies'} "
+                                            f"{', '.join(lost)} died ({why}); no certificate")
+                props = []
+                for pc, tm in got:  # in spec order, timings summed over the workers
+                    props.append(pc)
+                    for k, v in tm.items():
+                        timings[k] = timings.get(k, 0.0) + v
     finally:
         bar.close()
     timings["total"] = time.perf_counter() - t_start
@@ -135,6 +158,65 @@ def certify(
         status=status,
         guarantee_statement=statement,
     )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CertifyJob:
+    """What every property of one certification shares (sent once per worker; see :mod:`fearl.parallel`).
+
+    Attributes:
+        net: Module S.
+        spec: the lowered spec.
+        backend: ``"enumerate"``, ``"eprove"`` or ``"eprove-joint-z"``.
+        cfg: the resolved backend config.
+        cross_check: the resolved cross-check config, or ``None``.
+    """
+
+    net: Any
+    spec: Any
+    backend: str
+    cfg: Any
+    cross_check: CrossCheckConfig | None = None
+
+
+def certify_one(job: CertifyJob, index: int, seed: int, deadline: float | None, overall: float | None,
+                progress=None, timings: dict | None = None):
+    """The certificate of property ``index`` (conflicts labelled, cross-checked when asked).
+
+    Args:
+        job: the shared context.
+        index: the property's position in ``job.spec``.
+        seed: the run's seed (each property draws from its own stream of it).
+        deadline: this property's ``time.perf_counter()`` limit (``None``: none).
+        overall: the whole run's limit (the cross-check may use up to it).
+        progress: callback ``(certified share, decided share)``.
+        timings: dict to which per-stage seconds are added.
+    """
+    prop = job.spec.properties[index]
+    tm = timings if timings is not None else {}
+    if job.backend == "enumerate":
+        from fearl.certify.enumerate import enumerate_property
+
+        pc = enumerate_property(job.net, prop, job.cfg, seed=seed, deadline=deadline, progress=progress, timings=tm)
+    else:
+        from fearl.certify.eprove import eprove_property
+
+        pc = eprove_property(job.net, prop, job.cfg, seed=seed, deadline=deadline, progress=progress, timings=tm)
+    if job.cross_check is not None:
+        from fearl.certify.crosscheck import cross_check_property
+
+        ts = time.perf_counter()
+        fp = cross_check_property(job.net, prop, pc, job.cross_check, seed=seed, deadline=overall)
+        tm["cross_check"] = tm.get("cross_check", 0.0) + time.perf_counter() - ts
+        pc = dataclasses.replace(pc, false_positive_check=fp)
+    return _label_conflicts(job.spec, pc)
+
+
+def certify_property_item(job: CertifyJob, index: int, seed: int, slot):
+    """``(property certificate, its timings)`` within ``slot``: the unit of :func:`certify` on several workers."""
+    deadline, overall = slot.deadlines()
+    tm: dict[str, float] = {}
+    return certify_one(job, index, seed, deadline, overall, None, tm), tm
 
 
 def _label_conflicts(spec, pc):

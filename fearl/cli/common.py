@@ -133,7 +133,8 @@ def check_output_dir(path, option: str) -> Path | None:
 
 
 def check_usage(*, outputs: Iterable = (), dirs: Iterable = (), timeout=None, timeout_option: str = "--timeout",
-                seed=None, seed_option: str = "--seed", stdout_ok: Iterable[str] = ()) -> None:
+                seed=None, seed_option: str = "--seed", stdout_ok: Iterable[str] = (), workers=None,
+                workers_option: str = "--workers") -> None:
     """Every usage problem of a command at once, before it starts work (exit code 2).
 
     Args:
@@ -142,6 +143,7 @@ def check_usage(*, outputs: Iterable = (), dirs: Iterable = (), timeout=None, ti
         timeout: must be a finite number of seconds > 0 when given.
         seed: must be an integer in ``[0, 2**63)`` when given.
         stdout_ok: options whose path may be ``-``.
+        workers: must be an integer >= 1 when given (``--workers``).
 
     Raises:
         UsageError / ErrorList: all problems found.
@@ -170,6 +172,8 @@ def check_usage(*, outputs: Iterable = (), dirs: Iterable = (), timeout=None, ti
         errors.append(UsageError(f"{timeout_option} must be > 0 and finite (seconds), got {timeout!r}"))
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63):
         errors.append(UsageError(f"{seed_option} must be an integer in [0, 2**63), got {seed!r}"))
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        errors.append(UsageError(f"{workers_option} must be an integer >= 1 (processes), got {workers!r}"))
     ErrorList.raise_if_any(errors)
 
 

@@ -11,7 +11,9 @@ leaves no stale answer behind.
 ``fearl run-instances instances.csv --out results.csv`` runs a whole
 benchmark folder's ``instances.csv`` (``onnx,vnnlib,timeout`` per line,
 relative to the CSV) and prints a summary table.  Exit code 0 when every
-instance ran (whatever the answers), 2 for a bad CSV or usage.
+instance ran (whatever the answers), 2 for a bad CSV or usage.  ``--workers N``
+decides N instances at once (one process each; default one per core), ``--ray
+ADDRESS`` on a Ray cluster (:mod:`fearl.parallel`); the answers are the same.
 """
 
 from __future__ import annotations
@@ -90,6 +92,12 @@ def run_instances(
     results_dir: Optional[Path] = typer.Option(
         None, "--results-dir", help="also write one VNN-COMP result file (with the witness) per instance here"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no per-instance lines"),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", "-j", help="instances decided at once, one process each (default: one per core; "
+                                      "1: one after the other in this process)"),
+    ray: Optional[str] = typer.Option(
+        None, "--ray", help="send the instances to the Ray cluster at this address (auto: the one this machine "
+                            "joined; local: a private one); needs fearl[distributed]"),
 ) -> None:
     """Run every instance of INSTANCES (a VNN-COMP benchmark's instances.csv) and summarise.
 
@@ -101,7 +109,7 @@ def run_instances(
     from fearl.vnncomp import read_instances_csv, solve_instances, write_results_csv
 
     check_usage(outputs=[("--out", out)], dirs=[("--results-dir", results_dir)], seed=seed,
-                timeout=timeout_scale, timeout_option="--timeout-scale")
+                timeout=timeout_scale, timeout_option="--timeout-scale", workers=workers)
     _check_backend(backend, "run-instances")
     todo = read_instances_csv(instances)
     con = console()
@@ -114,7 +122,7 @@ def run_instances(
                       markup=False, highlight=False)
 
     rows = solve_instances(todo, backend=backend, timeout_scale=timeout_scale, seed=seed,
-                           results_dir=results_dir, on_result=progress)
+                           results_dir=results_dir, on_result=progress, workers=workers, ray=ray)
     write_results_csv(out, rows)
     table = Table(title=f"{n} instances of {escape(instances.name)}, backend {backend}")
     table.add_column("result")

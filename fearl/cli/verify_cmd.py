@@ -93,13 +93,19 @@ def verify(
         "real", "--semantics",
         help="real (network in real arithmetic over the file's weights) | float32 | float64: a holds that also "
              "survives evaluation in that format (docs/soundness.md)"),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", "-j", help="properties decided at once, one process each (default: one per core; "
+                                      "1: one after the other in this process; same answers)"),
+    ray: Optional[str] = typer.Option(
+        None, "--ray", help="decide the properties on the Ray cluster at this address (auto: the one this machine "
+                            "joined; local: a private one); needs fearl[distributed]"),
 ) -> None:
     """Verify every property of SPEC on MODEL for every context z.
 
     Exit code: 0 all hold, 1 violated, 2 bad input, 3 unknown, 4 timeout, 5 backend error.
     """
     check_usage(outputs=[("--json", json_out), ("--out", out), ("--plot", plot)], dirs=[("--cex-dir", cex_dir)],
-                timeout=timeout, seed=seed, stdout_ok=("--json",))
+                timeout=timeout, seed=seed, stdout_ok=("--json",), workers=workers)
     from fearl.nn.onnx_io import load_network
     from fearl.spec import load_spec
 
@@ -126,7 +132,7 @@ def verify(
         from fearl.certify.api import certify
 
         cert = certify(net, sp, backend, config=tables.get(backend), seed=seed, timeout=timeout,
-                       cross_check=cross_check, progress=bar, model_path=str(model))
+                       cross_check=cross_check, progress=bar, model_path=str(model), workers=workers, ray=ray)
         result = cert
         doc = cert.to_result_json()
         if out is not None:
@@ -147,7 +153,7 @@ def verify(
             kw["cross_check_config"] = tables.get(cross_check)
         result = api_verify(net, sp, backend=backend, timeout=timeout, config=tables.get(backend), seed=seed,
                             cross_check=cross_check, progress=bar, model_path=str(model), spec_path=str(spec),
-                            **kw)
+                            workers=workers, ray=ray, **kw)
         doc = result.to_json()
         if show:
             render_report(result, con)

@@ -1,0 +1,197 @@
+"""fearl.parallel: the one executor, and that N workers give the single-process answers (issue 12 item 5)."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from fearl.errors import ConfigError
+from fearl.parallel import Failed, LocalExecutor, Slot, check_workers, default_workers, executor
+from fearl.pipeline import FairDeadline
+
+DATA = Path(__file__).resolve().parent / "data"
+VNN = DATA / "vnncomp" / "test"
+
+
+# --- module-level work functions (they must pickle by reference) -----------------------------
+def square(shared, item, seed, slot):
+    return (shared or 0) + item * item + seed
+
+
+def pid_of(shared, item, seed, slot):
+    time.sleep(0.2)
+    return os.getpid()
+
+
+def sleepy(shared, item, seed, slot):
+    t0 = time.perf_counter()
+    deadline, overall = slot.deadlines()
+    if deadline is not None:
+        time.sleep(max(0.0, min(deadline - time.perf_counter(), 5.0)))
+    return (slot.item_s, slot.total_s, time.perf_counter() - t0)
+
+
+def stubborn(shared, item, seed, slot):
+    if not slot.expired:
+        time.sleep(0.6)  # ignores its deadline (the executor cannot stop it, but starts nothing late)
+    return (slot.item_s, os.getpid())
+
+
+def die_on_two(shared, item, seed, slot):
+    if item == 2:
+        os._exit(3)  # the worker process dies without answering
+    return item
+
+
+def boom(shared, item, seed, slot):
+    raise ValueError(f"bad item {item}")
+
+
+# --- the executor ------------------------------------------------------------------------------
+def test_workers_must_be_positive_integers():
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ConfigError, match="workers"):
+            check_workers(bad)
+        with pytest.raises(ConfigError, match="workers"):
+            executor(bad)
+    assert check_workers(None) is None and check_workers(3) == 3
+    assert LocalExecutor().workers == default_workers() >= 1
+
+
+def test_one_worker_runs_in_order_in_this_process():
+    seen = []
+    out = executor(1).map(square, [3, 1, 2], shared=10, seed=5, on_done=lambda i, r: seen.append((i, r)))
+    assert out == [24, 16, 19] and seen == [(0, 24), (1, 16), (2, 19)]
+
+
+def test_one_worker_slots_are_the_fair_deadline_shares():
+    # workers=1 is today's path: each item gets what FairDeadline.slot() would give it
+    def fn(shared, item, seed, slot):
+        got.append(slot)
+        return item
+
+    got: list[Slot] = []
+    t0 = time.perf_counter()
+    executor(1).map(fn, range(4), timeout=40.0, start=t0)
+    clock = FairDeadline(40.0, 4, start=t0)
+    for s in got:
+        assert s.item_s == pytest.approx(clock.slot() - time.perf_counter(), abs=0.05)
+        assert s.total_s == pytest.approx(40.0, abs=0.05)
+        clock.done()
+    assert got[0].item_s == pytest.approx(10.0, abs=0.05)
+    # weights: an item of weight 3 among 4 units gets 3/4 of the time
+    got.clear()
+    executor(1).map(fn, [0, 1], timeout=40.0, weights=[3, 1])
+    assert got[0].item_s == pytest.approx(30.0, abs=0.05)
+    with pytest.raises(ValueError, match="weights"):
+        executor(1).map(fn, [0, 1], weights=[1])
+
+
+def test_processes_give_the_same_results_in_item_order():
+    with executor(2) as ex:
+        done = []
+        out = ex.map(square, list(range(7)), shared=1, seed=2, on_done=lambda i, r: done.append(i))
+        pids = ex.map(pid_of, range(4))
+    assert out == executor(1).map(square, list(range(7)), shared=1, seed=2)
+    assert sorted(done) == list(range(7))
+    assert os.getpid() not in pids and len(set(pids)) == 2  # two worker processes, not this one
+
+
+def test_global_deadline_is_kept_and_late_items_run_here_expired():
+    t0 = time.perf_counter()
+    out = executor(2).map(sleepy, range(5), timeout=2.0, start=t0)
+    wall = time.perf_counter() - t0
+    assert wall < 2.0 + 2.5  # the pool's start-up, then no item runs past the overall deadline
+    for item_s, total_s, took in out:
+        assert item_s <= total_s <= 2.0 and took <= item_s + 0.5
+    assert out[0][0] == pytest.approx(2.0 * 2 / 5, abs=0.3)  # 2 workers x 2 s shared by 5 items
+    # items dispatched after the deadline get an empty slot and only report their timeout, here
+    out = executor(2).map(stubborn, range(4), timeout=0.3)
+    assert [item_s > 0 for item_s, _ in out] == [True, True, False, False]
+    assert [pid == os.getpid() for _, pid in out] == [False, False, True, True]
+
+
+def test_a_dead_worker_fails_its_item_only():
+    out = executor(2).map(die_on_two, range(5))
+    assert isinstance(out[2], Failed) and "died" in out[2].reason
+    # the items in flight with it may be lost too, the rest are answered by a fresh pool
+    assert out[4] == 4 and all(r == i or isinstance(r, Failed) for i, r in enumerate(out))
+
+
+def test_an_exception_of_fn_is_raised_as_in_one_process():
+    with pytest.raises(ValueError, match="bad item"):
+        executor(2).map(boom, range(3))
+    with pytest.raises(ValueError, match="bad item 0"):
+        executor(1).map(boom, range(3))
+
+
+def test_ray_is_optional():
+    # `import fearl` and every non-distributed path work without ray; --ray without it is a ConfigError
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is not None:
+        pytest.skip("ray is installed")
+    with pytest.raises(ConfigError, match="fearl\\[distributed\\]"):
+        executor(2, ray="auto")
+
+
+# --- N workers = one process: sweep, verify, certify ----------------------------------------
+def _strip(doc):
+    """A result document without its wall-clock fields."""
+    if isinstance(doc, dict):
+        return {k: _strip(v) for k, v in doc.items() if k not in ("seconds", "timings", "t_bounds", "t_falsify",
+                                                                   "t_milp", "t_lp", "t_z3", "versions")}
+    if isinstance(doc, list):
+        return [_strip(v) for v in doc]
+    return doc
+
+
+def test_sweep_on_two_workers_equals_one_process(tmp_path):
+    from fearl.vnncomp import read_instances_csv, solve_instances
+
+    todo = read_instances_csv(VNN / "instances.csv")
+    seen = []
+    one = solve_instances(todo, backend="milp", seed=4, workers=1)
+    two = solve_instances(todo, backend="milp", seed=4, workers=2, results_dir=tmp_path,
+                          on_result=lambda inst, res: seen.append(inst.line))
+    assert [i.line for i, _ in two] == [i.line for i, _ in one] and sorted(seen) == [i.line for i, _ in one]
+    assert [_strip(r.to_json()) for _, r in two] == [_strip(r.to_json()) for _, r in one]
+    assert {r.word for _, r in one} >= {"sat", "unsat"}
+    assert len(list(tmp_path.glob("*.txt"))) == len(todo)
+
+
+@pytest.mark.parametrize("backend, config", [("milp", None), ("exact", {"portfolio": False})])
+def test_verify_on_two_workers_equals_one_process(backend, config):
+    from fearl.api import verify
+
+    for model in ("tiny_unsafe.onnx", "tiny_safe.onnx"):
+        one = verify(DATA / model, DATA / "tiny.spec", backend, config=config, seed=1, workers=1)
+        two = verify(DATA / model, DATA / "tiny.spec", backend, config=config, seed=1, workers=2)
+        assert len(one.properties) == 2
+        assert _strip(two.to_json()) == _strip(one.to_json())
+    assert one.status.value == "holds"
+
+
+def test_verify_on_two_workers_keeps_the_global_timeout():
+    from fearl.api import verify
+
+    t0 = time.perf_counter()
+    rep = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "exact", timeout=1e-3, workers=2)
+    assert time.perf_counter() - t0 < 5.0
+    assert {b.result.status.value for p in rep.properties for b in p.boxes} <= {"timeout", "violated", "holds"}
+    assert rep.status.value in ("timeout", "violated")
+
+
+@pytest.mark.parametrize("backend", ["enumerate", "eprove"])
+def test_certify_on_two_workers_equals_one_process(backend):
+    from fearl.certify import certify
+
+    one = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", backend, seed=7, workers=1)
+    two = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", backend, seed=7, workers=2)
+    assert len(one.properties) == 2 and one.status.value == "violated"
+    assert two.content_digest() == one.content_digest()
+    assert two.content_json() == one.content_json()
+    assert set(two.timings) == set(one.timings)  # per-stage timings summed over the workers
