@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench install clean train-playground eval-playground
+.PHONY: demo test test-slow test-distributed bench install clean train-playground eval-playground
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,6 +29,11 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
+
+# the Ray executor on a local 2-CPU cluster (installs the optional [distributed] extra, ~240 MB)
+test-distributed: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[distributed]'
+	$(BIN)/python -m pytest -q -m slow tests/test_parallel_ray.py
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done

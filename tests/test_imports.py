@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "gymnasium", "mujoco", "transformers")
+HEAVY = ("torch", "gymnasium", "mujoco", "transformers", "ray")
 
 
 @pytest.mark.parametrize(
@@ -16,6 +16,7 @@ HEAVY = ("torch", "gymnasium", "mujoco", "transformers")
         "fearl.cli.spec_cmd",
         "fearl.api, fearl.solvers.bab, fearl.solvers.smt, fearl.solvers.milp",
         "fearl.certify.api, fearl.certify.eprove, fearl.certify.enumerate, fearl.shield.shield",
+        "fearl.parallel, fearl.vnncomp",
     ],
 )
 def test_no_heavy_imports(modules):

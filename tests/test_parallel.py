@@ -128,12 +128,12 @@ def test_an_exception_of_fn_is_raised_as_in_one_process():
         executor(1).map(boom, range(3))
 
 
-def test_ray_is_optional():
+def test_ray_is_optional(monkeypatch):
     # `import fearl` and every non-distributed path work without ray; --ray without it is a ConfigError
-    import importlib.util
+    import sys
 
-    if importlib.util.find_spec("ray") is not None:
-        pytest.skip("ray is installed")
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if it were not installed
+    assert executor(2).map(square, [1, 2]) == [1, 4]
     with pytest.raises(ConfigError, match="fearl\\[distributed\\]"):
         executor(2, ray="auto")
 
@@ -185,12 +185,15 @@ def test_verify_on_two_workers_keeps_the_global_timeout():
     assert rep.status.value in ("timeout", "violated")
 
 
-@pytest.mark.parametrize("backend", ["enumerate", "eprove"])
-def test_certify_on_two_workers_equals_one_process(backend):
+SMALL_EPROVE = {"n_points": 300, "rho": 0.02, "delta": 0.99, "max_depth": 8, "sample_from_depth": 3}
+
+
+@pytest.mark.parametrize("backend, config", [("enumerate", None), ("eprove", SMALL_EPROVE)])
+def test_certify_on_two_workers_equals_one_process(backend, config):
     from fearl.certify import certify
 
-    one = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", backend, seed=7, workers=1)
-    two = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", backend, seed=7, workers=2)
+    one = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", backend, config=config, seed=7, workers=1)
+    two = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", backend, config=config, seed=7, workers=2)
     assert len(one.properties) == 2 and one.status.value == "violated"
     assert two.content_digest() == one.content_digest()
     assert two.content_json() == one.content_json()
