@@ -19,7 +19,8 @@ initializer, one Ray object), the items one by one.
 Time: ``timeout`` is one wall-clock limit for the whole map.  Each item gets a
 :class:`Slot` when it is dispatched: its share of the time left,
 ``left * workers * weight / weight of the unfinished items`` (never more than
-what is left), and the time left overall.  With one worker this is exactly
+what is left), and the time left overall.  Several workers take the items
+heaviest first (ties in item order); one worker takes them in item order.  With one worker this is exactly
 :class:`fearl.pipeline.FairDeadline`'s share.  The worker turns the slot into
 its own deadlines (:meth:`Slot.deadlines`) when it starts, so no clock is
 compared across machines.  An item dispatched after the deadline gets an
@@ -29,7 +30,8 @@ Executors:
 
 * ``workers=1`` (the default of the library entry points): every item runs in
   the calling process, in order -- today's single-process path;
-* ``workers=N > 1``: a pool of ``N`` spawned local processes (each with BLAS
+* ``workers=N > 1``: a pool of ``N`` local processes (forked from a
+  single-threaded caller, else spawned: :func:`start_method`; each with BLAS
   limited to one thread), at most ``N`` items in flight;
 * ``ray=ADDRESS`` (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``, or
   ``"local"`` for a private local cluster): Ray tasks of one CPU each, at most
@@ -53,7 +55,7 @@ from typing import Any, Callable, Sequence
 from fearl.errors import ConfigError
 
 __all__ = ["Slot", "Failed", "Executor", "LocalExecutor", "RayExecutor", "executor", "default_workers",
-           "check_workers", "RAY_VERSION"]
+           "check_workers", "start_method", "RAY_VERSION"]
 
 #: The Ray release the ``[distributed]`` extra pins (pyproject.toml).
 RAY_VERSION = "2.60.0"
@@ -177,7 +179,7 @@ class Executor:
             for i, item in enumerate(items):  # in order, in this process
                 finish(i, fn(shared, item, seed, slot(i)))
             return out
-        todo = list(range(n))
+        todo = sorted(range(n), key=lambda i: -w[i])  # the biggest first (stable): a shorter makespan
         with self._session(fn, shared) as run:
             while todo or run.in_flight():
                 while todo and run.in_flight() < width:
@@ -228,6 +230,24 @@ def _run_local(fn, item, seed, slot):
     return fn(_SHARED[0], item, seed, slot)
 
 
+def start_method() -> str:
+    """How local workers start: ``"fork"`` from a single-threaded process where the OS has it, else ``"spawn"``.
+
+    A forked worker starts in milliseconds with every module already imported
+    and never re-runs the caller's ``__main__`` (a script without an
+    ``if __name__ == "__main__":`` guard works); forking a process that runs
+    other threads (a progress bar, onnxruntime) can deadlock, so then the
+    workers are spawned (fresh interpreters; the caller's script must then
+    have the guard, as every ``multiprocessing`` program).
+    """
+    import multiprocessing
+    import threading
+
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
 class _LocalSession:
     def __init__(self, ex: "LocalExecutor", fn, shared) -> None:
         self.ex, self.fn, self.shared = ex, fn, shared
@@ -249,7 +269,8 @@ class _LocalSession:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(max_workers=self.ex.workers, mp_context=multiprocessing.get_context("spawn"),
+        self.pool = ProcessPoolExecutor(max_workers=self.ex.workers,
+                                        mp_context=multiprocessing.get_context(start_method()),
                                         initializer=_init_local, initargs=(self.shared,))
 
     def in_flight(self) -> int:
@@ -291,7 +312,7 @@ def _kill(procs) -> None:
 
 
 class LocalExecutor(Executor):
-    """``workers`` local processes (spawned per :meth:`map`); ``workers=1`` runs in the calling process.
+    """``workers`` local processes (started per :meth:`map`); ``workers=1`` runs in the calling process.
 
     Args:
         workers: >= 1 (default: :func:`default_workers`).

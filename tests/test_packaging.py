@@ -89,7 +89,13 @@ def test_installed_wheel_finds_and_loads_the_specs(wheel, tmp_path):
 def test_no_unused_extras():
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert "solvers-extra" not in extras
-    assert set(extras) == {"envs", "train", "dev"}
+    assert set(extras) == {"envs", "train", "dev", "distributed"}
+    # [distributed] is used (fearl.parallel's --ray) and pins the Ray release the code names
+    from fearl.parallel import RAY_VERSION
+
+    assert extras["distributed"] == [f"ray=={RAY_VERSION}"]
+    assert "import ray" in (ROOT / "fearl" / "parallel.py").read_text()
+    assert not any("ray" in d for d in extras["dev"])  # the default install stays without it
 
 
 def test_load_network_reads_every_documented_format(tmp_path):

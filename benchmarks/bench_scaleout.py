@@ -1,0 +1,136 @@
+"""Scale-out throughput, 1 vs 2 workers (issue 12 item 5; goal: >= 1.7x on 2 workers).
+
+Two workloads, each run through the library entry point the CLI calls, once
+with ``workers=1`` (one process, today's path) and once with ``workers=2``
+(two local processes, :mod:`fearl.parallel`), wall time from the call to its
+return (the pool's start-up included):
+
+1. **sweep** -- ``--sweep-n`` ACAS Xu property-1 instances of the VNN-COMP kit
+   (``$FEARL_SHARED/bench/vnncomp/acasxu`` or ``../shared/...``, the first lines of its
+   ``instances.csv``; ~1 s each), :func:`fearl.vnncomp.solve_instances`,
+   backend ``exact``.  Throughput = instances per wall second.
+2. **certify** -- ``enumerate`` certification of the shipped Indoor Module S
+   (``models/indoor``, ``specs/indoor_nav.spec``: 5 properties, 11 sensors,
+   12 context dims) with a bounded box budget (``--max-boxes``,
+   ``--box-timeout``) so that it finishes without a deadline,
+   :func:`fearl.certify.certify`.  Throughput = properties per wall second.
+
+Both runs of a workload must give the same answers (verdicts per instance;
+statuses, shares and the content digest of the certificate) -- the JSON says
+whether they did.  On a shared machine the ratio is below what two idle cores
+give: the machine's load average is recorded at the start and the end.
+
+Usage::
+
+    python benchmarks/bench_scaleout.py [--sweep-n 16] [--max-boxes 40] [--box-timeout 0.5] [--skip-certify]
+
+Prints the figures and writes ``benchmarks/results/scaleout.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from fearl.bench import BenchRun, load_avg
+
+ROOT = Path(__file__).resolve().parents[1]
+KIT = Path(os.environ.get("FEARL_SHARED", ROOT.parent / "shared")) / "bench" / "vnncomp"
+
+
+def sweep_instances(n: int, kit: Path) -> list:
+    """The first ``n`` ACAS Xu property-1 instances, with the kit's timeouts."""
+    from fearl.vnncomp import read_instances_csv
+
+    src = kit / "acasxu" / "instances.csv"
+    rows = [r for r in csv.reader(src.read_text().splitlines()) if r and "prop_1." in r[1]][:n]
+    tmp = Path(tempfile.mkdtemp(prefix="scaleout-")) / "instances.csv"
+    tmp.write_text("".join(f"{src.parent / o.strip()},{src.parent / v.strip()},{t.strip()}\n" for o, v, t in rows))
+    return read_instances_csv(tmp)
+
+
+def run_sweep(todo, workers: int, seed: int) -> dict:
+    from fearl.vnncomp import solve_instances
+
+    load0 = load_avg()
+    t0 = time.perf_counter()
+    rows = solve_instances(todo, backend="exact", seed=seed, workers=workers)
+    wall = time.perf_counter() - t0
+    words = [r.word for _, r in rows]
+    return {"workers": workers, "wall_s": round(wall, 3), "instances": len(rows),
+            "throughput_per_s": round(len(rows) / wall, 4), "answers": words,
+            "sum_instance_s": round(sum(r.seconds for _, r in rows), 3), "load_avg_start": load0,
+            "load_avg_end": load_avg()}
+
+
+def run_certify(workers: int, seed: int, max_boxes: int, box_timeout: float) -> dict:
+    from fearl.certify import certify
+
+    load0 = load_avg()
+    t0 = time.perf_counter()
+    cert = certify(ROOT / "models" / "indoor" / "module_s.onnx", ROOT / "specs" / "indoor_nav.spec", "enumerate",
+                   config={"max_boxes": max_boxes, "box_timeout": box_timeout}, seed=seed, workers=workers)
+    wall = time.perf_counter() - t0
+    return {"workers": workers, "wall_s": round(wall, 3), "properties": len(cert.properties),
+            "throughput_per_s": round(len(cert.properties) / wall, 4),
+            "per_property": [{"name": p.name, "status": p.status.value, "certified": round(p.certified_share, 6),
+                              "refuted": round(p.refuted_share, 6), "seconds": round(p.seconds, 3)}
+                             for p in cert.properties],
+            "content_digest": cert.content_digest(), "load_avg_start": load0, "load_avg_end": load_avg()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sweep-n", type=int, default=16)
+    ap.add_argument("--kit", type=Path, default=KIT)
+    ap.add_argument("--max-boxes", type=int, default=40)
+    ap.add_argument("--box-timeout", type=float, default=0.5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--skip-sweep", action="store_true")
+    ap.add_argument("--skip-certify", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scaleout.json")
+    args = ap.parse_args()
+    run = BenchRun("scaleout", args)
+    out: dict = {}
+    if not args.skip_sweep:
+        todo = sweep_instances(args.sweep_n, args.kit)
+        one, two = run_sweep(todo, 1, args.seed), run_sweep(todo, 2, args.seed)
+        out["sweep"] = {"one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3),
+                        "same_answers": one["answers"] == two["answers"]}
+        print(f"sweep of {len(todo)} ACAS Xu instances: 1 worker {one['wall_s']:.1f} s "
+              f"({one['throughput_per_s']:.2f}/s), 2 workers {two['wall_s']:.1f} s ({two['throughput_per_s']:.2f}/s): "
+              f"{out['sweep']['speedup']:.2f}x, same answers: {out['sweep']['same_answers']}")
+    if not args.skip_certify:
+        one = run_certify(1, args.seed, args.max_boxes, args.box_timeout)
+        two = run_certify(2, args.seed, args.max_boxes, args.box_timeout)
+        same = [(p["status"], p["certified"], p["refuted"]) for p in one["per_property"]] == \
+               [(p["status"], p["certified"], p["refuted"]) for p in two["per_property"]]
+        out["certify"] = {"one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3),
+                          "same_statuses_and_shares": same,
+                          "same_content_digest": one["content_digest"] == two["content_digest"],
+                          "ideal_speedup_by_property_times": _ideal(one["per_property"])}
+        print(f"Indoor enumerate certification (5 properties): 1 worker {one['wall_s']:.1f} s, 2 workers "
+              f"{two['wall_s']:.1f} s: {out['certify']['speedup']:.2f}x (best possible with these property "
+              f"times: {out['certify']['ideal_speedup_by_property_times']:.2f}x), same statuses and shares: {same}, "
+              f"same digest: {out['certify']['same_content_digest']}")
+    run.write(args.out, cores=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+                     note="2-core machine shared with other processes (a training run at low priority among "
+                          "them); see load_avg_* per run", **out)
+
+
+def _ideal(props) -> float:
+    """Serial time / the makespan of the 2-worker schedule in spec order (the executor's order)."""
+    times = [p["seconds"] for p in props]
+    free = [0.0, 0.0]
+    for t in times:
+        k = free.index(min(free))
+        free[k] += t
+    return round(sum(times) / max(max(free), 1e-9), 3)
+
+
+if __name__ == "__main__":
+    main()
