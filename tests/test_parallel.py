@@ -172,6 +172,8 @@ def test_verify_on_two_workers_equals_one_process(backend, config):
         two = verify(DATA / model, DATA / "tiny.spec", backend, config=config, seed=1, workers=2)
         assert len(one.properties) == 2
         assert _strip(two.to_json()) == _strip(one.to_json())
+        seeds = [[b.result.seed for p in rep.properties for b in p.boxes] for rep in (one, two)]
+        assert seeds[0] == seeds[1] == [1] * len(seeds[0])  # every box decided with the run's seed
     assert one.status.value == "holds"
 
 
