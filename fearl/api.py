@@ -335,28 +335,35 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
     n_boxes = sum(len(qs) for _, qs in work)
     units = 2 if cross_check else 1
 
-    bar = ProgressBar(progress, deadline=None if timeout is None else t_start + timeout)
-    advance = bar.task(work[0][0].name if work else "verifying", n_boxes)
+    bars: list = []  # the progress bar, started once the workers are up (its thread must not be forked)
+
+    def start_bar() -> None:
+        bar = ProgressBar(progress, deadline=None if timeout is None else t_start + timeout)
+        bars.append((bar, bar.task(work[0][0].name if work else "verifying", n_boxes)))
+
+    def advance(n: int = 1, name: str | None = None) -> None:
+        if bars and bars[0][1] is not None:
+            bars[0][1](n, name=name)
+
     try:
         from fearl.parallel import Failed, executor
 
         with executor(workers, ray) as ex:
             if ex.workers == 1 and ray is None or len(work) <= 1:
                 # one process: every box of every property shares one fair clock (today's path)
+                start_bar()
                 clock = FairDeadline(timeout, units * n_boxes, start=t_start)
                 reports = [_decide_property(job, i, qs, clock, advance, seed=seed) for i, (_, qs) in enumerate(work)]
             else:
                 # one property per worker; each gets its fair share of the time left (weighted by its boxes)
-                def done(i: int, rep) -> None:
-                    if advance is not None:
-                        advance(len(work[i][1]), name=work[i][0].name)
-
                 got = ex.map(verify_property_item, range(len(work)), shared=job, seed=seed, timeout=timeout,
-                             start=t_start, weights=[max(len(qs), 1) for _, qs in work], on_done=done)
+                             start=t_start, weights=[max(len(qs), 1) for _, qs in work], on_start=start_bar,
+                             on_done=lambda i, r: advance(len(work[i][1]), name=work[i][0].name))
                 reports = [_failed_property(job, work[i][0], work[i][1], seed, r.reason) if isinstance(r, Failed)
                            else r for i, r in enumerate(got)]
     finally:
-        bar.close()
+        for bar, _ in bars:
+            bar.close()
 
     resolved: dict[str, Any] = {"timeout": timeout, "semantics": semantics, backend: _cfg_dict(cfg)}
     if cross_check:

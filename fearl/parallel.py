@@ -133,7 +133,8 @@ class Executor:
     # --- the one scheduling loop ----------------------------------------------------
     def map(self, fn: Callable, items: Sequence, *, shared: Any = None, seed: int = 0, timeout: float | None = None,
             start: float | None = None, weights: Sequence[float] | None = None,
-            on_done: Callable[[int, Any], None] | None = None) -> list:
+            on_done: Callable[[int, Any], None] | None = None,
+            on_start: Callable[[], None] | None = None) -> list:
         """``[fn(shared, item, seed, slot) for item in items]``, spread over the workers.
 
         Args:
@@ -147,6 +148,9 @@ class Executor:
             weights: relative size of each item (default 1 each) for the fair share.
             on_done: called in the calling process with ``(index, result)``
                 as each item finishes (in completion order).
+            on_start: called once the workers are up, before the first item
+                is handed out (start a progress bar's thread here: local
+                workers are forked only from a single-threaded caller).
 
         Returns:
             The results in item order; a :class:`Failed` where the worker died.
@@ -176,11 +180,15 @@ class Executor:
                 on_done(i, r)
 
         if width == 1 or self.workers == 1 and not self._remote_always():
+            if on_start is not None:
+                on_start()
             for i, item in enumerate(items):  # in order, in this process
                 finish(i, fn(shared, item, seed, slot(i)))
             return out
         todo = sorted(range(n), key=lambda i: -w[i])  # the biggest first (stable): a shorter makespan
         with self._session(fn, shared) as run:
+            if on_start is not None:
+                on_start()
             while todo or run.in_flight():
                 while todo and run.in_flight() < width:
                     i = todo.pop(0)
@@ -226,6 +234,10 @@ def _init_local(shared) -> None:
         pass
 
 
+def _noop() -> None:
+    return None
+
+
 def _run_local(fn, item, seed, slot):
     return fn(_SHARED[0], item, seed, slot)
 
@@ -258,6 +270,10 @@ class _LocalSession:
         self._new_pool()
         return self
 
+    def _started(self) -> None:
+        """Start the workers now (a forked pool starts them all at its first task)."""
+        self.pool.submit(_noop).result()
+
     def __exit__(self, *exc) -> None:
         if self.pool is not None:
             procs = list((getattr(self.pool, "_processes", None) or {}).values())
@@ -272,6 +288,7 @@ class _LocalSession:
         self.pool = ProcessPoolExecutor(max_workers=self.ex.workers,
                                         mp_context=multiprocessing.get_context(start_method()),
                                         initializer=_init_local, initargs=(self.shared,))
+        self._started()
 
     def in_flight(self) -> int:
         return len(self.futures)

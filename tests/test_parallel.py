@@ -200,3 +200,21 @@ def test_certify_on_two_workers_equals_one_process(backend, config):
     assert two.content_digest() == one.content_digest()
     assert two.content_json() == one.content_json()
     assert set(two.timings) == set(one.timings)  # per-stage timings summed over the workers
+
+
+def test_progress_bars_start_after_the_workers():
+    # the bar's refresh thread starts in on_start, so the workers are still forked (or spawned) cleanly
+    import threading
+
+    from fearl.api import verify
+    from fearl.certify import certify
+    from fearl.parallel import start_method
+
+    started = []
+    executor(2).map(square, [1, 2], on_start=lambda: started.append(threading.active_count()))
+    assert started == [threading.active_count()]
+    rep = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "milp", workers=2, progress=True)
+    assert rep.status.value == "violated" and len(rep.properties) == 2
+    cert = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate", workers=2, progress=True)
+    assert cert.content_digest() == certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate").content_digest()
+    assert start_method() in ("fork", "spawn")

@@ -104,30 +104,38 @@ def certify(
     cc = _cross_check_config(cross_check)
     timings: dict[str, float] = {}
     job = CertifyJob(net, spec, backend, cfg, cc)
-    bar = ProgressBar(progress, certified=True)
+    bars: list = []  # the progress bar, started once the workers are up (its thread must not be forked)
+
+    def start_bar() -> None:
+        bars.append(ProgressBar(progress, certified=True))
+
     try:
         from fearl.parallel import Failed, executor
 
         with executor(workers, ray) as ex:
             if ex.workers == 1 and ray is None or len(spec.properties) <= 1:
                 # one process, in spec order: each property gets the time left divided by the properties left
+                start_bar()
                 clock = FairDeadline(timeout, len(spec.properties), start=t_start)
                 props = []
                 for i, prop in enumerate(spec.properties):
-                    cb = bar.task(prop.name, 1.0)
+                    cb = bars[0].task(prop.name, 1.0)
                     props.append(certify_one(job, i, seed, clock.slot(), clock.deadline, cb, timings))
                     clock.done()
             else:
                 # one property per worker (its own seeded stream: the same certificate as in one process)
-                cbs = [bar.task(p.name, 1.0) for p in spec.properties]
+                cbs: list = []
+
+                def started() -> None:
+                    start_bar()
+                    cbs.extend(bars[0].task(p.name, 1.0) for p in spec.properties)
 
                 def done(i: int, got) -> None:
-                    if cbs[i] is not None and not isinstance(got, Failed):
-                        pc = got[0]
-                        cbs[i](pc.certified_share, 1.0)
+                    if cbs and cbs[i] is not None and not isinstance(got, Failed):
+                        cbs[i](got[0].certified_share, 1.0)
 
                 got = ex.map(certify_property_item, range(len(spec.properties)), shared=job, seed=seed,
-                             timeout=timeout, start=t_start, on_done=done)
+                             timeout=timeout, start=t_start, on_start=started, on_done=done)
                 lost = [spec.properties[i].name for i, g in enumerate(got) if isinstance(g, Failed)]
                 if lost:
                     from fearl.errors import VerificationError
@@ -141,7 +149,8 @@ def certify(
                     for k, v in tm.items():
                         timings[k] = timings.get(k, 0.0) + v
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
     timings["total"] = time.perf_counter() - t_start
     status = combine(p.status for p in props)
     statement = guarantee_statement(backend, cfg, len(props), props)
