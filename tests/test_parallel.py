@@ -204,15 +204,15 @@ def test_certify_on_two_workers_equals_one_process(backend, config):
 
 def test_progress_bars_start_after_the_workers():
     # the bar's refresh thread starts in on_start, so the workers are still forked (or spawned) cleanly
-    import threading
+    import multiprocessing
 
     from fearl.api import verify
     from fearl.certify import certify
     from fearl.parallel import start_method
 
     started = []
-    executor(2).map(square, [1, 2], on_start=lambda: started.append(threading.active_count()))
-    assert started == [threading.active_count()]
+    executor(2).map(square, [1, 2], on_start=lambda: started.append(len(multiprocessing.active_children())))
+    assert len(started) == 1 and started[0] >= 1  # called once, with the workers already running
     rep = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "milp", workers=2, progress=True)
     assert rep.status.value == "violated" and len(rep.properties) == 2
     cert = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate", workers=2, progress=True)
