@@ -8,12 +8,20 @@ return (the pool's start-up included):
 1. **sweep** -- ``--sweep-n`` ACAS Xu property-1 instances of the VNN-COMP kit
    (``$FEARL_SHARED/bench/vnncomp/acasxu`` or ``../shared/...``, the first lines of its
    ``instances.csv``; ~1 s each), :func:`fearl.vnncomp.solve_instances`,
-   backend ``exact``.  Throughput = instances per wall second.
+   backend ``exact``, once as shipped (its MILP race may use a second
+   process per instance) and once with ``portfolio = false`` (one process
+   per instance).  Throughput = instances per wall second.
 2. **certify** -- ``enumerate`` certification of the shipped Indoor Module S
    (``models/indoor``, ``specs/indoor_nav.spec``: 5 properties, 11 sensors,
    12 context dims) with a bounded box budget (``--max-boxes``,
    ``--box-timeout``) so that it finishes without a deadline,
    :func:`fearl.certify.certify`.  Throughput = properties per wall second.
+
+A **control** runs first: four equal pure-Python CPU-bound items through the
+same executor, 1 vs 2 workers -- the parallelism the machine gives at that
+moment (on an idle 2-core machine ~1.9x; a busy neighbour in another
+scheduling group halves it).  Each run also records ``cores_used`` (CPU
+seconds of the process and its children per wall second).
 
 Both runs of a workload must give the same answers (verdicts per instance;
 statuses, shares and the content digest of the certificate) -- the JSON says
@@ -42,6 +50,34 @@ ROOT = Path(__file__).resolve().parents[1]
 KIT = Path(os.environ.get("FEARL_SHARED", ROOT.parent / "shared")) / "bench" / "vnncomp"
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and its waited-for children (the pool's workers, the MILP races)."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
+def busy(shared, item, seed, slot) -> float:
+    """Pure-Python CPU work (the control): its CPU seconds."""
+    t = time.process_time()
+    x = 0
+    for i in range(shared):
+        x += i
+    return time.process_time() - t
+
+
+def run_control(workers: int, n_loop: int) -> dict:
+    """4 equal CPU-bound items through the same executor: how many cores this machine gives now."""
+    from fearl.parallel import executor
+
+    c0, t0 = _cpu(), time.perf_counter()
+    cpu = executor(workers).map(busy, range(4), shared=n_loop)
+    wall = time.perf_counter() - t0
+    return {"workers": workers, "wall_s": round(wall, 3), "item_cpu_s": [round(c, 3) for c in cpu],
+            "cores_used": round((_cpu() - c0) / wall, 3)}
+
+
 def sweep_instances(n: int, kit: Path) -> list:
     """The first ``n`` ACAS Xu property-1 instances, with the kit's timeouts."""
     from fearl.vnncomp import read_instances_csv
@@ -53,17 +89,19 @@ def sweep_instances(n: int, kit: Path) -> list:
     return read_instances_csv(tmp)
 
 
-def run_sweep(todo, workers: int, seed: int) -> dict:
+def run_sweep(todo, workers: int, seed: int, config=None) -> dict:
     from fearl.vnncomp import solve_instances
 
     load0 = load_avg()
-    t0 = time.perf_counter()
-    rows = solve_instances(todo, backend="exact", seed=seed, workers=workers)
+    c0, t0 = _cpu(), time.perf_counter()
+    rows = solve_instances(todo, backend="exact", config=config, seed=seed, workers=workers)
     wall = time.perf_counter() - t0
+    cores = (_cpu() - c0) / wall
     words = [r.word for _, r in rows]
     return {"workers": workers, "wall_s": round(wall, 3), "instances": len(rows),
             "throughput_per_s": round(len(rows) / wall, 4), "answers": words,
-            "sum_instance_s": round(sum(r.seconds for _, r in rows), 3), "load_avg_start": load0,
+            "sum_instance_s": round(sum(r.seconds for _, r in rows), 3), "cores_used": round(cores, 3),
+            "load_avg_start": load0,
             "load_avg_end": load_avg()}
 
 
@@ -71,11 +109,12 @@ def run_certify(workers: int, seed: int, max_boxes: int, box_timeout: float) -> 
     from fearl.certify import certify
 
     load0 = load_avg()
-    t0 = time.perf_counter()
+    c0, t0 = _cpu(), time.perf_counter()
     cert = certify(ROOT / "models" / "indoor" / "module_s.onnx", ROOT / "specs" / "indoor_nav.spec", "enumerate",
                    config={"max_boxes": max_boxes, "box_timeout": box_timeout}, seed=seed, workers=workers)
     wall = time.perf_counter() - t0
-    return {"workers": workers, "wall_s": round(wall, 3), "properties": len(cert.properties),
+    return {"workers": workers, "wall_s": round(wall, 3), "cores_used": round((_cpu() - c0) / wall, 3),
+            "properties": len(cert.properties),
             "throughput_per_s": round(len(cert.properties) / wall, 4),
             "per_property": [{"name": p.name, "status": p.status.value, "certified": round(p.certified_share, 6),
                               "refuted": round(p.refuted_share, 6), "seconds": round(p.seconds, 3)}
@@ -90,20 +129,30 @@ def main() -> None:
     ap.add_argument("--max-boxes", type=int, default=40)
     ap.add_argument("--box-timeout", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--control-loop", type=int, default=30_000_000, help="iterations of each control item")
     ap.add_argument("--skip-sweep", action="store_true")
     ap.add_argument("--skip-certify", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scaleout.json")
     args = ap.parse_args()
     run = BenchRun("scaleout", args)
     out: dict = {}
+    one, two = run_control(1, args.control_loop), run_control(2, args.control_loop)
+    out["control"] = {"one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3)}
+    print(f"control (4 pure-Python CPU items): 1 worker {one['wall_s']:.2f} s, 2 workers {two['wall_s']:.2f} s: "
+          f"{out['control']['speedup']:.2f}x -- the parallelism this machine gives right now")
     if not args.skip_sweep:
         todo = sweep_instances(args.sweep_n, args.kit)
-        one, two = run_sweep(todo, 1, args.seed), run_sweep(todo, 2, args.seed)
-        out["sweep"] = {"one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3),
+        # the default exact races a MILP in a second process on hard queries; without the race one
+        # instance is one process, which is what the executor's scaling is about
+        for key, cfg, what in (("sweep", None, "exact (default: MILP race on)"),
+                               ("sweep_no_portfolio", {"portfolio": False}, "exact, portfolio off")):
+            one, two = run_sweep(todo, 1, args.seed, cfg), run_sweep(todo, 2, args.seed, cfg)
+            out[key] = {"backend": what, "one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3),
                         "same_answers": one["answers"] == two["answers"]}
-        print(f"sweep of {len(todo)} ACAS Xu instances: 1 worker {one['wall_s']:.1f} s "
-              f"({one['throughput_per_s']:.2f}/s), 2 workers {two['wall_s']:.1f} s ({two['throughput_per_s']:.2f}/s): "
-              f"{out['sweep']['speedup']:.2f}x, same answers: {out['sweep']['same_answers']}")
+            print(f"sweep of {len(todo)} ACAS Xu instances, {what}: 1 worker {one['wall_s']:.1f} s "
+                  f"({one['throughput_per_s']:.2f}/s), 2 workers {two['wall_s']:.1f} s "
+                  f"({two['throughput_per_s']:.2f}/s): {out[key]['speedup']:.2f}x, same answers: "
+                  f"{out[key]['same_answers']}")
     if not args.skip_certify:
         one = run_certify(1, args.seed, args.max_boxes, args.box_timeout)
         two = run_certify(2, args.seed, args.max_boxes, args.box_timeout)
