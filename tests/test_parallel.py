@@ -218,3 +218,39 @@ def test_progress_bars_start_after_the_workers():
     cert = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate", workers=2, progress=True)
     assert cert.content_digest() == certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate").content_digest()
     assert start_method() in ("fork", "spawn")
+
+
+def test_a_dead_worker_is_an_error_row_or_error_boxes_not_a_lost_run(monkeypatch):
+    # forked workers inherit the patched functions below (spawned ones would re-import the real ones)
+    import fearl.api
+    import fearl.parallel
+    import fearl.vnncomp
+    from fearl.vnncomp import read_instances_csv, solve_instances
+
+    monkeypatch.setattr(fearl.parallel, "start_method", lambda: "fork")
+    real_solve = fearl.vnncomp.solve_instance
+
+    def dies_on_small(onnx, vnnlib, **kw):
+        if "small" in str(onnx):
+            os._exit(9)
+        return real_solve(onnx, vnnlib, **kw)
+
+    monkeypatch.setattr(fearl.vnncomp, "solve_instance", dies_on_small)
+    rows = solve_instances(read_instances_csv(VNN / "instances.csv"), backend="milp", workers=2)
+    words = {i.onnx.name: r.word for i, r in rows}
+    assert words["test_small.onnx"] == "error" and "died" in dict((i.onnx.name, r.reason) for i, r in rows)[
+        "test_small.onnx"]
+    assert len(rows) == 5 and sum(w != "error" for w in words.values()) >= 2  # the others still ran
+
+    real_decide = fearl.api._decide_property
+
+    def dies_on_edges(job, index, *a, **kw):
+        if job.spec.properties[index].name == "p_edges":
+            os._exit(9)
+        return real_decide(job, index, *a, **kw)
+
+    monkeypatch.setattr(fearl.api, "_decide_property", dies_on_edges)
+    rep = fearl.api.verify(DATA / "tiny_safe.onnx", DATA / "tiny.spec", "milp", workers=2)
+    edges = rep.property("p_edges")
+    assert edges.status.value == "error" and all("died" in b.result.reason for b in edges.boxes)
+    assert rep.status.value == "error"  # never "holds" with a property not decided
