@@ -148,6 +148,18 @@ class EproveConfig:
         return d
 
 
+def per_box_bab():
+    """The exact backend's config for deciding one certification box: no MILP race.
+
+    The race (:mod:`fearl.solvers.portfolio`) answers with whichever engine finishes
+    first, so its witness depends on timing; certification splits boxes along
+    witnesses, and the same seed must give the same certificate.
+    """
+    from fearl.solvers.configs import BabConfig
+
+    return BabConfig(portfolio=False)
+
+
 @dataclass(frozen=True)
 class EnumerateConfig:
     """Exact enumeration (backend ``"enumerate"``): every box decided over box x Z.

@@ -48,3 +48,21 @@ def test_prove_all_unsafe(halfplane):
     z = np.zeros((2, 3))
     got = prove_all_unsafe(net, np.array([[0.6, 0.0], [0.4, 0.0]]), np.array([[1.0, 1.0], [0.7, 1.0]]), z, prop.unsafe)
     assert got.tolist() == [True, False]
+
+
+def test_boxes_are_decided_without_the_timing_dependent_milp_race(sliver, monkeypatch):
+    # the race answers with whichever engine finishes first, so its witness (along which the box
+    # is then split) depends on machine load: two runs with one seed gave different Indoor shares
+    from fearl.solvers import bab
+
+    seen = []
+    real = bab.decide
+
+    def spy(net, query, *, config=None, deadline=None, seed=0):
+        seen.append(config)
+        return real(net, query, config=config, deadline=deadline, seed=seed)
+
+    monkeypatch.setattr(bab, "decide", spy)
+    net, prop = sliver
+    enumerate_property(net, prop, EnumerateConfig(max_depth=8, exact_from_depth=0), seed=0)
+    assert seen and all(c is not None and c.portfolio is False for c in seen)
