@@ -89,11 +89,22 @@ class ModuleCConfig:
     Attributes:
         d_c: context size (the spec's ``(context z d_c)``).
         text, vision: the backbones.
-        aux_dim: size of an optional auxiliary head on ``h`` (supervised
-            pre-training on simulator labels; 0 = none). Not part of ``z``.
+        aux_dim: size of an optional auxiliary head (supervised pre-training on
+            simulator labels; 0 = none). Not part of ``z``.
+        aux_input: what the auxiliary head reads: ``"h"`` (the backbone features) or
+            ``"z"`` (the context itself, so ``z`` is trained to carry the labels linearly:
+            otherwise ``W`` is shaped only by the action loss, and where that signal is weak
+            ``z`` can miss what ``h`` knows).
     """
 
     d_c: int = 64
     text: TextConfig = field(default_factory=TextConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)
     aux_dim: int = 0
+    aux_input: str = "h"
+
+    def __post_init__(self) -> None:
+        if self.aux_input not in ("h", "z"):
+            from fearl.errors import ConfigError
+
+            raise ConfigError(f"ModuleCConfig.aux_input must be 'h' or 'z', got {self.aux_input!r}")

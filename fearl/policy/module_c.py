@@ -44,7 +44,8 @@ class ModuleC(nn.Module):
         self.text = TextEncoder(cfg.text)
         self.vision = VisionEncoder(cfg.vision, self.text.dim)
         self.adapter = nn.Linear(self.vision.dim, cfg.d_c)
-        self.aux = nn.Linear(self.vision.dim, cfg.aux_dim) if cfg.aux_dim > 0 else None
+        aux_in = cfg.d_c if cfg.aux_input == "z" else self.vision.dim
+        self.aux = nn.Linear(aux_in, cfg.aux_dim) if cfg.aux_dim > 0 else None
         self.lora: LoRASettings | None = None
 
     @property
@@ -62,7 +63,10 @@ class ModuleC(nn.Module):
     def forward_aux(self, images: torch.Tensor, texts: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(z, aux)``: the context and the auxiliary head's output (``None`` without one)."""
         h = self.encode(images, texts)
-        return torch.tanh(self.adapter(h)), (self.aux(h) if self.aux is not None else None)
+        z = torch.tanh(self.adapter(h))
+        if self.aux is None:
+            return z, None
+        return z, self.aux(z if self.cfg.aux_input == "z" else h)
 
     def add_lora(self, lora: LoRASettings) -> dict[str, int]:
         """Freeze the backbones and put LoRA adapters on their attention projections.

@@ -100,3 +100,21 @@ def test_vision_config_rejects_unknown_modes(field, value):
 
     with pytest.raises(ConfigError, match=field):
         dataclasses.replace(VisionConfig(), **{field: value})
+
+
+def test_aux_head_on_z_reads_the_context(tiny_cfg, images):
+    import dataclasses
+
+    cfg = dataclasses.replace(tiny_cfg, aux_input="z")
+    torch.manual_seed(0)
+    mc = ModuleC(cfg).eval()
+    assert mc.aux.in_features == cfg.d_c
+    with torch.no_grad():
+        z, aux = mc.forward_aux(images, ["go to red"] * 4)
+        assert torch.allclose(aux, mc.aux(z))
+    # its gradient reaches the adapter that makes z, and through z only
+    z, aux = mc.forward_aux(images, ["go to red"] * 4)
+    aux.sum().backward()
+    assert mc.adapter.weight.grad is not None and float(mc.adapter.weight.grad.abs().sum()) > 0
+    with pytest.raises(ConfigError):
+        dataclasses.replace(tiny_cfg, aux_input="w")
