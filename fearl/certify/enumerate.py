@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
-from fearl.certify.configs import EnumerateConfig, per_box_bab
+from fearl.certify.configs import EnumerateConfig, decide_box
 from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
 from fearl.certify.measure import measure_dim, measure_in
 from fearl.nn.network import Network
@@ -223,10 +223,8 @@ def enumerate_property(
                 if deadline is None or now < deadline:
                     ts = now
                     dl = now + cfg.box_timeout if deadline is None else min(deadline, now + cfg.box_timeout)
-                    from fearl.solvers import bab
-
-                    res = bab.decide(net, Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s), deadline=dl,
-                                     seed=seed, config=per_box_bab())
+                    res = decide_box(net, Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s), deadline=dl,
+                                     seed=seed)
                     _add(tm, "exact", time.perf_counter() - ts)
                     _add(tm, "exact_calls", 1)
                     if res.status is Status.HOLDS:

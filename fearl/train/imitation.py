@@ -53,6 +53,9 @@ class ImitationConfig:
         epochs: epochs of BC; ``round_epochs`` after each DAgger round.
         batch_size, lr: Adam minibatches.
         aux_weight: weight of the simulator-label regression.
+        aux_from: first column of :func:`aux_labels` that the aux head regresses (it regresses
+            ``aux_dim`` columns from there; Playground: 0 = goal offset + context, 25 = the
+            instructed goal's centre).
         aux_groups: split points of the aux labels into groups whose MSEs are summed (each group
             weighs the same however many labels it has; default: goal offset | context).
         spec_weight: weight of the certified term in the whole-policy epochs (default 0: see
@@ -83,6 +86,7 @@ class ImitationConfig:
     batch_size: int = 64
     lr: float = 1e-3
     aux_weight: float = 1.0
+    aux_from: int = 0
     aux_groups: tuple[int, ...] = (2,)
     spec_weight: float = 0.0
     spec_warmup: int = 0
@@ -100,6 +104,8 @@ class ImitationConfig:
     def __post_init__(self) -> None:
         if self.labels not in ("action", "set"):
             raise ConfigError(f"ImitationConfig.labels must be 'action' or 'set', got {self.labels!r}")
+        if self.aux_from < 0:
+            raise ConfigError(f"ImitationConfig.aux_from must be >= 0, got {self.aux_from}")
         if self.expert_clearance < 0:
             raise ConfigError(f"ImitationConfig.expert_clearance must be >= 0 px, got {self.expert_clearance}")
 
@@ -159,10 +165,11 @@ def correct(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | No
 def aux_labels(env) -> np.ndarray:
     """Simulator labels for the auxiliary head (an ``aux_dim`` head regresses a prefix of them).
 
-    Playground (27): the instructed goal's centre ``2 g / arena - 1`` in ``[-1, 1]^2`` first (finding
-    the goal the instruction names is what the ViT must learn; Module S knows the agent's position
-    from ``s``), then its offset from the agent ``2 (g - pos) / arena`` in ``[-2, 2]^2``, then the
-    privileged context (23).  Other envs: the privileged context.
+    Playground (27): the instructed goal's offset from the agent ``2 (g - pos) / arena`` in
+    ``[-2, 2]^2`` (columns 0-1), the privileged context (2-24), then the instructed goal's centre
+    ``2 g / arena - 1`` in ``[-1, 1]^2`` (25-26: finding the goal the instruction names is what the
+    ViT must learn; Module S knows the agent's position from ``s``).  Other envs: the privileged
+    context.  ``ImitationConfig.aux_from`` picks where the regressed columns start.
     """
     from fearl.envs import playground as pg
 
@@ -171,7 +178,7 @@ def aux_labels(env) -> np.ndarray:
     if isinstance(e, pg.PlaygroundEnv):
         st = e.privileged_state()
         g = st["goals"][st["goal"]]
-        return np.concatenate([2.0 * g / pg.ARENA - 1.0, 2.0 * (g - st["pos"]) / pg.ARENA, ctx])
+        return np.concatenate([2.0 * (g - st["pos"]) / pg.ARENA, ctx, 2.0 * g / pg.ARENA - 1.0])
     return ctx
 
 
@@ -234,7 +241,8 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
             logits = head(torch.cat([torch.from_numpy(s[idx]), z], 1))
             y = torch.from_numpy(a[idx])
             ce = label_loss(logits, y, None if sets is None else sets[idx])
-            la = aux_loss(pa, torch.from_numpy(aux[idx][:, : pa.shape[1]]) if pa is not None else torch.zeros(1),
+            la = aux_loss(pa, torch.from_numpy(aux[idx][:, cfg.aux_from : cfg.aux_from + pa.shape[1]])
+                          if pa is not None else torch.zeros(1),
                           groups=cfg.aux_groups)
             spec = cert(head, ramp) if (cert is not None and cfg.spec_weight > 0 and ramp > 0) else torch.zeros(())
             loss = ce + cfg.aux_weight * la + cfg.spec_weight * ramp * spec.float()

@@ -118,7 +118,7 @@ class PPOConfig(PPOHyper):
     seed: int = 0
     threads: int = 1
     spec: str | None = None
-    module_c: ModuleCConfig = field(default_factory=lambda: ModuleCConfig(aux_dim=2))
+    module_c: ModuleCConfig = field(default_factory=lambda: ModuleCConfig(aux_dim=25))
     lora: LoRASettings = field(default_factory=LoRASettings)
     use_lora: bool = True
     warm: ImitationConfig = field(default_factory=ImitationConfig)
