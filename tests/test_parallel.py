@@ -36,7 +36,7 @@ def sleepy(shared, item, seed, slot):
 
 def stubborn(shared, item, seed, slot):
     if not slot.expired:
-        time.sleep(0.6)  # ignores its deadline (the executor cannot stop it, but starts nothing late)
+        time.sleep(1.5)  # ignores its deadline (the executor cannot stop it, but starts nothing late)
     return (slot.item_s, os.getpid())
 
 
@@ -109,7 +109,9 @@ def test_global_deadline_is_kept_and_late_items_run_here_expired():
         assert item_s <= total_s <= 2.0 and took <= item_s + 0.5
     assert out[0][0] == pytest.approx(2.0 * 2 / 5, abs=0.3)  # 2 workers x 2 s shared by 5 items
     # items dispatched after the deadline get an empty slot and only report their timeout, here
-    out = executor(2).map(stubborn, range(4), timeout=0.3)
+    with executor(2) as ex:
+        ex.map(pid_of, range(2))  # the pool is up: its start-up on a loaded machine is not in the budget
+        out = ex.map(stubborn, range(4), timeout=0.8)
     assert [item_s > 0 for item_s, _ in out] == [True, True, False, False]
     assert [pid == os.getpid() for _, pid in out] == [False, False, True, True]
 
