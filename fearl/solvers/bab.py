@@ -103,12 +103,15 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
         if race is not None and st is Status.UNKNOWN and race.running:
             # the search could not decide (an answer inside the MILP margin): let the MILP finish
             wait = None if deadline is None else max(0.0, deadline - time.perf_counter())
+            race.resume()
             got = _race_answer(net, query, race, wait if wait is not None else 1e9, stats)
             if got is not None:
                 return got
         if race is not None:
             stats.setdefault("winner", "bab")
             stats["race_milp"] = "cancelled" if race.running else race.answer[0].value
+            stats["race_sliced"] = race.sliced
+            stats["race_given_s"] = round(race.given, 6)
         return st, cex, why, stats
     finally:
         if box[0] is not None:
@@ -121,15 +124,15 @@ def _race_answer(net, query, race, wait: float, stats: dict):
     if ans is None:
         return None
     st, x, why, ms = ans
+    out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0),
+               race_sliced=race.sliced, race_given_s=round(race.given, 6))
     if st is Status.HOLDS:
-        out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0))
         return Status.HOLDS, None, "", out
     if st is Status.VIOLATED and x is not None:
         from fearl.solvers.replay import replay
 
         cex, _ = replay(net, query, x)
         if cex is not None:
-            out = dict(stats, winner="milp", race_milp=st.value, race_milp_nodes=ms.get("milp_nodes", 0))
             return Status.VIOLATED, cex, "", out
     return None
 
@@ -149,11 +152,31 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         return deadline is not None and time.perf_counter() >= deadline
 
     def raced():
-        """The raced MILP's decision, if it has one now (``None`` otherwise)."""
+        """The raced MILP's decision, if it has one now (``None`` otherwise).
+
+        A sliced race first gets its share of the time the search has had
+        since the race started (``cfg.portfolio_share``).
+        """
         race = race_box[0]
         if race is None or (race.answer is None and not race.running):
             return None
+        if race.sliced and race.running:
+            now = time.perf_counter()
+            searched = (now - race.started) - race.given
+            owed = cfg.portfolio_share / (1.0 - cfg.portfolio_share) * searched - race.given
+            if deadline is not None:
+                owed = min(owed, deadline - now)
+            if owed > 0:
+                race.give(owed)
         return _race_answer(net, query, race, 0.0, _fin(stats, t_start))
+
+    def start_race(root_lbs) -> None:
+        from fearl.solvers.portfolio import MilpRace
+
+        # decided once, before the child exists (so it does not count itself): a free core
+        # runs it beside the search, none time-slices it with the search
+        race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=root_lbs, sliced=_cores_busy())
+        stats["race_started"] = round(time.perf_counter() - t_start, 6)
 
     # root falsification (corners, samples, PGD)
     t = time.perf_counter()
@@ -168,20 +191,14 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
     per_node = 0.0  # worst seconds of bounding per node seen so far
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
-    t_level = time.perf_counter()
+    root_lbs = None  # neuron bounds of the root box (the raced MILP's big-M constants), once it is open
     while lo_s.shape[0]:
-        race = race_box[0]
-        if race is not None and race.running and _cores_busy():
-            # no free core: give the raced MILP the CPU for as long as the last level took
-            # (else the two engines halve each other and exact falls behind milp alone)
-            wait = time.perf_counter() - t_level
-            if deadline is not None:
-                wait = min(wait, max(0.0, deadline - time.perf_counter()))
-            race.poll(wait)
+        if (cfg.portfolio and race_box[0] is None and root_lbs is not None
+                and time.perf_counter() - t_start >= cfg.portfolio_after):
+            start_race(root_lbs)
         got = raced()
         if got is not None:
             return got
-        t_level = time.perf_counter()
         if timed_out():
             return Status.TIMEOUT, None, f"deadline reached with {lo_s.shape[0]} open boxes", _fin(stats, t_start)
         stats["levels"] += 1
@@ -234,12 +251,10 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
-        if (cfg.portfolio and race_box[0] is None and stats["levels"] == 1 and not leaf[0]
-                and time.perf_counter() - t_start >= cfg.portfolio_after):
-            from fearl.solvers.portfolio import MilpRace
-
-            race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=[(p[0], q[0]) for p, q in lbs])
-            stats["race_started"] = round(time.perf_counter() - t_start, 6)
+        if cfg.portfolio and stats["levels"] == 1 and not leaf[0]:
+            root_lbs = [(p[0], q[0]) for p, q in lbs]
+            if time.perf_counter() - t_start >= cfg.portfolio_after:
+                start_race(root_lbs)
         if stats["levels"] == 1 and not leaf[0] and cfg.root_pgd_starts:
             # the root is open and no MILP leaf: a wider attack before splitting (~0.1 s on a 66-32-32-4 head)
             t = time.perf_counter()

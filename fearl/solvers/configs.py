@@ -169,9 +169,14 @@ class BabConfig:
             neither proved nor a MILP leaf; the first decision wins, the
             other engine is killed.  The status does not depend on it; the
             witness may (``False``: bit-reproducible single-process runs).
-        portfolio_after: seconds of search before the race may start (it
-            starts at the end of the first level, if this much time has
-            passed by then; otherwise no race).
+        portfolio_after: seconds of search before the race starts (at the
+            end of the first level if this much time has passed by then,
+            else at the first level after it; never if the root is proved
+            or a MILP leaf).
+        portfolio_share: fraction of the wall-clock time the raced MILP
+            gets when there is no free core for it (the engines then
+            time-slice: the MILP child is held stopped while the search
+            runs); with a free core it runs beside the search.
         milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
@@ -187,6 +192,7 @@ class BabConfig:
     root_pgd_steps: int = 100
     portfolio: bool = True
     portfolio_after: float = 0.0
+    portfolio_share: float = 0.5
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:
@@ -198,6 +204,8 @@ class BabConfig:
             raise ValueError("unstable_weight must be >= 0")
         if not self.portfolio_after >= 0:
             raise ValueError("portfolio_after must be >= 0")
+        if not 0.0 < self.portfolio_share < 1.0:
+            raise ValueError("portfolio_share must be in (0, 1)")
         if self.root_pgd_starts < 0 or self.root_pgd_steps < 0:
             raise ValueError("root_pgd_starts and root_pgd_steps must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:

@@ -22,6 +22,16 @@ which are ``UNKNOWN`` either way or re-decided exactly); the witness and the
 statistics may (``stats["winner"]`` says which engine answered).  Set
 ``BabConfig.portfolio = False`` for bit-reproducible runs.
 
+Sharing the CPU.  With a free core the child simply runs beside the search.
+Without one (``sliced=True``) the two engines time-slice: the child is held
+stopped (``SIGSTOP``) while the search runs and resumed (``SIGCONT``) only for
+the slices the search gives it (:meth:`MilpRace.give`), so the search never
+competes with its own MILP for a core.  The parent gives the child its share
+of the time between search levels (``BabConfig.portfolio_share``; 0.5: equal
+time).  Before, the child ran during the search *and* got the CPU after every
+level, and on a loaded 2-core machine an ACAS Xu sweep took 5x as long as
+without the race.
+
 Only on POSIX (``os.fork``); elsewhere, or if the fork fails, there is no race.
 """
 
@@ -46,13 +56,22 @@ class MilpRace:
         deadline: absolute ``time.perf_counter()`` limit (the clock is
             system-wide, so the child honours the same deadline).
         layer_bounds: optional neuron bounds of the root box (big-M constants).
+        sliced: hold the child stopped except inside :meth:`give` (no free
+            core: the engines time-slice instead of competing).
+
+    Attributes:
+        given: seconds of wall-clock time the child was let run in
+            :meth:`give` (sliced races only).
     """
 
-    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None) -> None:
+    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None, sliced: bool = False) -> None:
         self.pid: int | None = None
         self.fd: int | None = None
         self.started = time.perf_counter()
         self.answer: tuple | None = None
+        self.sliced = sliced
+        self.given = 0.0
+        self._stopped = False
         if not hasattr(os, "fork"):
             return
         r, w = os.pipe()
@@ -85,6 +104,39 @@ class MilpRace:
                 os._exit(code)
         os.close(w)
         self.pid, self.fd = pid, r
+        if sliced:
+            self._signal(signal.SIGSTOP)
+
+    def _signal(self, sig) -> None:
+        if self.pid is None:
+            return
+        try:
+            os.kill(self.pid, sig)
+        except ProcessLookupError:  # already exited: its answer (or EOF) is in the pipe
+            pass
+        self._stopped = sig == signal.SIGSTOP
+
+    def resume(self) -> None:
+        """Let a held child run (no-op if it is not held)."""
+        if self._stopped:
+            self._signal(signal.SIGCONT)
+
+    def give(self, seconds: float):
+        """Let a sliced child run for up to ``seconds`` (its answer ends the slice early).
+
+        Returns:
+            the child's answer, as :meth:`poll`, or ``None``.
+        """
+        if not self.running or seconds <= 0:
+            return self.answer
+        t = time.perf_counter()
+        self.resume()
+        try:
+            return self.poll(seconds)
+        finally:
+            self.given += time.perf_counter() - t
+            if self.sliced and self.running:
+                self._signal(signal.SIGSTOP)
 
     @property
     def running(self) -> bool:
@@ -101,6 +153,7 @@ class MilpRace:
         ready, _, _ = select.select([self.fd], [], [], max(0.0, wait))
         if not ready:
             return None
+        self.resume()  # a child stopped between its write and its exit would never send EOF
         chunks = []
         while True:
             b = os.read(self.fd, 1 << 16)

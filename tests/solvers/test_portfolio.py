@@ -70,6 +70,81 @@ def test_stalled_search_takes_the_milp_answer(monkeypatch, seed, forbid):
         assert q.unsafe.contains(net.forward(r.counterexample.x))
 
 
+def _child_cpu(pid: int) -> float:
+    """User + system CPU seconds of a live process (Linux /proc)."""
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="reads /proc")
+def test_sliced_child_runs_only_inside_give():
+    """No free core: the raced MILP is held stopped while the search runs (issue 12).
+
+    Before, it ran beside the search and also took the CPU after every level:
+    on a loaded 2-core machine `exact` took 5x as long as without the race.
+    """
+    net = Network.random([27, 32, 32, 3], 0)  # a MILP that runs for far longer than this test
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    race = MilpRace(net, q, MilpConfig(), None, sliced=True)
+    try:
+        time.sleep(0.05)
+        c0 = _child_cpu(race.pid)
+        time.sleep(0.4)  # the search's slice: the child must not run
+        c1 = _child_cpu(race.pid)
+        assert c1 - c0 <= 0.02
+        assert race.give(0.4) is None and race.running
+        c2 = _child_cpu(race.pid)
+        assert c2 - c1 >= 0.03 and 0.35 <= race.given <= 1.0  # it ran in its slice
+        time.sleep(0.3)
+        assert _child_cpu(race.pid) - c2 <= 0.02  # and is held again after it
+    finally:
+        race.cancel()
+    assert race.pid is None
+
+
+def test_unsliced_child_runs_beside_the_search():
+    net = Network.random([27, 32, 32, 3], 0)
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    race = MilpRace(net, q, MilpConfig(), None)
+    try:
+        time.sleep(0.05)
+        c0 = _child_cpu(race.pid)
+        time.sleep(0.5)
+        assert _child_cpu(race.pid) - c0 >= 0.03 and race.given == 0.0
+    finally:
+        race.cancel()
+
+
+@pytest.mark.parametrize("busy", [True, False])
+def test_busy_cores_time_slice_the_race_and_it_still_wins(monkeypatch, busy):
+    net, q = _wide(0, [0])  # the search needs ~5000 nodes (seconds); the MILP < 1 s
+    monkeypatch.setattr(bab, "_cores_busy", lambda: busy)
+    share = 0.25
+    r = bab.decide(net, q, config=dict(QUIET, batch=4, portfolio_share=share), deadline=time.perf_counter() + 30)
+    want = milp.decide(net, q).status
+    assert r.status is want and r.stats["winner"] == "milp" and r.stats["race_sliced"] is busy
+    if busy:  # the MILP got at most its share of the time (plus one level's slice)
+        searched = r.stats["seconds"] - r.stats["race_started"] - r.stats["race_given_s"]
+        assert 0 < r.stats["race_given_s"] <= share / (1 - share) * searched + 0.5
+    else:
+        assert r.stats["race_given_s"] == 0.0
+
+
+def test_race_starts_after_portfolio_after_seconds(monkeypatch):
+    """The race starts at the first level after ``portfolio_after`` (before: only at level 1, else never)."""
+    net, q = _wide(0, [0])
+    slow = bd._margins_chunk
+
+    def sleepy(*a, **k):
+        time.sleep(0.3)
+        return slow(*a, **k)
+
+    monkeypatch.setattr(bd, "_margins_chunk", sleepy)
+    r = bab.decide(net, q, config=dict(QUIET, batch=1, portfolio_after=1.0), deadline=time.perf_counter() + 20)
+    assert r.status is milp.decide(net, q).status
+    assert r.stats["winner"] == "milp" and r.stats["race_started"] >= 1.0
+
+
 def test_portfolio_off_and_on_agree_and_off_is_reproducible():
     for seed in range(8):
         net, q = _wide(seed, [seed % 3])
@@ -86,6 +161,9 @@ def test_bad_portfolio_config_is_refused():
     net, q = _wide(0, [0])
     with pytest.raises(ConfigError):
         bab.decide(net, q, config={"portfolio_after": -1})
+    for share in (0.0, 1.0, -0.5):
+        with pytest.raises(ConfigError):
+            bab.decide(net, q, config={"portfolio_share": share})
 
 
 ROOT = Path(__file__).resolve().parents[2]
