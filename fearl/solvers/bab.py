@@ -317,13 +317,36 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     return Status.HOLDS, None, "", stats
 
 
-def _cores_busy() -> bool:
-    """Whether the machine has no idle core (1-minute load average >= usable cores - 0.5)."""
+_LOADAVG = "/proc/loadavg"
+
+
+def _cores_busy(samples: int = 3) -> bool:
+    """Whether no core is free for a second process beside this one.
+
+    Linux: the median, over ``samples`` readings 1 ms apart, of the number of
+    runnable tasks in ``/proc/loadavg`` (this process included) is at least the
+    number of usable cores.  An instantaneous count, not the 1-minute load
+    average, which lags by a minute and counts this solver's own raced MILPs
+    of the previous queries (back-to-back queries on an idle 2-core machine
+    would then see their own earlier children and time-slice for nothing).
+    Elsewhere: the 1-minute load average is at least ``cores - 0.5``.
+    """
     import os
 
     try:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        return n < 2 or os.getloadavg()[0] >= n - 0.5
+        if n < 2:
+            return True
+        try:
+            runs = []
+            for k in range(samples):
+                if k:
+                    time.sleep(0.001)
+                with open(_LOADAVG) as f:
+                    runs.append(int(f.read().split()[3].split("/")[0]))
+            return sorted(runs)[len(runs) // 2] >= n
+        except (OSError, ValueError, IndexError):
+            return os.getloadavg()[0] >= n - 0.5
     except OSError:
         return False
 

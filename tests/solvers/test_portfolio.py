@@ -130,6 +130,19 @@ def test_busy_cores_time_slice_the_race_and_it_still_wins(monkeypatch, busy):
         assert r.stats["race_given_s"] == 0.0
 
 
+@pytest.mark.parametrize("text, busy", [
+    ("1.93 1.9 1.8 1/120 999", False),  # the 1-minute average says busy; the core is free now
+    ("0.20 0.3 0.4 2/120 999", True),  # this process + another runnable task on 2 cores
+    ("5.10 4.6 4.2 6/146 999", True),
+])
+def test_free_core_is_judged_from_the_runnable_tasks_now(tmp_path, monkeypatch, text, busy):
+    f = tmp_path / "loadavg"
+    f.write_text(text + "\n")
+    monkeypatch.setattr(bab, "_LOADAVG", str(f))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert bab._cores_busy() is busy
+
+
 def test_race_starts_after_portfolio_after_seconds(monkeypatch):
     """The race starts at the first level after ``portfolio_after`` (before: only at level 1, else never)."""
     net, q = _wide(0, [0])
