@@ -19,7 +19,10 @@ when ``maraboupy`` is installed) must agree; any disagreement is printed and
 recorded as ``"disagree"``.  Every engine runs in its own forked process with
 a hard wall-clock limit (``--timeout``, default 20 s).
 
-Usage: nice python benchmarks/bench_fearl_hard.py [--timeout 20] [--seed 0] [--engines exact,milp,marabou]
+Engines: ``exact`` (the portfolio), ``milp``, ``bab`` (``exact`` without the
+raced MILP: the input-splitting search alone), ``marabou``.
+
+Usage: nice python benchmarks/bench_fearl_hard.py [--timeout 20] [--seed 0] [--engines exact,milp,bab,marabou]
 Writes benchmarks/results/fearl_hard.json.
 """
 
@@ -145,8 +148,9 @@ def _run_engine(engine: str, net: Network, q: Query, timeout: float) -> str:
         return _marabou(net, q, timeout)
     from fearl.solvers import bab, milp
 
-    mod = bab if engine == "exact" else milp
-    return mod.decide(net, q, deadline=time.perf_counter() + timeout).status.value
+    mod = milp if engine == "milp" else bab
+    cfg = {"portfolio": False} if engine == "bab" else None  # "bab": the search alone, no raced MILP
+    return mod.decide(net, q, deadline=time.perf_counter() + timeout, config=cfg).status.value
 
 
 def timed(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float]:
@@ -219,6 +223,20 @@ def main() -> None:
         both = [(r["exact"]["seconds"], r["milp"]["seconds"]) for r in rows
                 if r["milp"]["status"] in ("holds", "violated")]
         summary["exact_over_milp_max"] = round(max(a / b for a, b in both), 3) if both else None
+    alone = [e for e in ("bab", "milp") if e in engines]
+    if "exact" in engines and alone:
+        # the issue's goal: whatever one engine of the portfolio decides alone, exact decides within 1.2x
+        ratios = []
+        for r in rows:
+            ts = [r[e]["seconds"] for e in alone if r[e]["status"] in ("holds", "violated")]
+            if ts:
+                ok = r["exact"]["status"] in ("holds", "violated")
+                ratios.append(r["exact"]["seconds"] / min(ts) if ok else float("inf"))
+        summary["exact_over_best_alone"] = {
+            "max": (round(max(ratios), 3) if max(ratios) < float("inf") else "undecided") if ratios else None,
+            "median": round(float(np.median(ratios)), 3) if ratios else None,
+            "within_1.2x": sum(x <= 1.2 for x in ratios), "within_2x": sum(x <= 2.0 for x in ratios),
+            "of": len(ratios)}
     print(summary)
     run.write(args.out, rows=rows, summary=summary, engines=engines)
 
