@@ -46,6 +46,24 @@ import time
 from fearl.result import Status
 
 
+def _die_with(parent: int) -> None:
+    """In the child: be killed when the parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    A sliced child is held stopped most of the time; without this, a parent
+    killed from outside would leave it stopped forever.  Elsewhere a no-op.
+    """
+    if not os.uname().sysname == "Linux":
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except Exception:
+        return
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
 class MilpRace:
     """The root-box MILP in a child process.
 
@@ -75,6 +93,7 @@ class MilpRace:
         if not hasattr(os, "fork"):
             return
         r, w = os.pipe()
+        parent = os.getpid()
         try:
             pid = os.fork()
         except OSError:
@@ -86,6 +105,9 @@ class MilpRace:
             try:
                 os.close(r)
                 signal.signal(signal.SIGINT, signal.SIG_DFL)
+                _die_with(parent)
+                if sliced:  # held until the parent gives it a slice (only now: it must die with the parent)
+                    os.kill(os.getpid(), signal.SIGSTOP)
                 from fearl.solvers import milp
                 from fearl.solvers.bounds import single_blas
 
@@ -104,8 +126,15 @@ class MilpRace:
                 os._exit(code)
         os.close(w)
         self.pid, self.fd = pid, r
-        if sliced:
-            self._signal(signal.SIGSTOP)
+        if sliced:  # wait until the child has stopped itself
+            try:
+                _, status = os.waitpid(pid, os.WUNTRACED)
+            except ChildProcessError:
+                status = 0
+            if os.WIFSTOPPED(status):
+                self._stopped = True
+            else:  # it ended at once: its answer (or EOF) is in the pipe, already reaped
+                self.pid = None
 
     def _signal(self, sig) -> None:
         if self.pid is None:

@@ -102,6 +102,42 @@ def test_sliced_child_runs_only_inside_give():
     assert race.pid is None
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="Linux only (PR_SET_PDEATHSIG)")
+def test_held_child_dies_with_its_parent():
+    """A parent killed from outside must not leave its stopped MILP child behind."""
+    import signal
+
+    r, w = os.pipe()
+    mid = os.fork()
+    if mid == 0:  # the "search" process: start a sliced race, report the child's pid, wait to be killed
+        try:
+            os.close(r)
+            net = Network.random([27, 32, 32, 3], 0)
+            q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+            race = MilpRace(net, q, MilpConfig(), None, sliced=True)
+            os.write(w, str(race.pid).encode())
+            time.sleep(60)
+        finally:
+            os._exit(0)
+    os.close(w)
+    child = int(os.read(r, 64))
+    os.close(r)
+    time.sleep(0.2)
+    os.kill(mid, signal.SIGKILL)
+    os.waitpid(mid, 0)
+    for _ in range(100):
+        try:
+            state = open(f"/proc/{child}/stat").read().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            break
+        if state == "Z":  # killed, waiting for init to reap it
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail(f"the raced MILP {child} outlived its parent (state {state})")
+
+
 def test_unsliced_child_runs_beside_the_search():
     net = Network.random([27, 32, 32, 3], 0)
     q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
