@@ -173,9 +173,8 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     def start_race(root_lbs) -> None:
         from fearl.solvers.portfolio import MilpRace
 
-        # decided once, before the child exists (so it does not count itself): a free core
-        # runs it beside the search, none time-slices it with the search
-        race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=root_lbs, sliced=_cores_busy())
+        race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=root_lbs,
+                               sliced=cfg.portfolio_share is not None, nice=cfg.portfolio_nice)
         stats["race_started"] = round(time.perf_counter() - t_start, 6)
 
     # root falsification (corners, samples, PGD)
@@ -315,40 +314,6 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     if unknown:
         return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats
     return Status.HOLDS, None, "", stats
-
-
-_LOADAVG = "/proc/loadavg"
-
-
-def _cores_busy(samples: int = 3) -> bool:
-    """Whether no core is free for a second process beside this one.
-
-    Linux: the median, over ``samples`` readings 1 ms apart, of the number of
-    runnable tasks in ``/proc/loadavg`` (this process included) is at least the
-    number of usable cores.  An instantaneous count, not the 1-minute load
-    average, which lags by a minute and counts this solver's own raced MILPs
-    of the previous queries (back-to-back queries on an idle 2-core machine
-    would then see their own earlier children and time-slice for nothing).
-    Elsewhere: the 1-minute load average is at least ``cores - 0.5``.
-    """
-    import os
-
-    try:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        if n < 2:
-            return True
-        try:
-            runs = []
-            for k in range(samples):
-                if k:
-                    time.sleep(0.001)
-                with open(_LOADAVG) as f:
-                    runs.append(int(f.read().split()[3].split("/")[0]))
-            return sorted(runs)[len(runs) // 2] >= n
-        except (OSError, ValueError, IndexError):
-            return os.getloadavg()[0] >= n - 0.5
-    except OSError:
-        return False
 
 
 def _fin(stats: dict, t0: float) -> dict:

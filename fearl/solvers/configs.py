@@ -173,10 +173,13 @@ class BabConfig:
             end of the first level if this much time has passed by then,
             else at the first level after it; never if the root is proved
             or a MILP leaf).
-        portfolio_share: fraction of the wall-clock time the raced MILP
-            gets when there is no free core for it (the engines then
-            time-slice: the MILP child is held stopped while the search
-            runs); with a free core it runs beside the search.
+        portfolio_share: ``None`` (default): the raced MILP runs beside the
+            search, both at full priority, and the search never waits for
+            it.  A number in (0, 1): time-slice instead: the MILP child is
+            held stopped while the search runs and gets this fraction of the
+            wall-clock time between search levels.
+        portfolio_nice: niceness added to the raced MILP's process (0-19;
+            0: the search's priority).
         milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
@@ -192,7 +195,8 @@ class BabConfig:
     root_pgd_steps: int = 100
     portfolio: bool = True
     portfolio_after: float = 0.0
-    portfolio_share: float = 0.5
+    portfolio_share: float | None = None
+    portfolio_nice: int = 0
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:
@@ -204,8 +208,10 @@ class BabConfig:
             raise ValueError("unstable_weight must be >= 0")
         if not self.portfolio_after >= 0:
             raise ValueError("portfolio_after must be >= 0")
-        if not 0.0 < self.portfolio_share < 1.0:
-            raise ValueError("portfolio_share must be in (0, 1)")
+        if self.portfolio_share is not None and not 0.0 < self.portfolio_share < 1.0:
+            raise ValueError("portfolio_share must be None or in (0, 1)")
+        if not 0 <= self.portfolio_nice <= 19:
+            raise ValueError("portfolio_nice must be in 0..19")
         if self.root_pgd_starts < 0 or self.root_pgd_steps < 0:
             raise ValueError("root_pgd_starts and root_pgd_steps must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:

@@ -74,15 +74,17 @@ class MilpRace:
         deadline: absolute ``time.perf_counter()`` limit (the clock is
             system-wide, so the child honours the same deadline).
         layer_bounds: optional neuron bounds of the root box (big-M constants).
-        sliced: hold the child stopped except inside :meth:`give` (no free
-            core: the engines time-slice instead of competing).
+        sliced: hold the child stopped except inside :meth:`give` (the
+            engines time-slice instead of running side by side).
+        nice: niceness added to the child (0: the search's priority).
 
     Attributes:
         given: seconds of wall-clock time the child was let run in
             :meth:`give` (sliced races only).
     """
 
-    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None, sliced: bool = False) -> None:
+    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None, sliced: bool = False,
+                 nice: int = 0) -> None:
         self.pid: int | None = None
         self.fd: int | None = None
         self.started = time.perf_counter()
@@ -106,6 +108,8 @@ class MilpRace:
                 os.close(r)
                 signal.signal(signal.SIGINT, signal.SIG_DFL)
                 _die_with(parent)
+                if nice:
+                    os.nice(nice)
                 if sliced:  # held until the parent gives it a slice (only now: it must die with the parent)
                     os.kill(os.getpid(), signal.SIGSTOP)
                 from fearl.solvers import milp

@@ -151,32 +151,40 @@ def test_unsliced_child_runs_beside_the_search():
         race.cancel()
 
 
-@pytest.mark.parametrize("busy", [True, False])
-def test_busy_cores_time_slice_the_race_and_it_still_wins(monkeypatch, busy):
+@pytest.mark.parametrize("share", [0.25, None])
+def test_sliced_or_side_by_side_race_still_wins(share):
     net, q = _wide(0, [0])  # the search needs ~5000 nodes (seconds); the MILP < 1 s
-    monkeypatch.setattr(bab, "_cores_busy", lambda: busy)
-    share = 0.25
     r = bab.decide(net, q, config=dict(QUIET, batch=4, portfolio_share=share), deadline=time.perf_counter() + 30)
     want = milp.decide(net, q).status
-    assert r.status is want and r.stats["winner"] == "milp" and r.stats["race_sliced"] is busy
-    if busy:  # the MILP got at most its share of the time (plus one level's slice)
+    assert r.status is want and r.stats["winner"] == "milp" and r.stats["race_sliced"] is (share is not None)
+    if share is not None:  # the MILP got at most its share of the time (plus one level's slice)
         searched = r.stats["seconds"] - r.stats["race_started"] - r.stats["race_given_s"]
         assert 0 < r.stats["race_given_s"] <= share / (1 - share) * searched + 0.5
     else:
         assert r.stats["race_given_s"] == 0.0
 
 
-@pytest.mark.parametrize("text, busy", [
-    ("1.93 1.9 1.8 1/120 999", False),  # the 1-minute average says busy; the core is free now
-    ("0.20 0.3 0.4 2/120 999", True),  # this process + another runnable task on 2 cores
-    ("5.10 4.6 4.2 6/146 999", True),
-])
-def test_free_core_is_judged_from_the_runnable_tasks_now(tmp_path, monkeypatch, text, busy):
-    f = tmp_path / "loadavg"
-    f.write_text(text + "\n")
-    monkeypatch.setattr(bab, "_LOADAVG", str(f))
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
-    assert bab._cores_busy() is busy
+def test_side_by_side_search_never_waits_for_the_race(monkeypatch):
+    """Issue 12: the search used to sleep for a level's time after every level while no core was idle.
+
+    On a loaded 2-core machine that made `exact` 5x slower than without the race.  Now the
+    search only polls the child (a non-blocking look) unless the race is time-sliced.
+    """
+    from fearl.solvers import portfolio
+
+    waits = []
+    poll = portfolio.MilpRace.poll
+
+    def spy(self, wait=0.0):
+        waits.append(wait)
+        return poll(self, wait)
+
+    monkeypatch.setattr(portfolio.MilpRace, "poll", spy)
+    monkeypatch.setattr(os, "getloadavg", lambda: (8.0, 8.0, 8.0))  # what the old code read as "no idle core"
+    net, q = _wide(0, [0])  # the MILP answers after some levels of the search
+    r = bab.decide(net, q, config=dict(QUIET, batch=4), deadline=time.perf_counter() + 30)
+    assert r.status is milp.decide(net, q).status and r.stats["levels"] > 1
+    assert waits and max(waits) == 0.0
 
 
 def test_race_starts_after_portfolio_after_seconds(monkeypatch):
@@ -210,9 +218,9 @@ def test_bad_portfolio_config_is_refused():
     net, q = _wide(0, [0])
     with pytest.raises(ConfigError):
         bab.decide(net, q, config={"portfolio_after": -1})
-    for share in (0.0, 1.0, -0.5):
+    for bad in ({"portfolio_share": 0.0}, {"portfolio_share": 1.0}, {"portfolio_nice": -1}, {"portfolio_nice": 20}):
         with pytest.raises(ConfigError):
-            bab.decide(net, q, config={"portfolio_share": share})
+            bab.decide(net, q, config=bad)
 
 
 ROOT = Path(__file__).resolve().parents[2]
