@@ -138,6 +138,21 @@ def test_held_child_dies_with_its_parent():
         pytest.fail(f"the raced MILP {child} outlived its parent (state {state})")
 
 
+def test_child_has_a_session_of_its_own():
+    """Under autogroup scheduling a child in the search's session halves the search's CPU share."""
+    net = Network.random([27, 32, 32, 3], 0)
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    race = MilpRace(net, q, MilpConfig(), None)
+    try:
+        for _ in range(200):  # the child calls setsid() right after the fork
+            if os.getsid(race.pid) == race.pid:
+                break
+            time.sleep(0.01)
+        assert os.getsid(race.pid) == race.pid != os.getsid(0)
+    finally:
+        race.cancel()
+
+
 def test_unsliced_child_runs_beside_the_search():
     net = Network.random([27, 32, 32, 3], 0)
     q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
