@@ -39,6 +39,7 @@ from fearl.solvers.margin import first_replayed, pgd, scores
 from fearl.solvers.query import Query
 
 
+_PER_NODE_K = 64  # levels of at least this many nodes measure the bounding time per node
 _GUARD = 16.0  # never split a side already split ~log2(_GUARD) more times than the least-split one
 
 
@@ -188,7 +189,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
 
     LO, HI, D = [box.lo[None].copy()], [box.hi[None].copy()], [np.zeros(1, dtype=np.int64)]
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
-    per_node = 0.0  # worst seconds of bounding per node seen so far
+    per_node = 0.0  # seconds of bounding per node, from the last level of >= _PER_NODE_K nodes
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
     root_lbs = None  # neuron bounds of the root box (the raced MILP's big-M constants), once it is open
     while lo_s.shape[0]:
@@ -215,7 +216,11 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         ok = np.all(marg > 0, axis=1)
         dt = time.perf_counter() - t
         stats["t_bounds"] += dt
-        per_node = max(per_node, dt / k) if k >= 8 else max(per_node, 0.5 * dt / k)
+        if k >= _PER_NODE_K or per_node == 0.0:
+            # the last large level, not the worst level ever: one level slowed by a busy machine
+            # (or the small levels' fixed cost per level) no longer caps every later batch
+            # (ACAS Xu 1_9 prop 2 with the race beside it: 150 levels instead of 48, timeout)
+            per_node = dt / k
         stats["proved"] += int(ok.sum())
         open_ = np.flatnonzero(~ok)
         if open_.size == 0:

@@ -146,3 +146,30 @@ def test_general_polytopes_shallow_and_deep_nets_agree_with_milp():
         q = Query(Box(c - r, c + r), UnsafeSet(polys, no))
         a, m = bab.decide(net, q, seed=i), milp.decide(net, q)
         assert a.status is m.status and a.status in (Status.HOLDS, Status.VIOLATED), (i, a.reason, m.reason)
+
+
+def test_one_slow_level_does_not_cap_every_later_batch(monkeypatch):
+    """Issue 12: the deadline cap on a level's size used the WORST seconds per node ever seen.
+
+    One level slowed by a busy machine (here: a 2 s stall on a level of 8 nodes) then kept every
+    later level small until the deadline; with the raced MILP beside it, ACAS Xu 1_9 prop 2 ran
+    150 levels instead of 48 and timed out.  Now the last level of >= 64 nodes sets the rate.
+    """
+    from fearl.solvers import bounds as bd
+
+    net = Network.random([6, 16, 16, 3], 14)
+    q = Query(Box(-np.ones(6), np.ones(6)), UnsafeSet.from_forbidden_actions([1], 3))
+    sizes = []
+    real = bd._margins_chunk
+
+    def spy(net_, lo, *a, **k):
+        sizes.append(lo.shape[0])
+        if len(sizes) == 4:
+            time.sleep(2.0)  # 8 nodes: 0.25 s per node, which capped later levels at ~110 nodes
+        return real(net_, lo, *a, **k)
+
+    monkeypatch.setattr(bd, "_margins_chunk", spy)
+    quiet = {"root_pgd_starts": 0, "pgd_steps": 0, "falsify_every": 0, "samples_per_node": 0, "portfolio": False}
+    r = bab.decide(net, q, config=dict(quiet, batch=512), deadline=time.perf_counter() + 60)
+    assert r.status is Status.HOLDS
+    assert sizes[3] == 8 and max(sizes[4:]) > 200
