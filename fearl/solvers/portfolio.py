@@ -22,15 +22,16 @@ which are ``UNKNOWN`` either way or re-decided exactly); the witness and the
 statistics may (``stats["winner"]`` says which engine answered).  Set
 ``BabConfig.portfolio = False`` for bit-reproducible runs.
 
-Sharing the CPU.  With a free core the child simply runs beside the search.
-Without one (``sliced=True``) the two engines time-slice: the child is held
-stopped (``SIGSTOP``) while the search runs and resumed (``SIGCONT``) only for
-the slices the search gives it (:meth:`MilpRace.give`), so the search never
-competes with its own MILP for a core.  The parent gives the child its share
-of the time between search levels (``BabConfig.portfolio_share``; 0.5: equal
-time).  Before, the child ran during the search *and* got the CPU after every
-level, and on a loaded 2-core machine an ACAS Xu sweep took 5x as long as
-without the race.
+Sharing the CPU.  By default the child runs beside the search, in a session
+(scheduler autogroup) of its own, and the search never waits for it: it only
+looks at the pipe between levels.  With ``sliced=True``
+(``BabConfig.portfolio_share``) the two engines time-slice instead: the child
+is held stopped (``SIGSTOP``) while the search runs and resumed (``SIGCONT``)
+only for the slices the search gives it (:meth:`MilpRace.give`).  Before, the
+search slept after every level while the load average said no core was idle,
+and on a loaded 2-core machine an ACAS Xu sweep took 5x as long as without the
+race (docs/perf-solvers.md has the before/after figures).  The child dies with
+its parent (Linux ``PR_SET_PDEATHSIG``).
 
 Only on POSIX (``os.fork``); elsewhere, or if the fork fails, there is no race.
 """
