@@ -22,6 +22,17 @@ which are ``UNKNOWN`` either way or re-decided exactly); the witness and the
 statistics may (``stats["winner"]`` says which engine answered).  Set
 ``BabConfig.portfolio = False`` for bit-reproducible runs.
 
+Sharing the CPU.  By default the child runs beside the search, in a session
+(scheduler autogroup) of its own, and the search never waits for it: it only
+looks at the pipe between levels.  With ``sliced=True``
+(``BabConfig.portfolio_share``) the two engines time-slice instead: the child
+is held stopped (``SIGSTOP``) while the search runs and resumed (``SIGCONT``)
+only for the slices the search gives it (:meth:`MilpRace.give`).  Before, the
+search slept after every level while the load average said no core was idle,
+and on a loaded 2-core machine an ACAS Xu sweep took 5x as long as without the
+race (docs/perf-solvers.md has the before/after figures).  The child dies with
+its parent (Linux ``PR_SET_PDEATHSIG``).
+
 Only on POSIX (``os.fork``); elsewhere, or if the fork fails, there is no race.
 """
 
@@ -36,6 +47,42 @@ import time
 from fearl.result import Status
 
 
+def _die_with(parent: int) -> None:
+    """In the child: be killed when the parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    A sliced child is held stopped most of the time; without this, a parent
+    killed from outside would leave it stopped forever.  Elsewhere a no-op.
+    """
+    if not os.uname().sysname == "Linux":
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except Exception:
+        return
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _own_session() -> None:
+    """In the child: a session (hence, on Linux, a scheduler autogroup) of its own.
+
+    With autogroups (the default on most Linux desktops and servers) the CPU is
+    shared fairly between sessions, not processes: a child in the search's
+    session splits the search's share with it, so on a loaded machine each
+    engine runs at half speed.  In its own session it gets its own share
+    (``BabConfig.portfolio_nice`` makes it yield to everything else instead).
+    Measured on the loaded 2-core machine (5 ACAS Xu instances, same run):
+    the search alone 13.2 s, the race in the search's session 23.8 s, in its
+    own 16.8 s.
+    """
+    try:
+        os.setsid()
+    except OSError:
+        pass
+
+
 class MilpRace:
     """The root-box MILP in a child process.
 
@@ -46,16 +93,28 @@ class MilpRace:
         deadline: absolute ``time.perf_counter()`` limit (the clock is
             system-wide, so the child honours the same deadline).
         layer_bounds: optional neuron bounds of the root box (big-M constants).
+        sliced: hold the child stopped except inside :meth:`give` (the
+            engines time-slice instead of running side by side).
+        nice: niceness added to the child (0: the search's priority).
+
+    Attributes:
+        given: seconds of wall-clock time the child was let run in
+            :meth:`give` (sliced races only).
     """
 
-    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None) -> None:
+    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None, sliced: bool = False,
+                 nice: int = 0) -> None:
         self.pid: int | None = None
         self.fd: int | None = None
         self.started = time.perf_counter()
         self.answer: tuple | None = None
+        self.sliced = sliced
+        self.given = 0.0
+        self._stopped = False
         if not hasattr(os, "fork"):
             return
         r, w = os.pipe()
+        parent = os.getpid()
         try:
             pid = os.fork()
         except OSError:
@@ -67,6 +126,12 @@ class MilpRace:
             try:
                 os.close(r)
                 signal.signal(signal.SIGINT, signal.SIG_DFL)
+                _die_with(parent)
+                _own_session()
+                if nice:
+                    os.nice(nice)
+                if sliced:  # held until the parent gives it a slice (only now: it must die with the parent)
+                    os.kill(os.getpid(), signal.SIGSTOP)
                 from fearl.solvers import milp
                 from fearl.solvers.bounds import single_blas
 
@@ -85,6 +150,46 @@ class MilpRace:
                 os._exit(code)
         os.close(w)
         self.pid, self.fd = pid, r
+        if sliced:  # wait until the child has stopped itself
+            try:
+                _, status = os.waitpid(pid, os.WUNTRACED)
+            except ChildProcessError:
+                status = 0
+            if os.WIFSTOPPED(status):
+                self._stopped = True
+            else:  # it ended at once: its answer (or EOF) is in the pipe, already reaped
+                self.pid = None
+
+    def _signal(self, sig) -> None:
+        if self.pid is None:
+            return
+        try:
+            os.kill(self.pid, sig)
+        except ProcessLookupError:  # already exited: its answer (or EOF) is in the pipe
+            pass
+        self._stopped = sig == signal.SIGSTOP
+
+    def resume(self) -> None:
+        """Let a held child run (no-op if it is not held)."""
+        if self._stopped:
+            self._signal(signal.SIGCONT)
+
+    def give(self, seconds: float):
+        """Let a sliced child run for up to ``seconds`` (its answer ends the slice early).
+
+        Returns:
+            the child's answer, as :meth:`poll`, or ``None``.
+        """
+        if not self.running or seconds <= 0:
+            return self.answer
+        t = time.perf_counter()
+        self.resume()
+        try:
+            return self.poll(seconds)
+        finally:
+            self.given += time.perf_counter() - t
+            if self.sliced and self.running:
+                self._signal(signal.SIGSTOP)
 
     @property
     def running(self) -> bool:
@@ -101,6 +206,7 @@ class MilpRace:
         ready, _, _ = select.select([self.fd], [], [], max(0.0, wait))
         if not ready:
             return None
+        self.resume()  # a child stopped between its write and its exit would never send EOF
         chunks = []
         while True:
             b = os.read(self.fd, 1 << 16)
