@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
+from result_docs import strip_timing
 
 from fearl.errors import ConfigError
 from fearl.parallel import Failed, LocalExecutor, Slot, check_workers, default_workers, executor
@@ -141,14 +142,6 @@ def test_ray_is_optional(monkeypatch):
 
 
 # --- N workers = one process: sweep, verify, certify ----------------------------------------
-def _strip(doc):
-    """A result document without its wall-clock fields."""
-    if isinstance(doc, dict):
-        return {k: _strip(v) for k, v in doc.items() if k not in ("seconds", "timings", "t_bounds", "t_falsify",
-                                                                   "t_milp", "t_lp", "t_z3", "versions")}
-    if isinstance(doc, list):
-        return [_strip(v) for v in doc]
-    return doc
 
 
 def test_sweep_on_two_workers_equals_one_process(tmp_path):
@@ -160,7 +153,7 @@ def test_sweep_on_two_workers_equals_one_process(tmp_path):
     two = solve_instances(todo, backend="milp", seed=4, workers=2, results_dir=tmp_path,
                           on_result=lambda inst, res: seen.append(inst.line))
     assert [i.line for i, _ in two] == [i.line for i, _ in one] and sorted(seen) == [i.line for i, _ in one]
-    assert [_strip(r.to_json()) for _, r in two] == [_strip(r.to_json()) for _, r in one]
+    assert [strip_timing(r.to_json()) for _, r in two] == [strip_timing(r.to_json()) for _, r in one]
     assert {r.word for _, r in one} >= {"sat", "unsat"}
     assert len(list(tmp_path.glob("*.txt"))) == len(todo)
 
@@ -173,7 +166,7 @@ def test_verify_on_two_workers_equals_one_process(backend, config):
         one = verify(DATA / model, DATA / "tiny.spec", backend, config=config, seed=1, workers=1)
         two = verify(DATA / model, DATA / "tiny.spec", backend, config=config, seed=1, workers=2)
         assert len(one.properties) == 2
-        assert _strip(two.to_json()) == _strip(one.to_json())
+        assert strip_timing(two.to_json()) == strip_timing(one.to_json())
         seeds = [[b.result.seed for p in rep.properties for b in p.boxes] for rep in (one, two)]
         assert seeds[0] == seeds[1] == [1] * len(seeds[0])  # every box decided with the run's seed
     assert one.status.value == "holds"

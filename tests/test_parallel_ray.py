@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from result_docs import strip_timing
 
 ray = pytest.importorskip("ray")
 
@@ -30,13 +31,6 @@ def cluster():
     ray.shutdown()
 
 
-def _strip(doc):
-    if isinstance(doc, dict):
-        return {k: _strip(v) for k, v in doc.items() if k not in ("seconds", "timings", "t_bounds", "t_falsify",
-                                                                   "t_milp", "t_lp", "t_z3", "versions")}
-    if isinstance(doc, list):
-        return [_strip(v) for v in doc]
-    return doc
 
 
 def test_the_executor_uses_the_running_session():
@@ -54,7 +48,7 @@ def test_sweep_on_ray_equals_one_process():
     todo = read_instances_csv(VNN / "instances.csv")
     one = solve_instances(todo, backend="milp", seed=2, workers=1)
     two = solve_instances(todo, backend="milp", seed=2, ray="auto")
-    assert [_strip(r.to_json()) for _, r in two] == [_strip(r.to_json()) for _, r in one]
+    assert [strip_timing(r.to_json()) for _, r in two] == [strip_timing(r.to_json()) for _, r in one]
 
 
 def test_verify_and_certify_on_ray_equal_one_process():
@@ -63,7 +57,7 @@ def test_verify_and_certify_on_ray_equal_one_process():
 
     one = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "milp", seed=1)
     two = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "milp", seed=1, ray="auto")
-    assert _strip(two.to_json()) == _strip(one.to_json()) and one.status.value == "violated"
+    assert strip_timing(two.to_json()) == strip_timing(one.to_json()) and one.status.value == "violated"
     c1 = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate", seed=3)
     c2 = certify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "enumerate", seed=3, ray="auto", workers=2)
     assert c2.content_digest() == c1.content_digest()
@@ -82,5 +76,5 @@ def test_cli_ray_auto(tmp_path):
         r = CliRunner().invoke(app, ["verify", str(DATA / "tiny_unsafe.onnx"), str(DATA / "tiny.spec"), "-b", "milp",
                                      "--json", str(out), "-q", *extra])
         assert r.exit_code == 1, r.output
-        docs.append(_strip(json.loads(out.read_text())))
+        docs.append(strip_timing(json.loads(out.read_text())))
     assert docs[0] == docs[1]
