@@ -236,3 +236,15 @@ def standard_app(app: "typer.Typer", prog: str) -> "typer.Typer":
         _root.__doc__ = app.info.help if isinstance(app.info.help, str) else None
         app.callback()(_root)
     return escape_help(app)
+
+
+def workers_option(what: str, note: str = ""):
+    """The ``--workers/-j`` option: ``what`` are decided at once, one process each."""
+    return typer.Option(None, "--workers", "-j", help=f"{what} decided at once, one process each (default: one per "
+                                                      f"core; 1: one after the other in this process{note})")
+
+
+def ray_option(action: str):
+    """The ``--ray ADDRESS`` option; ``action`` says what is sent to the cluster."""
+    return typer.Option(None, "--ray", help=f"{action} the Ray cluster at this address (auto: the one this machine "
+                                            "joined; local: a private one); needs fearl[distributed]")

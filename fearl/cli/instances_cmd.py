@@ -23,7 +23,7 @@ from typing import Optional
 
 import typer
 
-from fearl.cli.common import check_usage, console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors, ray_option, workers_option
 from fearl.solvers.registry import help_text
 
 __all__ = ["run_instance", "run_instances", "summary_rows"]
@@ -92,12 +92,8 @@ def run_instances(
     results_dir: Optional[Path] = typer.Option(
         None, "--results-dir", help="also write one VNN-COMP result file (with the witness) per instance here"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no per-instance lines"),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", "-j", help="instances decided at once, one process each (default: one per core; "
-                                      "1: one after the other in this process)"),
-    ray: Optional[str] = typer.Option(
-        None, "--ray", help="send the instances to the Ray cluster at this address (auto: the one this machine "
-                            "joined; local: a private one); needs fearl[distributed]"),
+    workers: Optional[int] = workers_option("instances"),
+    ray: Optional[str] = ray_option("send the instances to"),
 ) -> None:
     """Run every instance of INSTANCES (a VNN-COMP benchmark's instances.csv) and summarise.
 

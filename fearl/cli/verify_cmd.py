@@ -14,7 +14,7 @@ from typing import Any, Optional
 
 import typer
 
-from fearl.cli.common import check_usage, console, handle_errors
+from fearl.cli.common import check_usage, console, handle_errors, ray_option, workers_option
 from fearl.errors import ConfigError
 from fearl.report import EXIT_BAD_INPUT, exit_code, render_certificate, render_report
 from fearl.solvers import registry
@@ -93,12 +93,8 @@ def verify(
         "real", "--semantics",
         help="real (network in real arithmetic over the file's weights) | float32 | float64: a holds that also "
              "survives evaluation in that format (docs/soundness.md)"),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", "-j", help="properties decided at once, one process each (default: one per core; "
-                                      "1: one after the other in this process; same answers)"),
-    ray: Optional[str] = typer.Option(
-        None, "--ray", help="decide the properties on the Ray cluster at this address (auto: the one this machine "
-                            "joined; local: a private one); needs fearl[distributed]"),
+    workers: Optional[int] = workers_option("properties", "; same answers"),
+    ray: Optional[str] = ray_option("decide the properties on"),
 ) -> None:
     """Verify every property of SPEC on MODEL for every context z.
 
