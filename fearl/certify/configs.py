@@ -18,6 +18,7 @@ from fearl.errors import ConfigError
 T = TypeVar("T")
 
 SPLITS = ("distr", "widest")
+REFINES = ("try", "widest")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,22 @@ class EproveConfig:
             140 s before; 12 -> 61 %, 16 -> 77 %, 20 -> 74 % in 60 s (the
             sampled points were 99.7 % proved by bounds anyway: whole
             sub-boxes are decided far more cheaply than 3500 points).
+        refine: how boxes are split when ``prove_boxes`` is on (forall z):
+            ``"try"`` bounds both midpoint halves of every sensor side (one
+            batched CROWN call per chunk of boxes) and cuts the side whose
+            halves have the largest summed worst margin -- the halves come
+            out bounded, and points in a proved half need no decision;
+            ``"widest"`` halves the widest side (relative to the
+            precondition).  Measured on the shipped Indoor model (sound
+            refinement alone, 15 s per property, loaded 2-core machine):
+            ``"try"`` certified 93.3 / 99.4 % of p2 / p4 where ``"widest"``
+            certified 82.0 / 88.3 %.
+        box_falsify: random points of ``box x Z`` (plus sign-gradient
+            steps) searched for a witness in every open box before it is
+            sampled or split (0: none); a box with a witness is not sampled.
+        screen_points: the first this many points of a sampled box are
+            decided first; a box with a violating one is not decided further
+            (it cannot be certified).
         z_split_rounds: rounds of batched z-splitting (all open points of a
             chunk together, one bounds call per round) after the falsifier.
         rescue_max: a box with more points open after bounds than this gets
@@ -74,6 +91,9 @@ class EproveConfig:
     drop_share: float = 0.01
     split: str = "distr"
     prove_boxes: bool = True
+    refine: str = "try"
+    box_falsify: int = 32
+    screen_points: int = 256
     sample_from_depth: int = 16
     z_split_rounds: int = 2
     rescue_max: int = 64
@@ -101,6 +121,10 @@ class EproveConfig:
             errs.append("drop_share must be in [0, 1)")
         if self.split not in SPLITS:
             errs.append(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        if self.refine not in REFINES:
+            errs.append(f"refine must be one of {', '.join(REFINES)}, got {self.refine!r}")
+        if self.box_falsify < 0 or self.screen_points < 1:
+            errs.append("box_falsify >= 0 and screen_points >= 1 are required")
         if self.point_timeout <= 0 or self.falsify_random < 0 or self.pgd_steps < 0 or self.z_split_rounds < 0 or self.sample_from_depth < 0 or self.exact_points_max < 0 or self.rescue_max < 1:
             errs.append("point_timeout > 0, falsify_random >= 0 and pgd_steps >= 0 are required")
         if self.time_budget is not None and self.time_budget <= 0:

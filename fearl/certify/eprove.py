@@ -60,6 +60,8 @@ class Node:
     depth: int
     root_w: np.ndarray  # widths of the precondition box it came from (for normalised splits)
     witness: object = None  # a replayed Counterexample inherited from the parent (enumerate)
+    proved: bool | None = None  # box x Z already bounded when it was made (a "try" split): proved or not
+
 
     @property
     def box(self) -> Box:
@@ -177,8 +179,6 @@ def eprove_property(
     records: list[BoxRecord] = []
     cert_vol = 0.0
     done_vol = 0.0
-    sampled = 0
-    interrupted: Status | None = None
     level = root_nodes(prop)
 
     def emit(rec: BoxRecord) -> None:
@@ -191,60 +191,389 @@ def eprove_property(
         if progress is not None:
             progress(cert_vol / total_vol, done_vol / total_vol)
 
-    while level:
-        if deadline is not None and time.perf_counter() >= deadline:
-            interrupted = Status.TIMEOUT
-            for nd in level:
-                emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
-            break
-        # 1. try to prove whole boxes x Z (sound; consumes no samples)
-        if cfg.prove_boxes and not cfg.joint_z:
-            ts = time.perf_counter()
-            from fearl.solvers.bounds import prove_safe
-
-            lo = np.stack([np.concatenate([nd.lo, Z.lo]) for nd in level])
-            hi = np.stack([np.concatenate([nd.hi, Z.hi]) for nd in level])
-            proved = np.asarray(prove_safe(net, lo, hi, unsafe, method="crown"), dtype=bool)
-            _add(tm, "prove_boxes", time.perf_counter() - ts)
-            for nd, p in zip(level, proved):
-                if p:
-                    emit(BoxRecord(nd.box, "certified", SOUND, None, nd.depth))
-            level = [nd for nd, p in zip(level, proved) if not p]
-            # shallow boxes: refine soundly first (bounds are cheap, sampling is not)
-            shallow = [nd for nd in level if nd.depth < cfg.sample_from_depth and nd.depth < cfg.max_depth]
-            if shallow:
-                level = [nd for nd in level if not (nd.depth < cfg.sample_from_depth and nd.depth < cfg.max_depth)]
-                pre_split = [kid for nd in shallow for kid in split_widest(nd)]
-            else:
-                pre_split = []
-        else:
-            pre_split = []
-        nxt: list[Node] = list(pre_split)
-        per_chunk = max(1, POINTS_PER_CHUNK // max(n, 1))
-        for c0 in range(0, len(level), per_chunk):
-            chunk = level[c0 : c0 + per_chunk]
-            if deadline is not None and time.perf_counter() >= deadline:
-                interrupted = Status.TIMEOUT
-                for nd in level[c0:]:
-                    emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
-                break
-            take = []
-            for nd in chunk:
-                if sampled >= budget:  # union-bound budget spent: no more sampling
-                    emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
-                else:
-                    sampled += 1
-                    take.append(nd)
-            if not take:
-                continue
-            nxt.extend(_sample_chunk(net, prop, cfg, take, n, rng, g_prob, emit, deadline, seed, tm))
-        level = nxt
+    run = _Run(net, prop, cfg, rng, g_prob, emit, deadline, seed, tm)
+    if cfg.prove_boxes and not cfg.joint_z:
+        _refine_loop(run, level)
+    else:
+        _sampling_loop(run, level)
+    interrupted = run.interrupted
+    sampled = run.sampled
     tm.setdefault("sampled_boxes", 0)
     tm["sampled_boxes"] += sampled
     pc = PropertyCertificate.build(
         prop.name, region_volume(prop), records, time.perf_counter() - t0, interrupted=interrupted, measure_dim=k_dim
     )
     return pc
+
+
+
+@dataclass
+class _Run:
+    """State of one property run shared by the loops (sampling budget, deadline, record sink)."""
+
+    net: Network
+    prop: Property
+    cfg: EproveConfig
+    rng: np.random.Generator
+    g_prob: Guarantee
+    emit: Callable[[BoxRecord], None]
+    deadline: float | None
+    seed: int
+    tm: dict
+    sampled: int = 0
+    interrupted: Status | None = None
+
+    def late(self) -> bool:
+        """True (and the run marked TIMEOUT) once the deadline has passed."""
+        if self.deadline is not None and time.perf_counter() >= self.deadline:
+            self.interrupted = Status.TIMEOUT
+            return True
+        return False
+
+    def undecided(self, nodes) -> None:
+        for nd in nodes:
+            self.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+
+
+def _sampling_loop(run: _Run, level: list[Node]) -> None:
+    """The reference's loop (``prove_boxes=False`` or ``joint_z``): every open box is sampled."""
+    cfg, n = run.cfg, run.cfg.points
+    while level:
+        if run.late():
+            run.undecided(level)
+            break
+        nxt: list[Node] = []
+        per_chunk = max(1, POINTS_PER_CHUNK // max(n, 1))
+        for c0 in range(0, len(level), per_chunk):
+            chunk = level[c0 : c0 + per_chunk]
+            if run.late():
+                run.undecided(level[c0:])
+                break
+            take = []
+            for nd in chunk:
+                if run.sampled >= cfg.box_budget:  # union-bound budget spent: no more sampling
+                    run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+                else:
+                    run.sampled += 1
+                    take.append(nd)
+            if not take:
+                continue
+            nxt.extend(_sample_chunk(run.net, run.prop, cfg, take, n, run.rng, run.g_prob, run.emit, run.deadline,
+                                     run.seed, run.tm))
+        level = nxt
+
+
+#: Open boxes handled per refinement chunk (one trial-split bounds call per chunk; deadline checked between chunks).
+NODES_PER_CHUNK = 512
+
+
+def _refine_loop(run: _Run, level: list[Node]) -> None:
+    """Sound refinement first, sampling only where it can pay (``prove_boxes`` and forall z).
+
+    Per depth level: boxes not bounded yet (the roots) get one batched CROWN
+    call over ``box x Z``; proved boxes are certified SOUND.  The open boxes,
+    a chunk at a time: a box falsifier over ``box x Z`` looks for a witness
+    (a child inherits its parent's when it contains it); a box with a witness
+    that sound bounds show unsafe for EVERY ``s`` at the witness's ``z`` (or at
+    ``max_depth``) is refuted.  Boxes without a witness from depth
+    ``sample_from_depth`` on (and at ``max_depth``) are sampled (points
+    decided for all z, see :func:`_sample_nodes`).  Every other box is split
+    with ``cfg.refine``: ``"try"`` bounds both halves of every sensor side
+    (one batched call for the chunk) and keeps the cut whose halves have the
+    largest summed worst margin; the halves come out already bounded, so the
+    next level needs no bounds call for them.
+    """
+    cfg, Z, unsafe = run.cfg, run.prop.z_box, run.prop.unsafe
+    from fearl.solvers.bounds import prove_safe
+
+    while level:
+        if run.late():
+            run.undecided(level)
+            break
+        todo = [nd for nd in level if nd.proved is None]
+        if todo:
+            ts = time.perf_counter()
+            proved = np.asarray(prove_safe(run.net, _with_z(todo, Z, "lo"), _with_z(todo, Z, "hi"), unsafe,
+                                           method="crown"), dtype=bool)
+            for nd, p in zip(todo, proved):
+                nd.proved = bool(p)
+            _add(run.tm, "prove_boxes", time.perf_counter() - ts)
+        open_: list[Node] = []
+        for nd in level:
+            if nd.proved:
+                run.emit(BoxRecord(nd.box, "certified", SOUND, None, nd.depth))
+            else:
+                open_.append(nd)
+        nxt: list[Node] = []
+        for c0 in range(0, len(open_), NODES_PER_CHUNK):
+            if run.late():
+                run.undecided(open_[c0:])
+                break
+            nxt.extend(_refine_chunk(run, open_[c0 : c0 + NODES_PER_CHUNK]))
+        level = nxt
+
+
+def _with_z(nodes: list[Node], Z: Box, side: str) -> np.ndarray:
+    """``(len(nodes), d_s + d_c)`` corners of ``box x Z``."""
+    s = np.stack([getattr(nd, side) for nd in nodes])
+    return np.concatenate([s, np.broadcast_to(getattr(Z, side), (len(nodes), Z.dim))], axis=1)
+
+
+def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
+    """Decide or split one chunk of open boxes (see :func:`_refine_loop`); returns the children."""
+    from fearl.certify.enumerate import falsify_boxes, prove_all_unsafe
+
+    cfg, net, prop, tm = run.cfg, run.net, run.prop, run.tm
+    Z, unsafe = prop.z_box, prop.unsafe
+    # 1. witnesses: inherited, else the box falsifier over box x Z
+    need = [nd for nd in chunk if nd.witness is None]
+    if need and cfg.box_falsify:
+        ts = time.perf_counter()
+        found, xs = falsify_boxes(net, _with_z(need, Z, "lo"), _with_z(need, Z, "hi"), unsafe, rng=run.rng,
+                                  n_samples=cfg.box_falsify, pgd_steps=cfg.pgd_steps)
+        for nd, f, x in zip(need, found, xs):
+            if f:
+                nd.witness = _witness(net, prop, nd, x)
+        _add(tm, "box_falsify", time.perf_counter() - ts)
+    # 2. refuted boxes that are wholly unsafe (at the witness's z) or at the depth limit are final
+    wit = [nd for nd in chunk if nd.witness is not None]
+    final = set()
+    if wit:
+        ts = time.perf_counter()
+        wholly = prove_all_unsafe(net, np.stack([nd.lo for nd in wit]), np.stack([nd.hi for nd in wit]),
+                                  np.stack([nd.witness.z for nd in wit]), unsafe)
+        for nd, w in zip(wit, wholly):
+            if w or nd.depth >= cfg.max_depth:
+                run.emit(BoxRecord(nd.box, "refuted", None, nd.witness, nd.depth))
+                final.add(id(nd))
+        _add(tm, "wholly_unsafe", time.perf_counter() - ts)
+    rest = [nd for nd in chunk if id(nd) not in final]
+    if not rest:
+        return []
+    # 3. bound both halves of every side of every remaining box (the split choice; reused by the points)
+    ts = time.perf_counter()
+    trial = _trial_halves(net, rest, Z, unsafe) if cfg.refine == "try" else None
+    _add(tm, "trial_split", time.perf_counter() - ts)
+    # 4. sample the boxes without a witness that are deep enough (budget permitting)
+    to_sample = [i for i, nd in enumerate(rest) if nd.witness is None
+                 and (nd.depth >= cfg.sample_from_depth or nd.depth >= cfg.max_depth)]
+    outcome: dict[int, str] = {}
+    if to_sample:
+        outcome = _sample_nodes(run, rest, to_sample, trial)
+    # 5. split the rest (or leave it undecided at the limits)
+    kids: list[Node] = []
+    for i, nd in enumerate(rest):
+        o = outcome.get(i)
+        if o in ("certified", "refuted", "undecided"):
+            continue
+        if nd.depth >= cfg.max_depth:
+            run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+            continue
+        a, b = _split_chosen(nd, trial, i) if trial is not None else split_widest(nd)
+        for kid in (a, b):
+            if nd.witness is not None and kid.box.contains(nd.witness.s):
+                kid.witness = _witness(net, prop, kid, nd.witness.x)
+            kids.append(kid)
+    return kids
+
+
+def _witness(net: Network, prop: Property, nd: Node, x: np.ndarray):
+    """The replayed Counterexample for ``x`` in ``nd``'s box x Z (``None`` if the replay fails)."""
+    q = Query(nd.box.concat(prop.z_box), prop.unsafe, name=prop.name, d_s=prop.d_s)
+    return replay(net, q, x)[0]
+
+
+@dataclass
+class _Trial:
+    """Both halves of every side of a chunk of boxes, bounded over ``half x Z``.
+
+    ``mid (N, d_s)``: the cut; ``lo_ok``/``hi_ok (N, d_s)``: the lower/upper
+    half is proved; ``key (N, d_s)``: the score of the cut (``-inf`` for
+    sides that cannot be cut); ``best (N,)``: the chosen side.
+    """
+
+    mid: np.ndarray
+    lo_ok: np.ndarray
+    hi_ok: np.ndarray
+    key: np.ndarray
+    best: np.ndarray
+
+
+#: Trial half-boxes per bounds call (memory: ~ rows * n_in * 8 bytes per array).
+TRIAL_ROWS = 16_384
+
+
+def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe) -> _Trial:
+    """Bound both midpoint halves of every cuttable sensor side of every node (batched, sound)."""
+    from fearl.solvers.bounds import margins
+
+    lo = np.stack([nd.lo for nd in nodes])
+    hi = np.stack([nd.hi for nd in nodes])
+    root_w = np.stack([nd.root_w for nd in nodes])
+    N, d = lo.shape
+    w = hi - lo
+    act = (w > 0) & (root_w > 0)
+    mid = lo + 0.5 * w
+    ii, jj = np.nonzero(act)
+    m = len(ii)
+    worst = np.empty(2 * m)
+    for c0 in range(0, m, TRIAL_ROWS // 2):
+        sl = slice(c0, min(m, c0 + TRIAL_ROWS // 2))
+        i, j = ii[sl], jj[sl]
+        r = np.arange(len(i))
+        h1 = hi[i].copy()
+        h1[r, j] = mid[i, j]
+        l2 = lo[i].copy()
+        l2[r, j] = mid[i, j]
+        L = np.concatenate([np.vstack([lo[i], l2]), np.broadcast_to(Z.lo, (2 * len(i), Z.dim))], axis=1)
+        H = np.concatenate([np.vstack([h1, hi[i]]), np.broadcast_to(Z.hi, (2 * len(i), Z.dim))], axis=1)
+        mg = margins(net, L, H, unsafe, method="crown")
+        wv = mg.min(axis=1) if mg.shape[1] else np.full(mg.shape[0], np.inf)
+        worst[c0 : sl.stop] = wv[: len(i)]
+        worst[m + c0 : m + sl.stop] = wv[len(i) :]
+    s1 = np.full((N, d), -np.inf)
+    s2 = np.full((N, d), -np.inf)
+    s1[ii, jj] = worst[:m]
+    s2[ii, jj] = worst[m:]
+    lo_ok, hi_ok = s1 > 0, s2 > 0  # prove_safe's rule: every polytope's margin > 0
+    big = 1e300
+    key = np.where(act, np.clip(s1, -big, big) + np.clip(s2, -big, big), -np.inf)
+    # the best summed worst margin; ties go to the relatively widest side
+    rel = np.where(act, w / np.where(root_w > 0, root_w, 1.0), -1.0)
+    kmax = key.max(axis=1, keepdims=True)
+    tie = np.isfinite(key) & (key >= kmax - 1e-12 * (1.0 + np.abs(np.where(np.isfinite(kmax), kmax, 0.0))))
+    best = np.argmax(np.where(tie, rel, -np.inf), axis=1)
+    none = ~act.any(axis=1)
+    best[none] = -1
+    return _Trial(mid, lo_ok, hi_ok, key, best)
+
+
+def _split_chosen(nd: Node, trial: _Trial, i: int) -> tuple[Node, Node]:
+    """The cut chosen by the trial for node ``i``; the halves carry their bounds verdicts."""
+    j = int(trial.best[i])
+    if j < 0:  # no side left to cut (a point box): the widest-side fallback
+        return split_widest(nd)
+    a, b = _cut(nd, j, float(trial.mid[i, j]))
+    a.proved, b.proved = bool(trial.lo_ok[i, j]), bool(trial.hi_ok[i, j])
+    return a, b
+
+
+
+def _sample_nodes(run: _Run, nodes: list[Node], idx: list[int], trial: _Trial | None) -> dict[int, str]:
+    """Sample the boxes ``nodes[i]`` for ``i`` in ``idx`` (budget and deadline permitting).
+
+    Returns ``{i: outcome}``: ``"certified"``/``"refuted"``/``"undecided"``
+    (a record was emitted) or ``"split"`` (the box goes on; a witness found
+    by its points is stored on the node).  Boxes past the budget are split
+    (sound refinement goes on) or, at ``max_depth``, left undecided.
+    """
+    cfg, n = run.cfg, run.cfg.points
+    out: dict[int, str] = {}
+    take_all = []
+    for i in idx:
+        if run.sampled >= cfg.box_budget:  # union-bound budget spent: no more sampling
+            if nodes[i].depth >= cfg.max_depth:
+                run.emit(BoxRecord(nodes[i].box, "undecided", depth=nodes[i].depth))
+                out[i] = "undecided"
+            continue
+        take_all.append(i)
+    per_chunk = max(1, POINTS_PER_CHUNK // max(n, 1))
+    for c0 in range(0, len(take_all), per_chunk):
+        if run.late():
+            for i in take_all[c0:]:
+                run.emit(BoxRecord(nodes[i].box, "undecided", depth=nodes[i].depth))
+                out[i] = "undecided"
+            break
+        take = take_all[c0 : c0 + per_chunk]
+        run.sampled += len(take)  # every box whose points are drawn counts in the union bound
+        out.update(_sample_decide(run, nodes, take, trial))
+    return out
+
+
+def _proved_by_halves(s: np.ndarray, trial: _Trial, i: int) -> np.ndarray:
+    """``(m,)`` True where point ``s[p]`` lies in a half of box ``i`` that the trial proved (for all z)."""
+    mid, lo_ok, hi_ok = trial.mid[i], trial.lo_ok[i], trial.hi_ok[i]
+    out = np.zeros(s.shape[0], dtype=bool)
+    for j in np.flatnonzero(lo_ok):
+        out |= s[:, j] <= mid[j]
+    for j in np.flatnonzero(hi_ok):
+        out |= s[:, j] >= mid[j]
+    return out
+
+
+def _sample_decide(run: _Run, nodes: list[Node], take: list[int], trial: _Trial | None) -> dict[int, str]:
+    """Draw ``n`` fresh uniform sensor points per box, decide them for all z, classify the boxes.
+
+    Points in a half-box the trial split proved are proved (sound, for all z);
+    the others go through :func:`_decide_chunk`.  The first
+    ``screen_points`` of every box are decided first; a box with a violating
+    point among them cannot be certified, so its other points are not
+    decided (its safe share is estimated from the decided points).
+    """
+    cfg, net, prop, tm, rng = run.cfg, run.net, run.prop, run.tm, run.rng
+    Z, unsafe, n, d_s = prop.z_box, prop.unsafe, cfg.points, prop.d_s
+    k = len(take)
+    lo = np.stack([nodes[i].lo for i in take])
+    hi = np.stack([nodes[i].hi for i in take])
+    ts = time.perf_counter()
+    s = lo[:, None, :] + rng.random((k, n, d_s)) * (hi - lo)[:, None, :]
+    pre = np.zeros((k, n), dtype=bool)
+    if trial is not None:
+        for r, i in enumerate(take):
+            pre[r] = _proved_by_halves(s[r], trial, i)
+    _add(tm, "points_by_halves", int(pre.sum()))
+    safe = pre.copy()
+    bad = np.zeros((k, n), dtype=bool)
+    done = np.zeros((k, n), dtype=bool)
+    zw = np.zeros((k, n, Z.dim))
+    m = min(n, max(1, cfg.screen_points))
+    alive = np.ones(k, dtype=bool)
+    for cols in (slice(0, m), slice(m, n)):
+        rows = np.flatnonzero(alive)
+        if cols.start >= cols.stop or not len(rows):
+            continue
+        width = cols.stop - cols.start
+        sub = s[rows, cols].reshape(-1, d_s)
+        sf, bd, z = _decide_chunk(net, sub, len(rows), width, Z, unsafe, cfg, rng, run.deadline, tm,
+                                  pre=pre[rows, cols].reshape(-1))
+        safe[rows, cols] = sf.reshape(len(rows), width)
+        bad[rows, cols] = bd.reshape(len(rows), width)
+        zw[rows, cols] = z.reshape(len(rows), width, Z.dim)
+        done[rows, cols] = True
+        alive[rows] = ~bad[rows].any(axis=1)
+    _add(tm, "points_bounds_falsify", time.perf_counter() - ts)
+    out: dict[int, str] = {}
+    for r, i in enumerate(take):
+        nd = nodes[i]
+        sf, bd = safe[r], bad[r]
+        if (cfg.exact_points and not bd.any() and not sf.all() and (~sf).sum() <= cfg.exact_points_max):
+            # acceptance hinges on the open points: decide them exactly (stop at the first violation)
+            ts = time.perf_counter()
+            sf, bd, zi = _exact_points(net, prop, s[r], sf.copy(), bd.copy(), cfg, run.deadline, run.seed, tm)
+            if zi is not None:
+                zw[r, zi[0]] = zi[1]
+            _add(tm, "points_exact", time.perf_counter() - ts)
+        if sf.all():
+            run.emit(BoxRecord(nd.box, "certified", run.g_prob, None, nd.depth))
+            out[i] = "certified"
+            continue
+        wit = None
+        if bd.any():
+            pts = np.flatnonzero(bd)
+            xs = np.concatenate([s[r, pts], zw[r, pts]], axis=1)
+            j = pts[int(np.argmin(unsafe_margin(net, xs, unsafe)))]
+            wit = _witness(net, prop, nd, np.concatenate([s[r, j], zw[r, j]]))
+        share_safe = float(sf[done[r]].mean()) if done[r].any() else 0.0
+        if wit is not None and (nd.depth >= cfg.max_depth or share_safe < cfg.drop_share):
+            run.emit(BoxRecord(nd.box, "refuted", None, wit, nd.depth))
+            out[i] = "refuted"
+        elif nd.depth >= cfg.max_depth:
+            run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+            out[i] = "undecided"
+        else:
+            nd.witness = wit if wit is not None else nd.witness
+            out[i] = "split"
+    return out
 
 
 def _sample_chunk(net, prop: Property, cfg: EproveConfig, take: list[Node], n: int, rng, g_prob, emit, deadline, seed, tm):
@@ -301,10 +630,10 @@ def _sample_chunk(net, prop: Property, cfg: EproveConfig, take: list[Node], n: i
     return children
 
 
-def _decide_chunk(net, s, k, n, Z, unsafe, cfg: EproveConfig, rng, deadline, tm):
+def _decide_chunk(net, s, k, n, Z, unsafe, cfg: EproveConfig, rng, deadline, tm, pre=None):
     """Forall-z decisions for the ``k * n`` points of a chunk, spending effort only where it can matter.
 
-    Bounds decide every point (one batched call).  A box with more than
+    Bounds decide every point not in ``pre`` (already proved; one batched call).  A box with more than
     ``rescue_max`` open points cannot be rescued by more work on them: only a
     random subsample of ``rescue_max`` of them goes to the falsifier (to find a
     witness); the open points of the other boxes all go to the falsifier, then
@@ -312,7 +641,12 @@ def _decide_chunk(net, s, k, n, Z, unsafe, cfg: EproveConfig, rng, deadline, tm)
     """
     from fearl.certify.forall_z import falsify_points, prove_points, split_z_prove
 
-    safe = prove_points(net, s, Z, unsafe)
+    if pre is None:
+        safe = prove_points(net, s, Z, unsafe)
+    else:  # points already proved (in a proved half-box) skip the bounds call
+        safe = pre.copy()
+        todo = np.flatnonzero(~pre)
+        safe[todo] = prove_points(net, s[todo], Z, unsafe)
     bad = np.zeros(k * n, dtype=bool)
     zw = np.zeros((k * n, Z.dim))
     open_ = ~safe.reshape(k, n)
@@ -328,7 +662,7 @@ def _decide_chunk(net, s, k, n, Z, unsafe, cfg: EproveConfig, rng, deadline, tm)
         else:
             fals_idx.append(np.sort(rng.choice(rows, size=cfg.rescue_max, replace=False)))
     _add(tm, "points", k * n)
-    _add(tm, "points_by_bounds", int(safe.sum()))
+    _add(tm, "points_by_bounds", int(safe.sum()) - (0 if pre is None else int(pre.sum())))
     if fals_idx:
         fi = np.concatenate(fals_idx)
         f, z = falsify_points(net, s[fi], Z, unsafe, rng=rng, n_random=cfg.falsify_random, pgd_steps=cfg.pgd_steps)
