@@ -48,7 +48,11 @@ class EproveConfig:
             settings, 60 s cap, loaded 2-core machine): 4 -> 64 % certified in
             140 s before; 12 -> 61 %, 16 -> 77 %, 20 -> 74 % in 60 s (the
             sampled points were 99.7 % proved by bounds anyway: whole
-            sub-boxes are decided far more cheaply than 3500 points).
+            sub-boxes are decided far more cheaply than 3500 points).  With
+            ``refine="try"`` (issue 12, 76 s, loaded machine): 16 -> 96.9 %,
+            20 (= the paper's depth: only boxes at the depth limit are
+            sampled) -> 97.6 % certified; the open boxes near the edge of
+            the safe set mostly hold violations, so sampling them is wasted.
         refine: how boxes are split when ``prove_boxes`` is on (forall z):
             ``"try"`` bounds both midpoint halves of every sensor side (one
             batched CROWN call per chunk of boxes) and cuts the side whose
@@ -59,6 +63,12 @@ class EproveConfig:
             refinement alone, 15 s per property, loaded 2-core machine):
             ``"try"`` certified 93.3 / 99.4 % of p2 / p4 where ``"widest"``
             certified 82.0 / 88.3 %.
+        try_sides: with ``"try"``, only the parent's best this many sides
+            (by its trial scores) are tried (0: every side); every
+            ``try_full_every`` levels all sides are tried again.  Measured on
+            Indoor p2 (15 s, loaded machine): all sides 92.8 %, 4 -> 93.7 %,
+            3 -> 95.5 %, 2 -> 96.2 %, 1 -> 89.7 % certified.
+        try_full_every: see ``try_sides``.
         box_falsify: random points of ``box x Z`` (plus sign-gradient
             steps) searched for a witness in every open box before it is
             sampled or split (0: none); a box with a witness is not sampled.
@@ -92,9 +102,11 @@ class EproveConfig:
     split: str = "distr"
     prove_boxes: bool = True
     refine: str = "try"
+    try_sides: int = 2
+    try_full_every: int = 4
     box_falsify: int = 32
     screen_points: int = 256
-    sample_from_depth: int = 16
+    sample_from_depth: int = 20
     z_split_rounds: int = 2
     rescue_max: int = 64
     exact_points: bool = True
@@ -123,8 +135,8 @@ class EproveConfig:
             errs.append(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.refine not in REFINES:
             errs.append(f"refine must be one of {', '.join(REFINES)}, got {self.refine!r}")
-        if self.box_falsify < 0 or self.screen_points < 1:
-            errs.append("box_falsify >= 0 and screen_points >= 1 are required")
+        if self.box_falsify < 0 or self.screen_points < 1 or self.try_sides < 0 or self.try_full_every < 1:
+            errs.append("box_falsify >= 0, screen_points >= 1, try_sides >= 0 and try_full_every >= 1 are required")
         if self.point_timeout <= 0 or self.falsify_random < 0 or self.pgd_steps < 0 or self.z_split_rounds < 0 or self.sample_from_depth < 0 or self.exact_points_max < 0 or self.rescue_max < 1:
             errs.append("point_timeout > 0, falsify_random >= 0 and pgd_steps >= 0 are required")
         if self.time_budget is not None and self.time_budget <= 0:

@@ -61,6 +61,8 @@ class Node:
     root_w: np.ndarray  # widths of the precondition box it came from (for normalised splits)
     witness: object = None  # a replayed Counterexample inherited from the parent (enumerate)
     proved: bool | None = None  # box x Z already bounded when it was made (a "try" split): proved or not
+    cand: np.ndarray | None = None  # a falsifier's violating input in box x Z, replayed only when a record needs it
+    rank: np.ndarray | None = None  # sensor sides by the parent's trial score, best first ("try" split)
 
 
     @property
@@ -326,36 +328,42 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
     cfg, net, prop, tm = run.cfg, run.net, run.prop, run.tm
     Z, unsafe = prop.z_box, prop.unsafe
     # 1. witnesses: inherited, else the box falsifier over box x Z
-    need = [nd for nd in chunk if nd.witness is None]
+    need = [nd for nd in chunk if nd.witness is None and nd.cand is None]
     if need and cfg.box_falsify:
         ts = time.perf_counter()
         found, xs = falsify_boxes(net, _with_z(need, Z, "lo"), _with_z(need, Z, "hi"), unsafe, rng=run.rng,
                                   n_samples=cfg.box_falsify, pgd_steps=cfg.pgd_steps)
         for nd, f, x in zip(need, found, xs):
             if f:
-                nd.witness = _witness(net, prop, nd, x)
+                nd.cand = x  # replayed only if a refuted record needs it
         _add(tm, "box_falsify", time.perf_counter() - ts)
     # 2. refuted boxes that are wholly unsafe (at the witness's z) or at the depth limit are final
-    wit = [nd for nd in chunk if nd.witness is not None]
+    wit = [nd for nd in chunk if nd.witness is not None or nd.cand is not None]
     final = set()
     if wit:
         ts = time.perf_counter()
         wholly = prove_all_unsafe(net, np.stack([nd.lo for nd in wit]), np.stack([nd.hi for nd in wit]),
-                                  np.stack([nd.witness.z for nd in wit]), unsafe)
+                                  np.stack([_x_of(nd)[prop.d_s:] for nd in wit]), unsafe)
         for nd, w in zip(wit, wholly):
             if w or nd.depth >= cfg.max_depth:
-                run.emit(BoxRecord(nd.box, "refuted", None, nd.witness, nd.depth))
                 final.add(id(nd))
+                if nd.witness is None:
+                    nd.witness = _witness(net, prop, nd, nd.cand)
+                if nd.witness is not None:
+                    run.emit(BoxRecord(nd.box, "refuted", None, nd.witness, nd.depth))
+                else:  # the candidate did not replay (round-off): no refutation without a witness
+                    run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
         _add(tm, "wholly_unsafe", time.perf_counter() - ts)
     rest = [nd for nd in chunk if id(nd) not in final]
     if not rest:
         return []
     # 3. bound both halves of every side of every remaining box (the split choice; reused by the points)
     ts = time.perf_counter()
-    trial = _trial_halves(net, rest, Z, unsafe) if cfg.refine == "try" else None
+    trial = (_trial_halves(net, rest, Z, unsafe, top=cfg.try_sides, full_every=cfg.try_full_every)
+             if cfg.refine == "try" else None)
     _add(tm, "trial_split", time.perf_counter() - ts)
     # 4. sample the boxes without a witness that are deep enough (budget permitting)
-    to_sample = [i for i, nd in enumerate(rest) if nd.witness is None
+    to_sample = [i for i, nd in enumerate(rest) if nd.witness is None and nd.cand is None
                  and (nd.depth >= cfg.sample_from_depth or nd.depth >= cfg.max_depth)]
     outcome: dict[int, str] = {}
     if to_sample:
@@ -370,11 +378,17 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
             run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
             continue
         a, b = _split_chosen(nd, trial, i) if trial is not None else split_widest(nd)
+        x = _x_of(nd)
         for kid in (a, b):
-            if nd.witness is not None and kid.box.contains(nd.witness.s):
-                kid.witness = _witness(net, prop, kid, nd.witness.x)
+            if x is not None and np.all(kid.lo <= x[: prop.d_s]) and np.all(x[: prop.d_s] <= kid.hi):
+                kid.witness, kid.cand = nd.witness, nd.cand  # the same input, inside the child: still its witness
             kids.append(kid)
     return kids
+
+
+def _x_of(nd: Node) -> np.ndarray | None:
+    """The node's violating input (replayed witness or raw candidate), if any."""
+    return nd.witness.x if nd.witness is not None else nd.cand
 
 
 def _witness(net: Network, prop: Property, nd: Node, x: np.ndarray):
@@ -403,7 +417,8 @@ class _Trial:
 TRIAL_ROWS = 16_384
 
 
-def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe) -> _Trial:
+def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str = "crown", top: int = 0,
+                  full_every: int = 4) -> _Trial:
     """Bound both midpoint halves of every cuttable sensor side of every node (batched, sound)."""
     from fearl.solvers.bounds import margins
 
@@ -414,7 +429,18 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe) -> _Trial:
     w = hi - lo
     act = (w > 0) & (root_w > 0)
     mid = lo + 0.5 * w
-    ii, jj = np.nonzero(act)
+    if top:  # only the parent's best ``top`` sides (all sides every ``full_every`` levels)
+        sel = np.zeros_like(act)
+        for r, nd in enumerate(nodes):
+            if nd.rank is None or nd.depth % full_every == 0:
+                sel[r] = True
+            else:
+                sel[r, nd.rank[:top]] = True
+        act_try = act & sel
+        act_try[~act_try.any(axis=1)] = act[~act_try.any(axis=1)]
+    else:
+        act_try = act
+    ii, jj = np.nonzero(act_try)
     m = len(ii)
     worst = np.empty(2 * m)
     for c0 in range(0, m, TRIAL_ROWS // 2):
@@ -427,7 +453,7 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe) -> _Trial:
         l2[r, j] = mid[i, j]
         L = np.concatenate([np.vstack([lo[i], l2]), np.broadcast_to(Z.lo, (2 * len(i), Z.dim))], axis=1)
         H = np.concatenate([np.vstack([h1, hi[i]]), np.broadcast_to(Z.hi, (2 * len(i), Z.dim))], axis=1)
-        mg = margins(net, L, H, unsafe, method="crown")
+        mg = margins(net, L, H, unsafe, method=method)
         wv = mg.min(axis=1) if mg.shape[1] else np.full(mg.shape[0], np.inf)
         worst[c0 : sl.stop] = wv[: len(i)]
         worst[m + c0 : m + sl.stop] = wv[len(i) :]
@@ -437,7 +463,7 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe) -> _Trial:
     s2[ii, jj] = worst[m:]
     lo_ok, hi_ok = s1 > 0, s2 > 0  # prove_safe's rule: every polytope's margin > 0
     big = 1e300
-    key = np.where(act, np.clip(s1, -big, big) + np.clip(s2, -big, big), -np.inf)
+    key = np.where(act_try, np.clip(s1, -big, big) + np.clip(s2, -big, big), -np.inf)
     # the best summed worst margin; ties go to the relatively widest side
     rel = np.where(act, w / np.where(root_w > 0, root_w, 1.0), -1.0)
     kmax = key.max(axis=1, keepdims=True)
@@ -455,6 +481,7 @@ def _split_chosen(nd: Node, trial: _Trial, i: int) -> tuple[Node, Node]:
         return split_widest(nd)
     a, b = _cut(nd, j, float(trial.mid[i, j]))
     a.proved, b.proved = bool(trial.lo_ok[i, j]), bool(trial.hi_ok[i, j])
+    a.rank = b.rank = np.argsort(-trial.key[i], kind="stable")
     return a, b
 
 

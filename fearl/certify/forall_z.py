@@ -90,23 +90,29 @@ def split_z_prove(
     rounds: int = 6,
     max_items: int = 200_000,
     deadline: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Batched input splitting over ``z`` for many points at once (sound, incomplete).
+    s_hi: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batched input splitting over ``z`` for many points (or sensor boxes) at once (sound, incomplete).
 
-    Each point starts with one item ``{s_i} x Z``; every round bounds all open
-    items of all points in ONE ``prove_safe`` call, drops proved items, checks
-    each open item's centre (a concrete violation makes the point unsafe and
-    drops its items), and halves the rest along the ``z`` side with the
-    largest first-layer sensitivity ``sum_k |W1[k, j]| * width_j``.
+    Each point starts with one item ``{s_i} x Z`` (with ``s_hi``: the box
+    ``[s_i, s_hi_i] x Z``); every round halves every open item along the
+    ``z`` side with the largest first-layer sensitivity
+    ``sum_k |W1[k, j]| * width_j``, bounds all items of all points in ONE
+    ``prove_safe`` call, drops proved items, and checks each open item's
+    centre (a concrete violation makes the point unsafe and drops its items).
 
     Returns:
         ``(safe (B,), unsafe (B,), z (B, d_c))``: proved safe for all z (every
-        item proved), or a violating ``z`` found at an item centre.
+        item proved), or a violating ``z`` found at an item centre (at the
+        sensor box's centre when ``s_hi`` is given).
     """
     from fearl.solvers.bounds import prove_safe
 
     B, d_s = s.shape
     d_c = z_box.dim
+    s_lo = s
+    s_hi = s if s_hi is None else np.asarray(s_hi, dtype=np.float64)
+    s_c = 0.5 * (s_lo + s_hi)
     safe = np.zeros(B, dtype=bool)
     bad = np.zeros(B, dtype=bool)
     zw = np.zeros((B, d_c))
@@ -132,11 +138,11 @@ def split_z_prove(
         zhi = np.concatenate([hi_left, zhi])
         if len(P) > max_items:
             break
-        lo = np.concatenate([s[P], zlo], axis=1)
-        hi = np.concatenate([s[P], zhi], axis=1)
+        lo = np.concatenate([s_lo[P], zlo], axis=1)
+        hi = np.concatenate([s_hi[P], zhi], axis=1)
         proved = np.asarray(prove_safe(net, lo, hi, unsafe, method="crown"), dtype=bool)
         zc = 0.5 * (zlo + zhi)
-        m = unsafe_margin(net, np.concatenate([s[P], zc], axis=1), unsafe)
+        m = unsafe_margin(net, np.concatenate([s_c[P], zc], axis=1), unsafe)
         hit = (m <= 0) & ~proved
         if np.any(hit):
             hp = P[hit]

@@ -317,7 +317,9 @@ def test_indoor_eprove_certificate_accepted():
 
     net, _ = load_net(root / "models/indoor/module_s.onnx", None)
     spec = load_spec_arg(root / "specs/indoor_nav.spec")
-    cert = certify(net, spec, "eprove", config={"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 6}, seed=0)
+    # box_falsify 0: boxes holding violations are sampled too (with the box falsifier they are split instead)
+    cert = certify(net, spec, "eprove", config={"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 6,
+                                                "box_falsify": 0}, seed=0)
     rep = recheck(cert, net, spec, timeout=120)
     assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
     assert rep.counts["probabilistic_with_violations"] > 0 and rep.witnesses
