@@ -90,3 +90,125 @@ def test_distr_split_cuts_where_safe_samples_end():
     a, b = split_distr(nd, safe)
     assert a.hi[0] == pytest.approx(safe[:, 0].max()) and a.hi[1] == 1.0
     assert b.lo[0] == a.hi[0] and a.depth == b.depth == 1
+
+
+# ------------------------------------------------------------------ issue 12: sound "try" refinement
+def _halfplane_last_side(d_s: int = 5, d_c: int = 3, threshold: float = 0.5):
+    """Action 0 wins iff the LAST sensor s_{d_s-1} < threshold (whatever z); action 1 is forbidden."""
+    from fearl.box import Box
+    from fearl.nn.network import Network
+    from fearl.spec.property import Property, UnsafeSet
+
+    n_in = d_s + d_c
+    W1 = np.zeros((3, n_in))
+    b1 = np.zeros(3)
+    W1[0, d_s - 1] = 1.0  # relu(s_last)
+    W1[1, d_s] = 1.0  # relu(z1 + 1): a z-term that cancels in y0 - y1
+    b1[1] = 1.0
+    W1[2, 0] = 1.0  # relu(s_0): an irrelevant sensor term that also cancels
+    W3 = np.array([[-1.0, 0.3, 0.2], [0.0, 0.3, 0.2]])
+    net = Network.from_layers([(W1, b1), (np.eye(3), np.zeros(3)), (W3, np.array([threshold, 0.0]))], name="hp-last")
+    prop = Property("half-last", (Box(np.zeros(d_s), np.ones(d_s)),), Box(-np.ones(d_c), np.ones(d_c)),
+                    UnsafeSet.from_forbidden_actions([1], 2))
+    return net, prop
+
+
+def test_refinement_cuts_the_side_that_matters():
+    # the widest-side refinement halves s_0..s_3 first and never proves a box by depth 3; the
+    # "try" split bounds both halves of every side and cuts s_4 at 0.5 at once: one proved half
+    # (a proof, SOUND) and one wholly unsafe half (refuted with its witness)
+    # (threshold 0.55: s_4 < 0.55 is safe, so the half s_4 <= 0.5 is provable; ties count as unsafe)
+    net, prop = _halfplane_last_side(threshold=0.55)
+    pc = eprove_property(net, prop, EproveConfig(n_points=500, rho=0.02, delta=0.99, max_depth=3), seed=0)
+    assert pc.certified_share == pytest.approx(0.5)
+    assert {r.guarantee.kind for r in pc.certified} == {GuaranteeKind.SOUND_INCOMPLETE}
+    (cert,) = pc.certified
+    assert cert.box.hi[4] == 0.5 and cert.box.hi[:4].tolist() == [1.0] * 4
+    assert pc.refuted_share > 0.35 and pc.status is Status.VIOLATED
+    for r in pc.refuted:
+        assert r.box.contains(r.witness.s) and r.witness.margin <= 0 and r.box.lo[4] >= 0.5
+
+
+def test_widest_refinement_still_available():
+    net, prop = _halfplane_last_side(threshold=0.55)
+    pc = eprove_property(net, prop, _cfg(max_depth=3, refine="widest", sample_from_depth=20), seed=0)
+    assert pc.certified_share == 0.0  # s_4 is never cut within 3 levels
+
+
+def _dense_violation(net, prop, box, rng, k=4000):
+    """Some (s, z) in box x Z with an unsafe output among k random points and corners of Z (brute force)."""
+    from fearl.certify.forall_z import unsafe_margin
+
+    Z = prop.z_box
+    s = box.lo + rng.random((k, box.dim)) * (box.hi - box.lo)
+    u = rng.random((k, Z.dim))
+    u[: k // 2] = np.round(u[: k // 2])
+    z = Z.lo + u * (Z.hi - Z.lo)
+    return bool(np.any(unsafe_margin(net, np.concatenate([s, z], axis=1), prop.unsafe) <= 0))
+
+
+@pytest.mark.parametrize("seed", [2, 4, 6, 9, 10, 12])  # seeds whose heads are partly safe, partly not
+def test_sound_boxes_have_no_violation_and_certificate_checks(seed):
+    # random 2x8 heads: every box certified SOUND holds no violating (s, z) under brute force, every
+    # refuted box holds its replayed witness, the certificate passes the independent check
+    from fearl.box import Box
+    from fearl.certify.recheck import recheck
+    from fearl.nn.network import Network
+    from fearl.spec.property import Property, UnsafeSet
+
+    from certify_nets import spec_of
+
+    net = Network.random([3 + 2, 8, 8, 2], seed=seed)
+    worse = int(np.argmin(net.forward(np.array([0.5, 0.5, 0.5, 0.0, 0.0]))))  # forbid the losing action
+    prop = Property("p", (Box(np.zeros(3), np.ones(3)),), Box(-0.5 * np.ones(2), 0.5 * np.ones(2)),
+                    UnsafeSet.from_forbidden_actions([worse], 2))
+    spec = spec_of(net, prop)
+    cfg = {"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 8}
+    cert = certify(net, spec, "eprove", config=cfg, seed=seed)
+    rng = np.random.default_rng(seed)
+    pc = cert.properties[0]
+    sound = [r for r in pc.certified if r.guarantee.kind is not GuaranteeKind.PROBABILISTIC]
+    assert sound and pc.certified_share > 0.1  # the check below is not vacuous
+    for r in sound:
+        assert not _dense_violation(net, prop, r.box, rng, k=500)
+    for r in pc.refuted:
+        assert r.box.contains(r.witness.s) and r.witness.margin <= 0
+    rep = recheck(cert, net, spec, timeout=60)
+    assert rep.verdict == "accepted", rep.reasons[:3]
+
+
+def test_points_in_proved_halves_are_safe():
+    # the reuse of the trial split's bounds: a point counted proved because it lies in a proved half
+    # really has no violating z (brute force over z)
+    from fearl.certify.eprove import _proved_by_halves, _trial_halves
+    from fearl.certify.forall_z import unsafe_margin
+    from fearl.box import Box
+    from fearl.nn.network import Network
+    from fearl.spec.property import Property, UnsafeSet
+
+    hits = 0
+    for seed in range(8):
+        net = Network.random([3 + 2, 8, 8, 2], seed=100 + seed)
+        worse = int(np.argmin(net.forward(np.array([0.5, 0.5, 0.5, 0.0, 0.0]))))  # forbid the losing action
+        prop = Property("p", (Box(np.zeros(3), np.ones(3)),), Box(-0.5 * np.ones(2), 0.5 * np.ones(2)),
+                        UnsafeSet.from_forbidden_actions([worse], 2))
+        rng = np.random.default_rng(seed)
+        los = rng.random((40, 3)) * 0.8
+        nodes = [Node(lo, lo + 0.2, 3, np.ones(3)) for lo in los]
+        tr = _trial_halves(net, nodes, prop.z_box, prop.unsafe)
+        s = np.concatenate([nd.lo + rng.random((50, 3)) * 0.2 for nd in nodes])
+        ok = np.concatenate([_proved_by_halves(s[50 * i : 50 * (i + 1)], tr, i) for i in range(len(nodes))])
+        hits += int(ok.sum())
+        for p in s[ok][:20]:
+            z = -0.5 + rng.random((2000, 2))
+            z[:4] = [[-0.5, -0.5], [-0.5, 0.5], [0.5, -0.5], [0.5, 0.5]]
+            assert np.all(unsafe_margin(net, np.concatenate([np.tile(p, (len(z), 1)), z], axis=1), prop.unsafe) > 0)
+    assert hits > 0  # the check above ran on some points
+
+
+def test_deterministic_per_seed_refinement_loop(halfplane):
+    net, prop = halfplane
+    spec = spec_of(net, prop)
+    a = certify(net, spec, "eprove", config=SMALL_EPROVE, seed=5)
+    b = certify(net, spec, "eprove", config=SMALL_EPROVE, seed=5)
+    assert a.content_json() == b.content_json()
