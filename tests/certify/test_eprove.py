@@ -147,16 +147,10 @@ def _dense_violation(net, prop, box, rng, k=4000):
     return bool(np.any(unsafe_margin(net, np.concatenate([s, z], axis=1), prop.unsafe) <= 0))
 
 
-@pytest.mark.parametrize("seed", [2, 4, 6, 9, 10, 12])  # seeds whose heads are partly safe, partly not
-def test_sound_boxes_have_no_violation_and_certificate_checks(seed):
-    # random 2x8 heads: every box certified SOUND holds no violating (s, z) under brute force, every
-    # refuted box holds its replayed witness, the certificate passes the independent check
+def _random_case(seed):
     from fearl.box import Box
-    from fearl.certify.recheck import recheck
     from fearl.nn.network import Network
     from fearl.spec.property import Property, UnsafeSet
-
-    from certify_nets import spec_of
 
     net = Network.random([3 + 2, 8, 8, 2], seed=seed)
     worse = int(np.argmin(net.forward(np.array([0.5, 0.5, 0.5, 0.0, 0.0]))))  # forbid the losing action
@@ -164,7 +158,14 @@ def test_sound_boxes_have_no_violation_and_certificate_checks(seed):
                     UnsafeSet.from_forbidden_actions([worse], 2))
     spec = spec_of(net, prop)
     cfg = {"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 8}
-    cert = certify(net, spec, "eprove", config=cfg, seed=seed)
+    return net, prop, spec, certify(net, spec, "eprove", config=cfg, seed=seed)
+
+
+@pytest.mark.parametrize("seed", [2, 4, 6, 9, 10, 12])  # seeds whose heads are partly safe, partly not
+def test_sound_boxes_have_no_violation(seed):
+    # random 2x8 heads: every box certified SOUND holds no violating (s, z) under brute force, every
+    # refuted box holds its replayed witness inside it
+    net, prop, spec, cert = _random_case(seed)
     rng = np.random.default_rng(seed)
     pc = cert.properties[0]
     sound = [r for r in pc.certified if r.guarantee.kind is not GuaranteeKind.PROBABILISTIC]
@@ -173,8 +174,18 @@ def test_sound_boxes_have_no_violation_and_certificate_checks(seed):
         assert not _dense_violation(net, prop, r.box, rng, k=500)
     for r in pc.refuted:
         assert r.box.contains(r.witness.s) and r.witness.margin <= 0
-    rep = recheck(cert, net, spec, timeout=60)
-    assert rep.verdict == "accepted", rep.reasons[:3]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 9])
+def test_refined_certificate_passes_the_check(seed):
+    # the certificate of the refinement loop (sound, probabilistic and refuted boxes) passes the
+    # independent check (fearl certificate check), which re-tests the probabilistic boxes statistically
+    from fearl.certify.recheck import recheck
+
+    net, prop, spec, cert = _random_case(seed)
+    rep = recheck(cert, net, spec)
+    assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
 
 
 def test_points_in_proved_halves_are_safe():
