@@ -19,6 +19,15 @@ Models: ``models/<env>/module_s.onnx`` when it exists, else a seeded synthetic
 the JSON says which.
 
     python benchmarks/bench_certify.py [--envs playground indoor_nav outdoor_nav] [--quick] [--cross-check N]
+
+``--equal-time S1 S2 ...`` (issue 12) instead runs ``eprove`` (paper settings)
+and ``enumerate`` at each of these wall-clock budgets, one after the other in
+the same process, and records both certified shares per budget (goal on
+Indoor: eprove >= 97 % certified in <= 76 s, and never below enumerate's share
+at equal time):
+
+    python benchmarks/bench_certify.py --envs indoor_nav --equal-time 20 40 76 \
+        --out benchmarks/results/certify_equal_time.json
 """
 
 from __future__ import annotations
@@ -140,9 +149,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-joint", action="store_true", help="skip the eprove-joint-z (paper reading) run")
     ap.add_argument("--timeout", type=float, default=None, help="seconds per run")
     ap.add_argument("--cross-check", type=int, default=0, help="exactly re-decide this many sampled eprove boxes")
+    ap.add_argument("--equal-time", type=float, nargs="+", default=None, metavar="S",
+                    help="run eprove and enumerate at each of these budgets (seconds) and compare the shares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"))
     a = ap.parse_args(argv)
     bench = BenchRun("certify", a)
+    if a.equal_time:
+        return equal_time(a, bench)
     eprove_cfg = dict(PAPER_EPROVE)
     enum_cfg: dict = {}
     if a.quick:
@@ -178,6 +191,44 @@ def main(argv=None) -> int:
               f"time {en['seconds'] / max(ep['seconds'], 1e-9):.2f}x, share gap {row['enumerate_share_gap_points']:.2f} points: "
               f"{'met' if row['enumerate_meets_goal'] else 'MISSED'}", flush=True)
         results["envs"][env] = row
+    bench.write(a.out, **results)
+    return 0
+
+
+def equal_time(a, bench) -> int:
+    """eprove (paper settings) vs enumerate at equal wall-clock budgets; writes ``a.out``."""
+    from fearl.bench import load_avg
+
+    eprove_cfg = dict(PAPER_EPROVE)
+    results: dict = {"settings": {"eprove": eprove_cfg, "enumerate": "defaults", "seed": a.seed,
+                                  "budgets_s": a.equal_time}, "envs": {}}
+    for env in a.envs:
+        spec = load_spec(ROOT / "specs" / f"{env}.spec")
+        net, model = load_model(env, spec, a.seed, a.synthetic)
+        goal_s = PAPER_SECONDS[env] / 20
+        print(f"{env}: model {model}; eprove vs enumerate at equal time (goal: >= 97 % certified in "
+              f"<= {goal_s:.1f} s, never below enumerate)", flush=True)
+        rows = []
+        for t in a.equal_time:
+            row = {"budget_s": t}
+            for backend, cfg in (("eprove", eprove_cfg), ("enumerate", {})):
+                load = load_avg()
+                out, _ = run(env, backend, net, spec, cfg, a.seed, t, None)
+                out["load_avg_before"] = load
+                row[backend] = out
+            row["eprove_minus_enumerate_points"] = 100 * (row["eprove"]["certified_share"]
+                                                          - row["enumerate"]["certified_share"])
+            print(f"  budget {t:6.1f} s: eprove {100 * row['eprove']['certified_share']:6.2f} %  enumerate "
+                  f"{100 * row['enumerate']['certified_share']:6.2f} %  ({row['eprove_minus_enumerate_points']:+.2f} "
+                  f"points)", flush=True)
+            rows.append(row)
+        at_goal = [r for r in rows if r["budget_s"] <= goal_s]
+        results["envs"][env] = {
+            "model": model, "goal_eprove_seconds": goal_s, "rows": rows,
+            "eprove_97_within_goal": any(r["eprove"]["certified_share"] >= 0.97 and r["eprove"]["seconds"] <= goal_s * 1.02
+                                         for r in at_goal),
+            "eprove_never_below_enumerate": all(r["eprove_minus_enumerate_points"] >= 0 for r in rows),
+        }
     bench.write(a.out, **results)
     return 0
 
