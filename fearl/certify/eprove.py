@@ -194,10 +194,15 @@ def eprove_property(
             progress(cert_vol / total_vol, done_vol / total_vol)
 
     run = _Run(net, prop, cfg, rng, g_prob, emit, deadline, seed, tm)
-    if cfg.prove_boxes and not cfg.joint_z:
-        _refine_loop(run, level)
-    else:
-        _sampling_loop(run, level)
+    from fearl.solvers.bounds import single_blas
+
+    # one BLAS thread for the whole run: the falsifier's and the points' small products were measured
+    # 2-4x slower with several threads on the shared 2-core machine (bounds calls already do this)
+    with single_blas():
+        if cfg.prove_boxes and not cfg.joint_z:
+            _refine_loop(run, level)
+        else:
+            _sampling_loop(run, level)
     interrupted = run.interrupted
     sampled = run.sampled
     tm.setdefault("sampled_boxes", 0)
