@@ -1,19 +1,30 @@
 """epsilon-ProVe for ALL z: probabilistic enumeration of forall-z safe sensor boxes.
 
 Breadth-first refinement of the property's precondition (sensor boxes only;
-``Z`` is never split, so every record spans all of ``Z``).  Per depth level:
+``Z`` is never split, so every record spans all of ``Z``).  With
+``prove_boxes`` (the default, forall z) per depth level (:func:`_refine_loop`):
 
-1. sound bounds try to PROVE each whole ``box x Z`` (one batched CROWN call)
-   -> certified with a SOUND guarantee (a proof, better than sampling);
-2. every other box draws ``n`` uniform sensor points (fresh per box); each
-   point is decided for all z (:mod:`fearl.certify.forall_z`: bounds over
-   ``{s} x Z`` batched over the whole level, falsifier over z, then the exact
-   backend on the few points left in boxes that are not refuted anyway);
-3. all ``n`` points forall-z safe -> certified, PROBABILISTIC(rho, delta, n);
-   some point has a violating z -> the box holds a replayed witness; it is
-   final (refuted) if fewer than ``drop_share`` of its points are safe or it
-   is at ``max_depth``, else it is split in two (``split`` heuristic);
-   points left open with no witness -> split, or undecided at the limit.
+1. sound bounds try to PROVE each whole ``box x Z`` (one batched CROWN call;
+   boxes made by a "try" split arrive bounded) -> certified with a SOUND
+   guarantee (a proof, better than sampling);
+2. a box falsifier over ``box x Z`` looks for a witness (children inherit
+   their parent's); a box shown unsafe for every ``s`` at the witness's ``z``
+   (or at ``max_depth``) is refuted with the replayed witness;
+3. boxes without a witness from ``sample_from_depth`` on (default: only at
+   ``max_depth``) draw ``n`` uniform sensor points (fresh per box); each point
+   is decided for all z (points in a half-box the trial split proved are
+   proved; the rest by :mod:`fearl.certify.forall_z`: bounds over ``{s} x Z``,
+   falsifier over z, z-splitting, the exact backend on the few points left);
+   all ``n`` safe -> certified, PROBABILISTIC(rho, delta, n); a violating
+   point -> a replayed witness (refuted if fewer than ``drop_share`` of the
+   decided points are safe or at ``max_depth``, else split);
+4. every other box is split: ``refine="try"`` bounds both halves of the
+   candidate sides (one batched call per chunk) and cuts the side whose halves
+   have the largest summed worst margin; ``"widest"`` halves the widest side.
+
+With ``prove_boxes=False`` or ``joint_z`` the reference loop
+(:func:`_sampling_loop`) samples every open box and splits with ``split``
+("distr" or "widest").
 
 Guarantee (see :mod:`fearl.certify.stats`): at most ``max_boxes`` boxes are
 sampled per property, so with confidence ``delta`` over the verifier's
@@ -35,7 +46,7 @@ from fearl.box import Box
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
 from fearl.certify.measure import disjoint_pieces, measure_dim, measure_in, union_measure
 from fearl.certify.configs import EproveConfig
-from fearl.certify.forall_z import decide_points, joint_points_safe, unsafe_margin
+from fearl.certify.forall_z import joint_points_safe, unsafe_margin
 from fearl.nn.network import Network
 from fearl.result import Guarantee, GuaranteeKind, SOUND, Status
 from fearl.solvers.query import Query
@@ -167,10 +178,7 @@ def eprove_property(
     t0 = time.perf_counter()
     tm = timings if timings is not None else {}
     rng = np.random.default_rng([seed, _name_key(prop.name)])
-    Z, unsafe = prop.z_box, prop.unsafe
-    d_s, d_c = prop.d_s, prop.d_c
     n = cfg.points
-    budget = cfg.box_budget
     if cfg.time_budget is not None:
         tb = t0 + cfg.time_budget
         deadline = tb if deadline is None else min(deadline, tb)
@@ -290,7 +298,7 @@ def _refine_loop(run: _Run, level: list[Node]) -> None:
     largest summed worst margin; the halves come out already bounded, so the
     next level needs no bounds call for them.
     """
-    cfg, Z, unsafe = run.cfg, run.prop.z_box, run.prop.unsafe
+    Z, unsafe = run.prop.z_box, run.prop.unsafe
     from fearl.solvers.bounds import prove_safe
 
     while level:
