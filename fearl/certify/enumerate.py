@@ -28,53 +28,13 @@ import numpy as np
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
 from fearl.certify.configs import EnumerateConfig
 from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
+from fearl.certify.forall_z import falsify_boxes, prove_all_unsafe  # noqa: F401 (defined there since issue 12, shared with eprove)
 from fearl.certify.measure import measure_dim, measure_in
 from fearl.nn.network import Network
 from fearl.result import EXACT, SOUND, Status
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 from fearl.spec.property import Property
-
-
-def falsify_boxes(
-    net: Network, lo: np.ndarray, hi: np.ndarray, unsafe, *, rng: np.random.Generator, n_samples: int, pgd_steps: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Batched search for an unsafe input in each full-input box ``(B, n_in)``.
-
-    Returns ``(found (B,), x (B, n_in))``; ``found[i]``: ``x[i]`` is in box ``i``
-    and its float64 output is unsafe (the caller replays it).
-    """
-    from fearl.solvers.bounds import unsafe_rows
-    from fearl.solvers.falsify import pgd, scores
-
-    B, n_in = lo.shape
-    A, b, sl = unsafe_rows(unsafe)
-    found = np.zeros(B, dtype=bool)
-    best = 0.5 * (lo + hi)
-    if B == 0:
-        return found, best
-    k = max(1, n_samples)
-    u = rng.random((B, k, n_in))
-    u[:, : k // 4] = np.round(u[:, : k // 4])  # some corners of the box
-    X = (lo[:, None, :] + u * (hi - lo)[:, None, :]).reshape(B * k, n_in)
-    X = np.vstack([best, X])
-    S, _ = scores(net, X, A, b, sl)
-    S0, S1 = S[:B], S[B:].reshape(B, k)
-    j = np.argmin(S1, axis=1)
-    s1 = S1[np.arange(B), j]
-    x1 = X[B:].reshape(B, k, n_in)[np.arange(B), j]
-    take = s1 < S0
-    best = np.where(take[:, None], x1, best)
-    sb = np.where(take, s1, S0)
-    found = sb <= 0
-    if pgd_steps and np.any(~found) and A.shape[0]:
-        idx = np.flatnonzero(~found)
-        Xp = pgd(net, best[idx], lo[idx], hi[idx], A, b, sl, pgd_steps)
-        Sp, _ = scores(net, Xp, A, b, sl)
-        hit = Sp <= 0
-        best[idx[hit]] = Xp[hit]
-        found[idx[hit]] = True
-    return found, best
 
 
 def split_smart(net: Network, nd: Node, x_best: np.ndarray, wit, Z, unsafe) -> tuple[Node, Node]:
@@ -103,30 +63,6 @@ def split_smart(net: Network, nd: Node, x_best: np.ndarray, wit, Z, unsafe) -> t
     score = np.where(act, score, -1.0)
     j = int(np.argmax(score))
     return _cut(nd, j, nd.lo[j] + 0.5 * w[j])
-
-
-def prove_all_unsafe(net: Network, s_lo: np.ndarray, s_hi: np.ndarray, z: np.ndarray, unsafe) -> np.ndarray:
-    """``(B,)`` True where EVERY ``s`` of sensor box ``i`` is unsafe at the fixed context ``z[i]``.
-
-    Sound: some polytope ``A y <= b`` has every row's sound upper bound of
-    ``A_r f(s, z_i) - b_r`` at most 0 over the box (ties count as unsafe).
-    Such a refuted box is wholly unsafe: splitting it cannot certify anything.
-    """
-    from fearl.solvers.bounds import unsafe_rows, linear_lower_bounds
-
-    A, b, sl = unsafe_rows(unsafe)
-    B = s_lo.shape[0]
-    if B == 0 or A.shape[0] == 0:
-        return np.zeros(B, dtype=bool)
-    lo = np.concatenate([s_lo, z], axis=1)
-    hi = np.concatenate([s_hi, z], axis=1)
-    lb = linear_lower_bounds(net, lo, hi, -A)  # lb of -A y  =>  A y <= -lb
-    ok = (-lb - b) <= 0
-    out = np.zeros(B, dtype=bool)
-    for part in sl:
-        if part.stop > part.start:
-            out |= np.all(ok[:, part], axis=1)
-    return out
 
 
 def enumerate_property(

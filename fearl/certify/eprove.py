@@ -336,7 +336,7 @@ def _with_z(nodes: list[Node], Z: Box, side: str) -> np.ndarray:
 
 def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
     """Decide or split one chunk of open boxes (see :func:`_refine_loop`); returns the children."""
-    from fearl.certify.enumerate import falsify_boxes, prove_all_unsafe
+    from fearl.certify.forall_z import falsify_boxes, prove_all_unsafe
 
     cfg, net, prop, tm = run.cfg, run.net, run.prop, run.tm
     Z, unsafe = prop.z_box, prop.unsafe
