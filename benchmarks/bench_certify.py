@@ -119,21 +119,36 @@ def load_model(env: str, spec, seed: int, synthetic: bool = False):
     return synthetic_net(spec, seed), f"synthetic (seed {seed}, benchmarks/bench_certify.py:synthetic_net)"
 
 
+def _probabilistic_share(pc) -> float:
+    """Share of a property's precondition certified by sampling only (NOT proofs)."""
+    from fearl.certify.measure import measure_in
+    from fearl.result import GuaranteeKind
+
+    if not pc.region_volume:
+        return 0.0
+    v = sum(measure_in(r.box, pc.measure_dim) for r in pc.certified
+            if r.guarantee is not None and r.guarantee.kind is GuaranteeKind.PROBABILISTIC)
+    return float(v / pc.region_volume)
+
+
 def run(env: str, backend: str, net, spec, config, seed: int, timeout: float | None, cross_check):
     t = time.perf_counter()
     cert = certify(net, spec, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check)
     dt = time.perf_counter() - t
     c, r, u = cert.weighted_shares()
+    prob = [_probabilistic_share(p) for p in cert.properties]
+    vols = np.array([p.region_volume for p in cert.properties], dtype=np.float64)
     out = {
+        "probabilistic_share": float(np.dot(vols / vols.sum(), prob)) if vols.sum() > 0 else 0.0,
         "backend": backend, "seconds": dt, "status": cert.status.value, "certified_share": c, "refuted_share": r,
         "undecided_share": u, "boxes": sum(p.n_boxes for p in cert.properties),
         "timings": {k: round(v, 4) for k, v in cert.timings.items()},
         "properties": [{"name": p.name, "status": p.status.value, "seconds": round(p.seconds, 4),
                         "certified_share": p.certified_share, "refuted_share": p.refuted_share,
-                        "undecided_share": p.undecided_share, "boxes": p.n_boxes,
+                        "undecided_share": p.undecided_share, "boxes": p.n_boxes, "probabilistic_share": pr,
                         **({"false_positive_check": {k: v for k, v in p.false_positive_check.items() if k != "examples"}}
                            if p.false_positive_check else {})}
-                       for p in cert.properties],
+                       for p, pr in zip(cert.properties, prob)],
     }
     print(f"  {backend:15s} {dt:9.2f} s  certified {100*c:6.2f}%  refuted {100*r:6.2f}%  undecided {100*u:6.2f}%  "
           f"boxes {out['boxes']:6d}  status {cert.status.value}", flush=True)
