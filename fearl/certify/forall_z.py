@@ -56,8 +56,8 @@ class PointVerdicts:
 # --------------------------------------------------------------------------- margins
 # One implementation of the margin and its gradient: fearl.solvers.margin
 # (unsafe_margin is re-exported here for the certification modules).
-__all__ = ["PointVerdicts", "decide_points", "falsify_points", "joint_points_safe", "prove_points",
-           "split_z_prove", "unsafe_margin"]
+__all__ = ["PointVerdicts", "decide_points", "falsify_boxes", "falsify_points", "joint_points_safe",
+           "prove_all_unsafe", "prove_points", "split_z_prove", "unsafe_margin"]
 
 
 def _margin_and_grad(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> tuple[np.ndarray, np.ndarray]:
@@ -90,23 +90,29 @@ def split_z_prove(
     rounds: int = 6,
     max_items: int = 200_000,
     deadline: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Batched input splitting over ``z`` for many points at once (sound, incomplete).
+    s_hi: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batched input splitting over ``z`` for many points (or sensor boxes) at once (sound, incomplete).
 
-    Each point starts with one item ``{s_i} x Z``; every round bounds all open
-    items of all points in ONE ``prove_safe`` call, drops proved items, checks
-    each open item's centre (a concrete violation makes the point unsafe and
-    drops its items), and halves the rest along the ``z`` side with the
-    largest first-layer sensitivity ``sum_k |W1[k, j]| * width_j``.
+    Each point starts with one item ``{s_i} x Z`` (with ``s_hi``: the box
+    ``[s_i, s_hi_i] x Z``); every round halves every open item along the
+    ``z`` side with the largest first-layer sensitivity
+    ``sum_k |W1[k, j]| * width_j``, bounds all items of all points in ONE
+    ``prove_safe`` call, drops proved items, and checks each open item's
+    centre (a concrete violation makes the point unsafe and drops its items).
 
     Returns:
         ``(safe (B,), unsafe (B,), z (B, d_c))``: proved safe for all z (every
-        item proved), or a violating ``z`` found at an item centre.
+        item proved), or a violating ``z`` found at an item centre (at the
+        sensor box's centre when ``s_hi`` is given).
     """
     from fearl.solvers.bounds import prove_safe
 
     B, d_s = s.shape
     d_c = z_box.dim
+    s_lo = s
+    s_hi = s if s_hi is None else np.asarray(s_hi, dtype=np.float64)
+    s_c = 0.5 * (s_lo + s_hi)
     safe = np.zeros(B, dtype=bool)
     bad = np.zeros(B, dtype=bool)
     zw = np.zeros((B, d_c))
@@ -132,11 +138,11 @@ def split_z_prove(
         zhi = np.concatenate([hi_left, zhi])
         if len(P) > max_items:
             break
-        lo = np.concatenate([s[P], zlo], axis=1)
-        hi = np.concatenate([s[P], zhi], axis=1)
+        lo = np.concatenate([s_lo[P], zlo], axis=1)
+        hi = np.concatenate([s_hi[P], zhi], axis=1)
         proved = np.asarray(prove_safe(net, lo, hi, unsafe, method="crown"), dtype=bool)
         zc = 0.5 * (zlo + zhi)
-        m = unsafe_margin(net, np.concatenate([s[P], zc], axis=1), unsafe)
+        m = unsafe_margin(net, np.concatenate([s_c[P], zc], axis=1), unsafe)
         hit = (m <= 0) & ~proved
         if np.any(hit):
             hp = P[hit]
@@ -280,7 +286,7 @@ def decide_points(
     if exact:
         todo = np.flatnonzero(~(safe | unsafe_m) & (exact_mask if exact_mask is not None else True))
         if len(todo):
-            from fearl.solvers import bab
+            from fearl.certify.configs import decide_box
             from fearl.solvers.query import Query
             from fearl.result import Status
 
@@ -290,7 +296,7 @@ def decide_points(
                     break
                 dl = now + point_timeout if deadline is None else min(deadline, now + point_timeout)
                 q = Query(Box(s[i], s[i]).concat(z_box), unsafe, d_s=s.shape[1])
-                r = bab.decide(net, q, deadline=dl, seed=seed)
+                r = decide_box(net, q, deadline=dl, seed=seed)
                 counts["exact_calls"] += 1
                 if r.status is Status.HOLDS:
                     safe[i] = True
@@ -300,6 +306,73 @@ def decide_points(
                     zw[i] = r.counterexample.z
                     counts["exact"] += 1
     return PointVerdicts(safe=safe, unsafe=unsafe_m, z=zw, counts=counts)
+
+
+# --------------------------------------------------------------------------- whole boxes x Z
+# (shared by fearl.certify.eprove and fearl.certify.enumerate)
+def falsify_boxes(
+    net: Network, lo: np.ndarray, hi: np.ndarray, unsafe, *, rng: np.random.Generator, n_samples: int, pgd_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched search for an unsafe input in each full-input box ``(B, n_in)``.
+
+    Returns ``(found (B,), x (B, n_in))``; ``found[i]``: ``x[i]`` is in box ``i``
+    and its float64 output is unsafe (the caller replays it).
+    """
+    from fearl.solvers.bounds import unsafe_rows
+    from fearl.solvers.falsify import pgd, scores
+
+    B, n_in = lo.shape
+    A, b, sl = unsafe_rows(unsafe)
+    found = np.zeros(B, dtype=bool)
+    best = 0.5 * (lo + hi)
+    if B == 0:
+        return found, best
+    k = max(1, n_samples)
+    u = rng.random((B, k, n_in))
+    u[:, : k // 4] = np.round(u[:, : k // 4])  # some corners of the box
+    X = (lo[:, None, :] + u * (hi - lo)[:, None, :]).reshape(B * k, n_in)
+    X = np.vstack([best, X])
+    S, _ = scores(net, X, A, b, sl)
+    S0, S1 = S[:B], S[B:].reshape(B, k)
+    j = np.argmin(S1, axis=1)
+    s1 = S1[np.arange(B), j]
+    x1 = X[B:].reshape(B, k, n_in)[np.arange(B), j]
+    take = s1 < S0
+    best = np.where(take[:, None], x1, best)
+    sb = np.where(take, s1, S0)
+    found = sb <= 0
+    if pgd_steps and np.any(~found) and A.shape[0]:
+        idx = np.flatnonzero(~found)
+        Xp = pgd(net, best[idx], lo[idx], hi[idx], A, b, sl, pgd_steps)
+        Sp, _ = scores(net, Xp, A, b, sl)
+        hit = Sp <= 0
+        best[idx[hit]] = Xp[hit]
+        found[idx[hit]] = True
+    return found, best
+
+
+def prove_all_unsafe(net: Network, s_lo: np.ndarray, s_hi: np.ndarray, z: np.ndarray, unsafe) -> np.ndarray:
+    """``(B,)`` True where EVERY ``s`` of sensor box ``i`` is unsafe at the fixed context ``z[i]``.
+
+    Sound: some polytope ``A y <= b`` has every row's sound upper bound of
+    ``A_r f(s, z_i) - b_r`` at most 0 over the box (ties count as unsafe).
+    Such a refuted box is wholly unsafe: splitting it cannot certify anything.
+    """
+    from fearl.solvers.bounds import unsafe_rows, linear_lower_bounds
+
+    A, b, sl = unsafe_rows(unsafe)
+    B = s_lo.shape[0]
+    if B == 0 or A.shape[0] == 0:
+        return np.zeros(B, dtype=bool)
+    lo = np.concatenate([s_lo, z], axis=1)
+    hi = np.concatenate([s_hi, z], axis=1)
+    lb = linear_lower_bounds(net, lo, hi, -A)  # lb of -A y  =>  A y <= -lb
+    ok = (-lb - b) <= 0
+    out = np.zeros(B, dtype=bool)
+    for part in sl:
+        if part.stop > part.start:
+            out |= np.all(ok[:, part], axis=1)
+    return out
 
 
 def joint_points_safe(net: Network, x: np.ndarray, unsafe: UnsafeSet) -> np.ndarray:
