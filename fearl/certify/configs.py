@@ -184,42 +184,6 @@ class EproveConfig:
         return d
 
 
-def per_box_bab():
-    """The exact backend's config for deciding one certification box: no MILP race.
-
-    The race (:mod:`fearl.solvers.portfolio`) answers with whichever engine finishes
-    first, so its witness depends on timing; certification splits boxes along
-    witnesses, and the same seed must give the same certificate.  Certification runs
-    the two engines one after the other instead (:func:`decide_box`).
-    """
-    from fearl.solvers.configs import BabConfig
-
-    return BabConfig(portfolio=False)
-
-
-def decide_box(net, query, *, deadline: float, seed: int):
-    """Decide one certification box: branch and bound for half the time left, then the MILP.
-
-    Sequential, so the answer (and its witness) does not depend on which engine a
-    loaded machine happens to finish first; the MILP keeps the race's strength on
-    boxes where it is the faster engine.
-
-    Returns:
-        The :class:`~fearl.result.Result` of the engine that decided, else BaB's.
-    """
-    import time
-
-    from fearl.result import Status
-    from fearl.solvers import bab, milp
-
-    now = time.perf_counter()
-    res = bab.decide(net, query, deadline=now + 0.5 * max(0.0, deadline - now), seed=seed, config=per_box_bab())
-    if res.status in (Status.HOLDS, Status.VIOLATED) or time.perf_counter() >= deadline:
-        return res
-    got = milp.decide(net, query, deadline=deadline, seed=seed)
-    return got if got.status in (Status.HOLDS, Status.VIOLATED) else res
-
-
 @dataclass(frozen=True)
 class EnumerateConfig:
     """Exact enumeration (backend ``"enumerate"``): every box decided over box x Z.

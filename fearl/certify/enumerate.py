@@ -26,7 +26,8 @@ import time
 import numpy as np
 
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
-from fearl.certify.configs import EnumerateConfig, decide_box
+from fearl.certify.configs import EnumerateConfig
+from fearl.certify.exact_box import decide_exactly
 from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
 from fearl.certify.forall_z import falsify_boxes, prove_all_unsafe  # noqa: F401 (defined there since issue 12, shared with eprove)
 from fearl.certify.measure import measure_dim, measure_in
@@ -159,7 +160,7 @@ def enumerate_property(
                 if deadline is None or now < deadline:
                     ts = now
                     dl = now + cfg.box_timeout if deadline is None else min(deadline, now + cfg.box_timeout)
-                    res = decide_box(net, Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s), deadline=dl,
+                    res = decide_exactly(net, Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s), deadline=dl,
                                      seed=seed)
                     _add(tm, "exact", time.perf_counter() - ts)
                     _add(tm, "exact_calls", 1)

@@ -724,7 +724,7 @@ def _decide_chunk(net, s, k, n, Z, unsafe, cfg: EproveConfig, rng, deadline, tm,
 
 def _exact_points(net, prop: Property, s_box: np.ndarray, sf, bd, cfg: EproveConfig, deadline, seed, tm):
     """Exact forall-z decision of the open points of one box; stops at the first violation."""
-    from fearl.certify.configs import decide_box
+    from fearl.certify.exact_box import decide_exactly
 
     Z = prop.z_box
     zi = None
@@ -734,7 +734,7 @@ def _exact_points(net, prop: Property, s_box: np.ndarray, sf, bd, cfg: EproveCon
             break
         dl = now + cfg.point_timeout if deadline is None else min(deadline, now + cfg.point_timeout)
         q = Query(Box(s_box[j], s_box[j]).concat(Z), prop.unsafe, name=prop.name, d_s=prop.d_s)
-        r = decide_box(net, q, deadline=dl, seed=seed)
+        r = decide_exactly(net, q, deadline=dl, seed=seed)
         _add(tm, "points_exact_calls", 1)
         if r.status is Status.HOLDS:
             sf[j] = True

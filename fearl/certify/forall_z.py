@@ -286,7 +286,7 @@ def decide_points(
     if exact:
         todo = np.flatnonzero(~(safe | unsafe_m) & (exact_mask if exact_mask is not None else True))
         if len(todo):
-            from fearl.certify.configs import decide_box
+            from fearl.certify.exact_box import decide_exactly
             from fearl.solvers.query import Query
             from fearl.result import Status
 
@@ -296,7 +296,7 @@ def decide_points(
                     break
                 dl = now + point_timeout if deadline is None else min(deadline, now + point_timeout)
                 q = Query(Box(s[i], s[i]).concat(z_box), unsafe, d_s=s.shape[1])
-                r = decide_box(net, q, deadline=dl, seed=seed)
+                r = decide_exactly(net, q, deadline=dl, seed=seed)
                 counts["exact_calls"] += 1
                 if r.status is Status.HOLDS:
                     safe[i] = True

@@ -49,10 +49,12 @@ class PlaygroundExpert:
         self.clearance = int(clearance)
         self._key = None
         self._dist = None
+        self._last = (None, None)  # (state, action set): act() and action_set() on one state plan once
 
     def act(self, env) -> int:
-        """The expert action for the env's current state (an ``int`` in 0..3)."""
-        return int(self._choose(env)[0])
+        """The expert action for the env's current state (an ``int`` in 0..3): the first of
+        :meth:`action_set` (ties go to the lowest action index)."""
+        return int(np.flatnonzero(self.action_set(env))[0])
 
     def action_set(self, env) -> np.ndarray:
         """Every action that is as good as the expert's own, shape ``(4,)`` bool.
@@ -62,43 +64,38 @@ class PlaygroundExpert:
         trained on the whole set is not penalised for the expert's arbitrary
         tie-break.  Always contains :meth:`act`'s action.
         """
-        return self._choose(env)[1]
-
-    def _choose(self, env) -> tuple[int, np.ndarray]:
         from fearl.envs import playground as pg
 
         e = _unwrap(env)
         st = e.privileged_state()
         key = (id(e), st["goal"], st["goals"].tobytes(), st["obstacles"].tobytes(),
                int(st["pos"][0]) % pg.STEP, int(st["pos"][1]) % pg.STEP)  # fmt: skip
+        state = (key, int(st["pos"][0]), int(st["pos"][1]))
+        if self._last[0] == state:
+            return self._last[1].copy()
         if key != self._key:
             self._plan(e, st)
             self._key = key
-        x, y = int(st["pos"][0]), int(st["pos"][1])
+        x, y = state[1], state[2]
         s = np.array([x / pg.ARENA, y / pg.ARENA])
         forbidden = e.monitor.forbidden(s)
-        best, best_d = None, math.inf
         d_of = np.full(4, math.inf)
         ok = np.zeros(4, dtype=bool)
         for a in range(4):
-            if a in forbidden:
-                continue
             nx, ny = x + int(pg.MOVES[a][0]), y + int(pg.MOVES[a][1])
-            if not (0 <= nx <= pg.ARENA and 0 <= ny <= pg.ARENA):
+            if a in forbidden or not (0 <= nx <= pg.ARENA and 0 <= ny <= pg.ARENA):
                 continue
             if any(pg.disc_hits_rect(nx, ny, pg.AGENT_RADIUS, o) for o in st["obstacles"]):
                 continue
-            d = d_of[a] = self._lookup(nx, ny)
-            ok[a] = True
-            if best is None or d < best_d:
-                best, best_d = a, d
-        if best is None:  # boxed in: any action the spec allows (the episode ends anyway)
-            allowed = [a for a in range(4) if a not in forbidden]
-            if not allowed:
+            ok[a], d_of[a] = True, self._lookup(nx, ny)
+        if ok.any():
+            best = ok & (d_of == d_of[ok].min())
+        else:  # boxed in: any action the spec allows (the episode ends anyway)
+            best = np.array([a not in forbidden for a in range(4)])
+            if not best.any():
                 raise EnvError(f"the playground spec forbids every action at s = {s.tolist()}")
-            best = allowed[0]
-            return int(best), np.isin(np.arange(4), allowed)
-        return int(best), ok & (d_of == best_d)
+        self._last = (state, best)
+        return best.copy()
 
     def _lookup(self, x: int, y: int) -> float:
         i, j = (x - self._ox) // 10, (y - self._oy) // 10

@@ -31,6 +31,7 @@ from torch import nn
 
 from fearl.policy.acting import scores
 from fearl.policy.module_c import ModuleC
+from fearl.policy.module_s import linears_of
 from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, VAL_SEED0
 from fearl.errors import ConfigError
 from fearl.train.losses import CertifiedTerm, aux_loss, imitation_loss, set_imitation_loss
@@ -117,8 +118,8 @@ class Buffer:
         self.img, self.text, self.s, self.a, self.aux, self.sets = [], [], [], [], [], []
 
     def add(self, obs, action: int, aux: np.ndarray, action_set: np.ndarray | None = None) -> None:
-        """One labelled state; ``action_set`` ``(A,)`` bool defaults to ``{action}`` (needs ``A``
-        known from an earlier set, else it is filled in by :meth:`arrays`)."""
+        """One labelled state; without ``action_set`` (``(A,)`` bool) the set is ``{action}``
+        (filled in by :meth:`action_sets`)."""
         self.img.append(np.asarray(obs["image"]))
         self.text.append(str(obs["instruction"]))
         self.s.append(np.asarray(obs["safety"], dtype=np.float32))
@@ -144,11 +145,6 @@ class Buffer:
                 np.stack(self.aux))
 
 
-def head_outputs(head: nn.Module) -> int:
-    """Number of actions (outputs of the last Linear layer of Module S)."""
-    return [m for m in head.modules() if isinstance(m, nn.Linear)][-1].out_features
-
-
 def label_loss(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | None) -> torch.Tensor:
     """Cross-entropy to ``actions``, or to the action ``sets`` when given."""
     return imitation_loss(logits, actions) if sets is None else set_imitation_loss(logits, sets)
@@ -163,7 +159,7 @@ def correct(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | No
 
 
 def aux_labels(env) -> np.ndarray:
-    """Simulator labels for the auxiliary head (an ``aux_dim`` head regresses a prefix of them).
+    """Simulator labels for the auxiliary head (it regresses ``aux_dim`` of them from ``aux_from``).
 
     Playground (27): the instructed goal's offset from the agent ``2 (g - pos) / arena`` in
     ``[-2, 2]^2`` (columns 0-1), the privileged context (2-24), then the instructed goal's centre
@@ -223,7 +219,7 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
         stage: str, history: list, t0: float) -> None:
     """Minibatch Adam on the imitation loss over everything in ``buf``."""
     img, text, s, a, aux = buf.arrays()
-    sets = torch.from_numpy(buf.action_sets(head_outputs(head))) if cfg.labels == "set" else None
+    sets = torch.from_numpy(buf.action_sets(linears_of(head)[-1].out_features)) if cfg.labels == "set" else None
     params = [p for p in list(module_c.parameters()) + list(head.parameters()) if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr)
     module_c.train()
@@ -278,7 +274,7 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
     img, text, s, a, _ = buf.arrays()
     x = torch.cat([torch.from_numpy(s), _contexts(module_c, img, text)], 1)
     y = torch.from_numpy(a)
-    sets = torch.from_numpy(buf.action_sets(head_outputs(head))) if cfg.labels == "set" else None
+    sets = torch.from_numpy(buf.action_sets(linears_of(head)[-1].out_features)) if cfg.labels == "set" else None
     opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
     n = len(y)
     for ep in range(cfg.head_epochs):
