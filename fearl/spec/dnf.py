@@ -36,19 +36,27 @@ def pre_dnf(pre: A.Pre | None) -> list[list[A.Bound]]:
         return [[]]
     if isinstance(pre, A.Bound):
         return [[pre]]
-    if isinstance(pre, A.PreOr):
-        out: list[list[A.Bound]] = []
-        for it in pre.items:
-            out.extend(pre_dnf(it))
-            if len(out) > MAX_DISJUNCTS:
-                raise DnfTooLarge()
-        return out
-    acc: list[list[A.Bound]] = [[]]
-    for it in pre.items:
-        sub = pre_dnf(it)
+    parts = (pre_dnf(it) for it in pre.items)
+    return _union(parts) if isinstance(pre, A.PreOr) else _product(parts)
+
+
+def _union(parts) -> list[list]:
+    """DNF of a disjunction of DNFs: the disjuncts side by side."""
+    out: list[list] = []
+    for sub in parts:
+        out.extend(sub)
+        if len(out) > MAX_DISJUNCTS:
+            raise DnfTooLarge()
+    return out
+
+
+def _product(parts) -> list[list]:
+    """DNF of a conjunction of DNFs: every choice of one disjunct from each."""
+    acc: list[list] = [[]]
+    for sub in parts:
         if len(acc) * len(sub) > MAX_DISJUNCTS:
             raise DnfTooLarge()
-        acc = [a + b for a, b in itertools.product(acc, sub)]
+        acc = [x + y for x, y in itertools.product(acc, sub)]
     return acc
 
 
@@ -130,17 +138,6 @@ def negate_dnf(f: A.Formula) -> list[list[A.Atom]]:
     """
     if isinstance(f, A.Atom):
         return [[f]]
-    if isinstance(f, A.FAnd):  # not (a and b) = not a or not b
-        out: list[list[A.Atom]] = []
-        for it in f.items:
-            out.extend(negate_dnf(it))
-            if len(out) > MAX_DISJUNCTS:
-                raise DnfTooLarge()
-        return out
-    acc: list[list[A.Atom]] = [[]]  # not (a or b) = not a and not b
-    for it in f.items:
-        sub = negate_dnf(it)
-        if len(acc) * len(sub) > MAX_DISJUNCTS:
-            raise DnfTooLarge()
-        acc = [x + y for x, y in itertools.product(acc, sub)]
-    return acc
+    parts = (negate_dnf(it) for it in f.items)
+    # not (a and b) = not a or not b;  not (a or b) = not a and not b
+    return _union(parts) if isinstance(f, A.FAnd) else _product(parts)
