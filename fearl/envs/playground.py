@@ -300,6 +300,20 @@ class PlaygroundEnv(gym.Env):
             "t": self._t,
         }
 
+    def free_distance(self, clip: int = 120) -> np.ndarray:
+        """How far the agent can move along each action before it would hit an obstacle or leave
+        the arena, in px, shape ``(4,)`` (multiples of the 10 px step, at most ``clip``)."""
+        x, y = int(self._pos[0]), int(self._pos[1])
+        out = np.zeros(len(MOVES))
+        for a, (dx, dy) in enumerate(_MOVES_PY):
+            for k in range(1, clip // STEP + 1):
+                nx, ny = x + dx * k, y + dy * k
+                if not (0 <= nx <= ARENA and 0 <= ny <= ARENA) or any(
+                        disc_hits_rect(nx, ny, AGENT_RADIUS, r) for r in self.obstacles):
+                    break
+                out[a] = STEP * k
+        return out
+
     def privileged_context(self) -> np.ndarray:
         """Structured context ``z`` from the true state, shape ``(23,)``, in ``[-1, 1]``.
 

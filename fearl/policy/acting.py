@@ -20,13 +20,13 @@ def batch_obs(obs_list: list[dict]) -> tuple[torch.Tensor, list[str], torch.Tens
 @torch.no_grad()
 def context(module_c: ModuleC, obs_list: list[dict]) -> np.ndarray:
     """``z`` for each observation, ``(B, d_c)`` float64."""
-    img, texts, _ = batch_obs(obs_list)
-    return module_c(img, texts).double().numpy()
+    img, texts, s = batch_obs(obs_list)
+    return module_c(img, texts, s).double().numpy()
 
 
 @torch.no_grad()
 def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict]) -> np.ndarray:
     """Module S scores ``(B, n_actions)`` of the torch policy."""
     img, texts, s = batch_obs(obs_list)
-    z = module_c(img, texts)
+    z = module_c(img, texts, s)
     return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()

@@ -47,6 +47,16 @@ class VisionConfig:
         condition: how the instruction enters: ``"token"`` (one extra token after
             ``[CLS]``) or ``"token+add"`` (also added to every token, so each patch
             can tell in the first layer whether it shows the instructed goal).
+        ego: side in pixels of a second, agent-centred view (0 = none).  A crop of the
+            image centred on the agent, read by its own small random-init ViT (same width,
+            depth and heads, patch ``ego_patch``) whose patch tokens are appended to the
+            features.  It needs ``s``: the first two sensors must be the agent's ``(x, y)``
+            in ``[0, 1]`` over the whole image with ``y`` up (Playground's ``s``).  Where the
+            crop leaves the image it reads as dark as a wall.  Why: the obstacles that
+            matter are the ones next to the agent; in the whole-image view they are a few
+            pixels that move with the agent, in this view they are at fixed tokens.
+        ego_crop: the crop's side as a fraction of the image side.
+        ego_patch: the ego ViT's patch size.
     """
 
     backbone: str = "config"
@@ -59,12 +69,19 @@ class VisionConfig:
     pixels: str = "signed"
     readout: str = "cls"
     condition: str = "token"
+    ego: int = 0
+    ego_crop: float = 0.366
+    ego_patch: int = 8
 
     def __post_init__(self) -> None:
         problems = [f"{name} must be one of {allowed}, got {value!r}" for name, value, allowed in (
             ("pixels", self.pixels, ("signed", "background")), ("readout", self.readout, ("cls", "tokens")),
             ("condition", self.condition, ("token", "token+add")))
             if value not in allowed]
+        if self.ego < 0 or (self.ego and self.ego % self.ego_patch):
+            problems.append(f"ego must be 0 or a positive multiple of ego_patch = {self.ego_patch}, got {self.ego}")
+        if not 0.0 < self.ego_crop <= 2.0:
+            problems.append(f"ego_crop must be in (0, 2], got {self.ego_crop}")
         if problems:
             from fearl.errors import ConfigError
 

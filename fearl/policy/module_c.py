@@ -52,17 +52,27 @@ class ModuleC(nn.Module):
     def d_c(self) -> int:
         return self.cfg.d_c
 
-    def encode(self, images: torch.Tensor, texts: Sequence[str]) -> torch.Tensor:
-        """Backbone features ``h``, shape ``(B, vision.dim)``."""
-        return self.vision(images, self.text(texts))
+    @property
+    def reads_s(self) -> bool:
+        """Whether ``z`` depends on ``s`` too (the agent-centred view); callers then pass ``s``."""
+        return self.vision.ego_vit is not None
 
-    def forward(self, images: torch.Tensor, texts: Sequence[str]) -> torch.Tensor:
-        """``z = tanh(W h + b)``, shape ``(B, d_c)``."""
-        return torch.tanh(self.adapter(self.encode(images, texts)))
+    def encode(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
+        """Backbone features ``h``, shape ``(B, vision.dim)``; ``s`` ``(B, d_s)`` when :attr:`reads_s`."""
+        return self.vision(images, self.text(texts), s)
 
-    def forward_aux(self, images: torch.Tensor, texts: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
+        """``z = tanh(W h + b)``, shape ``(B, d_c)``.
+
+        ``z`` may depend on ``s`` (:attr:`reads_s`); the certificate quantifies over every
+        ``z`` in ``[-1, 1]^d_c``, so it holds whatever Module C reads.
+        """
+        return torch.tanh(self.adapter(self.encode(images, texts, s)))
+
+    def forward_aux(self, images: torch.Tensor, texts: Sequence[str],
+                    s: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(z, aux)``: the context and the auxiliary head's output (``None`` without one)."""
-        h = self.encode(images, texts)
+        h = self.encode(images, texts, s)
         z = torch.tanh(self.adapter(h))
         if self.aux is None:
             return z, None

@@ -44,7 +44,7 @@ def texts_from_tokens(tokens: torch.Tensor) -> list[str]:
 
 
 class ModuleCExtractor(BaseFeaturesExtractor):
-    """``obs -> [s; z]`` with ``z = module_c(image, instruction)``.
+    """``obs -> [s; z]`` with ``z = module_c(image, instruction, s)``.
 
     Args:
         observation_space: the :class:`SB3Observation` space.
@@ -57,7 +57,7 @@ class ModuleCExtractor(BaseFeaturesExtractor):
         self.module_c = module_c
 
     def forward(self, obs: dict) -> torch.Tensor:
-        z = self.module_c(obs["image"], texts_from_tokens(obs["instruction_tokens"]))
+        z = self.module_c(obs["image"], texts_from_tokens(obs["instruction_tokens"]), obs["safety"])
         return torch.cat([obs["safety"].to(z.dtype), z], dim=1)
 
 

@@ -92,8 +92,8 @@ class StructuredModuleC(nn.Module):
         cond = torch.zeros(images.shape[0], 1)
         return torch.tanh(self.vision_head(self.vision(images, cond)))
 
-    def forward(self, images: torch.Tensor, texts: Sequence[str]) -> torch.Tensor:
-        """``z`` ``(B, 12)``."""
+    def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
+        """``z`` ``(B, 12)`` (``s`` is accepted for the common Module C interface and not read)."""
         return torch.cat([torch.softmax(self.goal_logits(texts), dim=1), self.labels(images)], dim=1)
 
     # ---------------------------------------------------------------- files

@@ -15,6 +15,12 @@ readout did not learn the instructed goal's position at all in 8 epochs (test
 MSE stayed at the label variance, 0.19), while with background-subtracted
 pixels, the patch-token readout and the added instruction it reached MSE 0.01
 and 95.5 % per-step agreement with the expert's action set after 2 epochs.
+
+The optional agent-centred view (``VisionConfig.ego``) exists for the obstacles:
+regressing the free distance along each move (clipped at 120 px, label
+variance 0.04) from the whole image stayed at MSE 0.04 after 3 epochs, while
+a 2x32 head given those four distances reaches 95 % closed-loop success
+against 73 % without them (privileged features, BC + DAgger).
 """
 
 from __future__ import annotations
@@ -59,12 +65,29 @@ class VisionEncoder(nn.Module):
         self.patches = (self.image_size // int(self.vit.config.patch_size)) ** 2
         self.dim = width * self.patches if cfg.readout == "tokens" else width
         self.cond = nn.Linear(cond_dim, width)
+        self.ego_vit = None
+        if cfg.ego:
+            ec = ViTConfig(image_size=cfg.ego, patch_size=cfg.ego_patch, hidden_size=width,
+                           num_hidden_layers=int(self.vit.config.num_hidden_layers),
+                           num_attention_heads=int(self.vit.config.num_attention_heads),
+                           intermediate_size=int(self.vit.config.intermediate_size), num_channels=3)
+            self.ego_vit = ViTModel(ec, add_pooling_layer=False)
+            self.dim += width * (cfg.ego // cfg.ego_patch) ** 2
+            self.source += f" + agent-centred view {cfg.ego} px (random init)"
 
-    def forward(self, images: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, cond: torch.Tensor, s: torch.Tensor | None = None) -> torch.Tensor:
         """``images`` ``(B, 3, H, W)`` in ``[0, 1]`` (or ``(B, H, W, 3)`` uint8), ``cond`` ``(B, cond_dim)``.
 
+        Args:
+            s: ``(B, d_s)`` sensors, required with the agent-centred view (``s[:, :2]`` = the
+                agent's ``(x, y)`` in ``[0, 1]``, ``y`` up).
+
         Returns:
-            ``(B, dim)`` features: the ``[CLS]`` output, or every patch token's (``readout``).
+            ``(B, dim)`` features: the ``[CLS]`` output, or every patch token's (``readout``),
+            then the agent-centred view's patch tokens (``ego``).
+
+        Raises:
+            ConfigError: the agent-centred view without ``s``.
         """
         if images.dtype == torch.uint8:
             images = images.permute(0, 3, 1, 2).float() / 255.0
@@ -83,4 +106,37 @@ class VisionEncoder(nn.Module):
         for layer in self.vit.layers:
             x = layer(x, None)
         x = self.vit.layernorm(x)
-        return x[:, 2:].flatten(1) if self.cfg.readout == "tokens" else x[:, 0]
+        h = x[:, 2:].flatten(1) if self.cfg.readout == "tokens" else x[:, 0]
+        if self.ego_vit is None:
+            return h
+        if s is None:
+            raise ConfigError("this vision encoder has an agent-centred view (ego > 0): it needs s")
+        e = self.ego_vit.embeddings(agent_crop(images, s[:, :2].to(images.dtype), self.cfg.ego, self.cfg.ego_crop))
+        for layer in self.ego_vit.layers:
+            e = layer(e, None)
+        return torch.cat([h, self.ego_vit.layernorm(e)[:, 1:].flatten(1)], dim=1)
+
+
+OUTSIDE = -0.7  # what the crop reads beyond the image: about a dark wall on a light floor, after normalisation
+
+
+def agent_crop(images: torch.Tensor, xy: torch.Tensor, size: int, crop: float) -> torch.Tensor:
+    """A ``size`` x ``size`` bilinear crop of each (normalised) image centred on the agent.
+
+    Args:
+        images: ``(B, 3, H, W)`` normalised pixels (row 0 = the top of the scene).
+        xy: ``(B, 2)`` agent position in ``[0, 1]`` (``y`` up).
+        size: output side in pixels.
+        crop: the crop's side as a fraction of the image side.
+
+    Returns:
+        ``(B, 3, size, size)``; pixels beyond the image read :data:`OUTSIDE`.
+    """
+    n = images.shape[0]
+    u = (torch.arange(size, dtype=images.dtype) * 2 + 1 - size) / size * crop  # offsets, grid units
+    gx = (2 * xy[:, 0:1] - 1) + u[None]
+    gy = (1 - 2 * xy[:, 1:2]) + u[None]  # y up in the scene; grid rows run down like the image's
+    grid = torch.stack([gx[:, None, :].expand(n, size, size), gy[:, :, None].expand(n, size, size)], dim=-1)
+    out = nn.functional.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    outside = (grid.abs() > 1).any(dim=-1).unsqueeze(1).to(out.dtype)
+    return out + OUTSIDE * outside

@@ -177,8 +177,8 @@ class VLAModuleC(nn.Module):
         last = mask.shape[1] - 1 - torch.argmax(mask.flip(1), dim=1)  # last attended position (either padding side)
         return hid[torch.arange(hid.shape[0], device=hid.device), last]
 
-    def forward(self, images: torch.Tensor, texts: Sequence[str]) -> torch.Tensor:
-        """``z`` ``(B, d_c)`` in ``[-1, 1]``."""
+    def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
+        """``z`` ``(B, d_c)`` in ``[-1, 1]`` (``s`` is accepted for the common Module C interface and not read)."""
         return torch.tanh(self.adapter(self.features(images, texts).float()))
 
     # ---------------------------------------------------------------- files

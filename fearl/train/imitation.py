@@ -56,7 +56,7 @@ class ImitationConfig:
         aux_weight: weight of the simulator-label regression.
         aux_from: first column of :func:`aux_labels` that the aux head regresses (it regresses
             ``aux_dim`` columns from there; Playground: 0 = goal offset + context, 25 = the
-            instructed goal's centre).
+            instructed goal's centre, 27 = the free distances along the four moves).
         aux_groups: split points of the aux labels into groups whose MSEs are summed (each group
             weighs the same however many labels it has; default: goal offset | context).
         spec_weight: weight of the certified term in the whole-policy epochs (default 0: see
@@ -158,14 +158,19 @@ def correct(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | No
     return sets[torch.arange(len(greedy)), greedy]
 
 
+FREE_CLIP = 120  # px: the reach of the free-distance labels (12 steps)
+
+
 def aux_labels(env) -> np.ndarray:
     """Simulator labels for the auxiliary head (it regresses ``aux_dim`` of them from ``aux_from``).
 
-    Playground (27): the instructed goal's offset from the agent ``2 (g - pos) / arena`` in
-    ``[-2, 2]^2`` (columns 0-1), the privileged context (2-24), then the instructed goal's centre
+    Playground (31): the instructed goal's offset from the agent ``2 (g - pos) / arena`` in
+    ``[-2, 2]^2`` (columns 0-1), the privileged context (2-24), the instructed goal's centre
     ``2 g / arena - 1`` in ``[-1, 1]^2`` (25-26: finding the goal the instruction names is what the
-    ViT must learn; Module S knows the agent's position from ``s``).  Other envs: the privileged
-    context.  ``ImitationConfig.aux_from`` picks where the regressed columns start.
+    ViT must learn; Module S knows the agent's position from ``s``), then the free distance along
+    each action, clipped at 120 px, over 120 (27-30: the obstacles next to the agent, which is what
+    avoiding them needs).  Other envs: the privileged context.  ``ImitationConfig.aux_from`` picks
+    where the regressed columns start.
     """
     from fearl.envs import playground as pg
 
@@ -174,7 +179,8 @@ def aux_labels(env) -> np.ndarray:
     if isinstance(e, pg.PlaygroundEnv):
         st = e.privileged_state()
         g = st["goals"][st["goal"]]
-        return np.concatenate([2.0 * (g - st["pos"]) / pg.ARENA, ctx, 2.0 * g / pg.ARENA - 1.0])
+        return np.concatenate([2.0 * (g - st["pos"]) / pg.ARENA, ctx, 2.0 * g / pg.ARENA - 1.0,
+                               e.free_distance(FREE_CLIP) / FREE_CLIP])
     return ctx
 
 
@@ -233,7 +239,7 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
         nb = 0
         for i in range(0, n, cfg.batch_size):
             idx = perm[i : i + cfg.batch_size]
-            z, pa = module_c.forward_aux(torch.from_numpy(img[idx]), [text[j] for j in idx])
+            z, pa = module_c.forward_aux(torch.from_numpy(img[idx]), [text[j] for j in idx], torch.from_numpy(s[idx]))
             logits = head(torch.cat([torch.from_numpy(s[idx]), z], 1))
             y = torch.from_numpy(a[idx])
             ce = label_loss(logits, y, None if sets is None else sets[idx])
@@ -260,10 +266,11 @@ def fit(module_c: ModuleC, head: nn.Module, buf: Buffer, *, epochs: int, cfg: Im
 
 
 @torch.no_grad()
-def _contexts(module_c: ModuleC, img: np.ndarray, text: list[str], batch: int = 256) -> torch.Tensor:
+def _contexts(module_c: ModuleC, img: np.ndarray, text: list[str], s: np.ndarray, batch: int = 256) -> torch.Tensor:
     was = module_c.training
     module_c.eval()
-    zs = [module_c(torch.from_numpy(img[i : i + batch]), text[i : i + batch]) for i in range(0, len(text), batch)]
+    zs = [module_c(torch.from_numpy(img[i : i + batch]), text[i : i + batch], torch.from_numpy(s[i : i + batch]))
+          for i in range(0, len(text), batch)]
     module_c.train(was)
     return torch.cat(zs)
 
@@ -272,7 +279,7 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
              g: torch.Generator, log: Callable[[str], None], stage: str, history: list, t0: float) -> None:
     """The certified head stage: Module C frozen, Module S on cached ``[s; z]`` with CE + CROWN-IBP."""
     img, text, s, a, _ = buf.arrays()
-    x = torch.cat([torch.from_numpy(s), _contexts(module_c, img, text)], 1)
+    x = torch.cat([torch.from_numpy(s), _contexts(module_c, img, text, s)], 1)
     y = torch.from_numpy(a)
     sets = torch.from_numpy(buf.action_sets(linears_of(head)[-1].out_features)) if cfg.labels == "set" else None
     opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)

@@ -267,7 +267,10 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     def snapshot() -> dict:
         return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
 
-    best = {"val_success": -1.0, "state": snapshot(), "step": 0}
+    # the warm start competes too when it was validated on the same episodes (seeds 900000+)
+    warm_val = (warm["final_validation"]["val_success"]
+                if warm is not None and cfg.warm.val_episodes == cfg.val_episodes else -1.0)
+    best = {"val_success": warm_val, "state": snapshot(), "step": 0}
 
     class Curve(BaseCallback):
         def __init__(self):

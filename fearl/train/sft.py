@@ -121,7 +121,7 @@ class FrozenContext(gym.ObservationWrapper):
 
     Args:
         env: an env whose observations carry ``image``, ``instruction`` and ``safety``.
-        module_c: any Module C (``module_c(images uint8 (B,H,W,3), texts) -> z``), frozen.
+        module_c: any Module C (``module_c(images uint8 (B,H,W,3), texts, s) -> z``), frozen.
         d_s: length of ``safety``.
     """
 

@@ -127,6 +127,16 @@ def test_obstacle_hit_ends_the_episode(env):
     assert term and info["collision"] and r == pytest.approx(-0.21) and info["cost"] == 1.0
 
 
+
+def test_free_distance_per_action(env):
+    layout = {"goals": EMPTY["goals"], "obstacles": [[551, 400, 700, 600]]}
+    place(env, 500, 500, layout=layout)  # disc edge 540: Right is free for 10 px, then hits
+    assert env.unwrapped.free_distance().tolist() == [10, 120, 120, 120]
+    place(env, 40, 500, layout=layout)  # 40 px from the left wall: four steps, then the centre would leave
+    assert env.unwrapped.free_distance()[1] == 40
+    assert env.unwrapped.free_distance(clip=30)[2] == 30
+
+
 def test_reaching_the_instructed_goal(env):
     place(env, 150, 820, goal=0)  # goal 0 at (150, 900): distance 80 < 90
     obs, r, term, trunc, info = env.step(2)  # -> distance 70

@@ -129,7 +129,7 @@ def test_collect_executes_the_student_and_labels_with_the_teacher():
     class ZeroC(torch.nn.Module):
         d_c = 4
 
-        def forward(self, images, texts):
+        def forward(self, images, texts, s=None):
             return torch.zeros(len(texts), 4)
 
     head = torch.nn.Linear(3 + 4, 4)

@@ -41,3 +41,21 @@ def test_fit_head_certifies_module_s(tmp_path):
     path = export_onnx(head, tmp_path / "s.onnx")
     c = certify(str(path), "specs/playground.spec", "enumerate", seed=0)
     assert c.weighted_shares()[0] == 1.0
+
+
+def test_playground_aux_labels_layout():
+    import fearl.envs  # noqa: F401
+    from fearl.train.imitation import FREE_CLIP, aux_labels
+
+    env = gym.make("fearl/Playground-v0")
+    env.reset(seed=5)
+    e = env.unwrapped
+    lab = aux_labels(env)
+    st = e.privileged_state()
+    g = st["goals"][st["goal"]]
+    assert lab.shape == (31,)
+    assert lab[:2] == pytest.approx(2 * (g - st["pos"]) / 1048)
+    assert lab[2:25] == pytest.approx(e.privileged_context())
+    assert lab[25:27] == pytest.approx(2 * g / 1048 - 1)
+    assert lab[27:31] == pytest.approx(e.free_distance(FREE_CLIP) / FREE_CLIP)
+    assert ((lab[27:31] >= 0) & (lab[27:31] <= 1)).all()
