@@ -81,6 +81,9 @@ class ModuleC(nn.Module):
     def add_lora(self, lora: LoRASettings) -> dict[str, int]:
         """Freeze the backbones and put LoRA adapters on their attention projections.
 
+        The agent-centred view's small random-init ViT (``VisionConfig.ego``) is no pretrained
+        backbone: like the projections and the adapter it stays fully trainable.
+
         Returns:
             trainable LoRA parameters per backbone.
         """

@@ -242,6 +242,9 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
                        cfg.warm if cert is not None else _no_spec(cfg.warm), cert=cert, seed=cfg.seed, log=log,
                        history=history, t0=t0,
                        expert_set=(lambda e: expert.action_set(e.unwrapped)) if hasattr(expert, "action_set") else None)
+        # a checkpoint of the warm-started policy (a policy folder: DeployedPolicy and fearl eval read it)
+        module_c.save(out / "warm" / "module_c")
+        export_onnx(head, out / "warm" / "module_s.onnx")
     t_warm = time.perf_counter() - t0
 
     # 3. LoRA on the backbones

@@ -61,3 +61,19 @@ def test_texts_from_tokens_roundtrip():
     texts = ["Move to the red circle labeled 0.", "Go toward the blue goal with the digit 2."] * 3
     toks = torch.from_numpy(np.stack([tokenize(t) for t in texts])).float()
     assert texts_from_tokens(toks) == [normalise(t) for t in texts]
+
+
+def test_extractor_passes_s_to_an_agent_centred_module_c(tiny_cfg):
+    """The SB3 features extractor gives Module C the sensors (the ego view crops around s)."""
+    import dataclasses
+
+    cfg = dataclasses.replace(tiny_cfg, vision=dataclasses.replace(tiny_cfg.vision, ego=16, ego_patch=8))
+    model, mc, _, venv = _model(cfg)
+    assert mc.reads_s
+    obs_t, _ = model.policy.obs_to_tensor(venv.reset())
+    with torch.no_grad():
+        x = model.policy.extract_features(obs_t)
+        moved = dict(obs_t, safety=1.0 - obs_t["safety"])
+        x2 = model.policy.extract_features(moved)
+    assert x.shape == (2, 2 + 8)
+    assert not torch.allclose(x[:, 2:], x2[:, 2:])  # same image, other s: other z

@@ -254,6 +254,7 @@ def test_new_user_playground_property_is_decided_fast(tmp_path):
     p = tmp_path / "user_down.spec"
     p.write_text(spec)
     t = time.perf_counter()
-    rep = verify(str(ROOT / "models/playground/module_s.onnx"), str(p), "exact", timeout=20)
+    # the Module S that models/playground/ shipped when the issue was filed (kept as test data)
+    rep = verify(str(ROOT / "tests/data/playground_round2_module_s.onnx"), str(p), "exact", timeout=20)
     assert rep.status is Status.VIOLATED
     assert time.perf_counter() - t < 10

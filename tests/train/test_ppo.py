@@ -77,6 +77,7 @@ def test_ppo_smoke_and_determinism(train_tiny, tmp_path):
     pol = DeployedPolicy(out)
     obs, _ = gym.make("fearl/Playground-v0").reset(seed=3)
     assert pol.scores([obs]).shape == (1, 4)
+    assert DeployedPolicy(out / "warm").scores([obs]).shape == (1, 4)  # the warm-start checkpoint
     # same seed, same config -> same Module S
     train_tiny(train_ppo, PPOConfig, "playground", TINY, "b")
     assert load_onnx(tmp_path / "b" / "module_s.onnx").digest == net.digest
