@@ -1,7 +1,8 @@
 """Training throughput of the decomposed policy with Module C in the loop (Playground).
 
-Measures, with one torch thread (the shipped config's Module C: all-MiniLM-L6-v2 text +
-ViT 96 px / patch 12 / hidden 64 / 2 layers, LoRA r=8 on both):
+Measures, with one torch thread, the Module C of ``--config`` (default: the shipped
+``models/playground/train_config.toml``: all-MiniLM-L6-v2 text + ViT 96 px / patch 12 / hidden
+64 / 2 layers + the 48 px agent-centred view, LoRA r=8 on both backbones):
 
 * ``text_encode``: encoding a batch of 64 instructions drawn from the 30 prompts, with the
   per-batch de-duplication (what training does) vs. encoding every row (no de-duplication);
@@ -9,7 +10,7 @@ ViT 96 px / patch 12 / hidden 64 / 2 layers, LoRA r=8 on both):
   minibatch 256: rollouts + updates + the certified steps);
 * ``rollout``: policy inference + env steps only.
 
-Usage: python benchmarks/bench_train.py [--steps 2048]
+Usage: python benchmarks/bench_train.py [--steps 2048] [--config FILE]
 Writes benchmarks/results/train.json.  The machine is shared: numbers are upper bounds of cost.
 """
 
@@ -24,6 +25,7 @@ from pathlib import Path
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2048)
+    ap.add_argument("--config", default=str(Path(__file__).resolve().parents[1] / "models/playground/train_config.toml"))
     args = ap.parse_args()
     from fearl.bench import BenchRun
 
@@ -35,15 +37,16 @@ def main() -> None:
     import numpy as np
 
     from fearl.envs.prompts import PLAYGROUND_PROMPTS
-    from fearl.policy.config import LoRASettings, ModuleCConfig, VisionConfig
     from fearl.policy.module_c import ModuleC
+    from fearl.train.common import load_config
+    from fearl.train.ppo import PPOConfig
 
-    cfg = ModuleCConfig(d_c=64, aux_dim=25, vision=VisionConfig(patch_size=12, hidden=64, layers=2))
-    mc = ModuleC(cfg)
-    mc.add_lora(LoRASettings())
+    pcfg = load_config(PPOConfig, args.config)
+    mc = ModuleC(pcfg.module_c)
+    mc.add_lora(pcfg.lora)
     rng = np.random.default_rng(0)
     texts = [PLAYGROUND_PROMPTS[g][k] for g, k in zip(rng.integers(0, 3, 64), rng.integers(0, 10, 64))]
-    res: dict = {"threads": 1}
+    res: dict = {"threads": 1, "config": Path(args.config).name, "vision_source": mc.vision.source}
     mc.train()
     t = time.perf_counter()
     for _ in range(3):
@@ -62,12 +65,17 @@ def main() -> None:
 
     from fearl.policy.sb3 import SB3Observation, policy_kwargs
     from fearl.train.common import make_env
-    from fearl.train.ppo import make_certified_ppo
+    from fearl.train.ppo import attach_certified, certified_term, make_certified_ppo
+    from fearl.spec import load_spec
 
     venv = make_vec_env(lambda: SB3Observation(make_env("fearl/Playground-v0", max_steps=500)), n_envs=8, seed=0)
     PPO = make_certified_ppo()
     model = PPO("MultiInputPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-4,
                 policy_kwargs=policy_kwargs(mc), device="cpu", seed=0)
+    cert = certified_term(pcfg.certified, load_spec(Path(__file__).resolve().parents[1] / "specs/playground.spec"),
+                          mc.d_c, seed=0)
+    if cert is not None:
+        attach_certified(model, cert, pcfg.certified)
     t = time.perf_counter()
     model.learn(total_timesteps=args.steps)
     ppo_s = time.perf_counter() - t
