@@ -1,7 +1,9 @@
 """Module C: instruction + image -> context ``z = tanh(W h + b)`` in ``[-1, 1]^d_c``.
 
-``h`` is the ViT's ``[CLS]`` feature of the image read together with the
-instruction embedding (:mod:`fearl.policy.vision`).  A saved Module C is a
+``h`` is the ViT's feature of the image read together with the instruction
+embedding (its ``[CLS]`` output or its patch tokens), plus, with
+``VisionConfig.ego``, the patch tokens of a second view centred on the agent,
+which is why the call is ``module_c(images, texts, s)`` (:mod:`fearl.policy.vision`).  A saved Module C is a
 folder: ``module_c.json`` (config, LoRA settings, where the text weights came
 from) and ``module_c.safetensors`` (every weight that is not the unchanged
 pretrained text backbone: the ViT, the LoRA adapters, the projections).  The
