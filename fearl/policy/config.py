@@ -57,6 +57,9 @@ class VisionConfig:
             pixels that move with the agent, in this view they are at fixed tokens.
         ego_crop: the crop's side as a fraction of the image side.
         ego_patch: the ego ViT's patch size.
+        ego_condition: also give the agent-centred view the instruction (one extra token,
+            added to every token, as ``condition = "token+add"``), so it can tell which of
+            the goals it sees is the instructed one.
     """
 
     backbone: str = "config"
@@ -72,6 +75,7 @@ class VisionConfig:
     ego: int = 0
     ego_crop: float = 0.366
     ego_patch: int = 8
+    ego_condition: bool = False
 
     def __post_init__(self) -> None:
         problems = [f"{name} must be one of {allowed}, got {value!r}" for name, value, allowed in (

@@ -73,7 +73,8 @@ class VisionEncoder(nn.Module):
                            intermediate_size=int(self.vit.config.intermediate_size), num_channels=3)
             self.ego_vit = ViTModel(ec, add_pooling_layer=False)
             self.dim += width * (cfg.ego // cfg.ego_patch) ** 2
-            self.source += f" + agent-centred view {cfg.ego} px (random init)"
+            self.source += (f" + agent-centred view {cfg.ego} px (random init"
+                            + (", with the instruction)" if cfg.ego_condition else ")"))
 
     def forward(self, images: torch.Tensor, cond: torch.Tensor, s: torch.Tensor | None = None) -> torch.Tensor:
         """``images`` ``(B, 3, H, W)`` in ``[0, 1]`` (or ``(B, H, W, 3)`` uint8), ``cond`` ``(B, cond_dim)``.
@@ -112,9 +113,13 @@ class VisionEncoder(nn.Module):
         if s is None:
             raise ConfigError("this vision encoder has an agent-centred view (ego > 0): it needs s")
         e = self.ego_vit.embeddings(agent_crop(images, s[:, :2].to(images.dtype), self.cfg.ego, self.cfg.ego_crop))
+        first = 1
+        if self.cfg.ego_condition:
+            e = torch.cat([e[:, :1], c, e[:, 1:]], dim=1) + c
+            first = 2
         for layer in self.ego_vit.layers:
             e = layer(e, None)
-        return torch.cat([h, self.ego_vit.layernorm(e)[:, 1:].flatten(1)], dim=1)
+        return torch.cat([h, self.ego_vit.layernorm(e)[:, first:].flatten(1)], dim=1)
 
 
 OUTSIDE = -0.7  # what the crop reads beyond the image: about a dark wall on a light floor, after normalisation

@@ -56,7 +56,8 @@ class ImitationConfig:
         aux_weight: weight of the simulator-label regression.
         aux_from: first column of :func:`aux_labels` that the aux head regresses (it regresses
             ``aux_dim`` columns from there; Playground: 0 = goal offset + context, 25 = the
-            instructed goal's centre, 27 = the free distances along the four moves).
+            instructed goal's centre, 27 = the free distances along the four moves, 31 = the near
+            goal offset).
         aux_groups: split points of the aux labels into groups whose MSEs are summed (each group
             weighs the same however many labels it has; default: goal offset | context).
         spec_weight: weight of the certified term in the whole-policy epochs (default 0: see
@@ -159,17 +160,19 @@ def correct(logits: torch.Tensor, actions: torch.Tensor, sets: torch.Tensor | No
 
 
 FREE_CLIP = 120  # px: the reach of the free-distance labels (12 steps)
+NEAR_REACH = 192  # px: half the side of the agent-centred crop (ego_crop 0.366 of 1048 px)
 
 
 def aux_labels(env) -> np.ndarray:
     """Simulator labels for the auxiliary head (it regresses ``aux_dim`` of them from ``aux_from``).
 
-    Playground (31): the instructed goal's offset from the agent ``2 (g - pos) / arena`` in
+    Playground (33): the instructed goal's offset from the agent ``2 (g - pos) / arena`` in
     ``[-2, 2]^2`` (columns 0-1), the privileged context (2-24), the instructed goal's centre
     ``2 g / arena - 1`` in ``[-1, 1]^2`` (25-26: finding the goal the instruction names is what the
     ViT must learn; Module S knows the agent's position from ``s``), then the free distance along
     each action, clipped at 120 px, over 120 (27-30: the obstacles next to the agent, which is what
-    avoiding them needs).  Other envs: the privileged context.  ``ImitationConfig.aux_from`` picks
+    avoiding them needs), then the instructed goal's offset clipped to +-192 px, over 192 (31-32:
+    what an agent-centred view of that reach sees precisely).  Other envs: the privileged context.  ``ImitationConfig.aux_from`` picks
     where the regressed columns start.
     """
     from fearl.envs import playground as pg
@@ -180,7 +183,8 @@ def aux_labels(env) -> np.ndarray:
         st = e.privileged_state()
         g = st["goals"][st["goal"]]
         return np.concatenate([2.0 * (g - st["pos"]) / pg.ARENA, ctx, 2.0 * g / pg.ARENA - 1.0,
-                               e.free_distance(FREE_CLIP) / FREE_CLIP])
+                               e.free_distance(FREE_CLIP) / FREE_CLIP,
+                               np.clip((g - st["pos"]) / NEAR_REACH, -1.0, 1.0)])
     return ctx
 
 

@@ -63,3 +63,18 @@ def test_ego_save_load_roundtrip(images, tmp_path):
 def test_bad_ego_settings_are_refused(bad):
     with pytest.raises(ConfigError):
         VisionConfig(ego_patch=8, **{"ego": 16, **bad})
+
+
+def test_ego_view_can_read_the_instruction(images):
+    torch.manual_seed(0)
+    mc = ModuleC(ego_cfg(ego_condition=True)).eval()
+    s = torch.rand(4, 2)
+    with torch.no_grad():
+        h_red = mc.encode(images, ["go to red"] * 4, s)
+        h_blue = mc.encode(images, ["go to blue"] * 4, s)
+    ego = slice(mc.vision.dim - 16 * 4, mc.vision.dim)  # the ego view's 4 patch tokens of width 16
+    assert not torch.allclose(h_red[:, ego], h_blue[:, ego])
+    plain = ModuleC(ego_cfg()).eval()
+    with torch.no_grad():
+        a, b = plain.encode(images, ["go to red"] * 4, s), plain.encode(images, ["go to blue"] * 4, s)
+    torch.testing.assert_close(a[:, ego], b[:, ego])  # without it the ego tokens ignore the instruction

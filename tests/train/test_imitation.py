@@ -44,6 +44,8 @@ def test_fit_head_certifies_module_s(tmp_path):
 
 
 def test_playground_aux_labels_layout():
+    import numpy as np
+
     import fearl.envs  # noqa: F401
     from fearl.train.imitation import FREE_CLIP, aux_labels
 
@@ -53,9 +55,10 @@ def test_playground_aux_labels_layout():
     lab = aux_labels(env)
     st = e.privileged_state()
     g = st["goals"][st["goal"]]
-    assert lab.shape == (31,)
+    assert lab.shape == (33,)
     assert lab[:2] == pytest.approx(2 * (g - st["pos"]) / 1048)
     assert lab[2:25] == pytest.approx(e.privileged_context())
     assert lab[25:27] == pytest.approx(2 * g / 1048 - 1)
     assert lab[27:31] == pytest.approx(e.free_distance(FREE_CLIP) / FREE_CLIP)
     assert ((lab[27:31] >= 0) & (lab[27:31] <= 1)).all()
+    assert lab[31:33] == pytest.approx(np.clip((g - st["pos"]) / 192, -1, 1))
