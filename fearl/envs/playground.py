@@ -309,7 +309,7 @@ class PlaygroundEnv(gym.Env):
             for k in range(1, clip // STEP + 1):
                 nx, ny = x + dx * k, y + dy * k
                 if not (0 <= nx <= ARENA and 0 <= ny <= ARENA) or any(
-                        disc_hits_rect(nx, ny, AGENT_RADIUS, r) for r in self.obstacles):
+                        disc_hits_rect(nx, ny, AGENT_RADIUS, r) for r in self._obstacles_py):
                     break
                 out[a] = STEP * k
         return out

@@ -99,28 +99,32 @@ class VisionEncoder(nn.Module):
             images = images - images.flatten(2).median(dim=2).values[:, :, None, None]
         else:
             images = images * 2.0 - 1.0
-        x = self.vit.embeddings(images)
         c = self.cond(cond).unsqueeze(1)
-        x = torch.cat([x[:, :1], c, x[:, 1:]], dim=1)
-        if self.cfg.condition == "token+add":
-            x = x + c
-        for layer in self.vit.layers:
-            x = layer(x, None)
-        x = self.vit.layernorm(x)
+        x = _run_vit(self.vit, images, c, add=self.cfg.condition == "token+add")  # [CLS], instruction, patches
         h = x[:, 2:].flatten(1) if self.cfg.readout == "tokens" else x[:, 0]
         if self.ego_vit is None:
             return h
         if s is None:
             raise ConfigError("this vision encoder has an agent-centred view (ego > 0): it needs s")
-        e = self.ego_vit.embeddings(agent_crop(images, s[:, :2].to(images.dtype), self.cfg.ego, self.cfg.ego_crop))
-        first = 1
+        crop = agent_crop(images, s[:, :2].to(images.dtype), self.cfg.ego, self.cfg.ego_crop)
         if self.cfg.ego_condition:
-            e = torch.cat([e[:, :1], c, e[:, 1:]], dim=1) + c
-            first = 2
-        for layer in self.ego_vit.layers:
-            e = layer(e, None)
-        return torch.cat([h, self.ego_vit.layernorm(e)[:, first:].flatten(1)], dim=1)
+            e = _run_vit(self.ego_vit, crop, c, add=True)[:, 2:]
+        else:
+            e = _run_vit(self.ego_vit, crop, None, add=False)[:, 1:]
+        return torch.cat([h, e.flatten(1)], dim=1)
 
+
+def _run_vit(vit, pixels: torch.Tensor, c: torch.Tensor | None, *, add: bool) -> torch.Tensor:
+    """The ViT's normalised output tokens: ``[CLS]``, then the condition token ``c`` (if given; also
+    added to every token with ``add``), then the patches."""
+    x = vit.embeddings(pixels)
+    if c is not None:
+        x = torch.cat([x[:, :1], c, x[:, 1:]], dim=1)
+        if add:
+            x = x + c
+    for layer in vit.layers:
+        x = layer(x, None)
+    return vit.layernorm(x)
 
 OUTSIDE = -0.7  # what the crop reads beyond the image: about a dark wall on a light floor, after normalisation
 
