@@ -4,6 +4,7 @@
     python benchmarks/bench_vnncomp.py --reference          # the 14 instances of reference_verifier_timings.csv
     python benchmarks/bench_vnncomp.py --all --timeout 60   # every one of the 563 instances (hours: quiet machine only)
     python benchmarks/bench_vnncomp.py --family acasxu --sample 10 --backend exact
+    python benchmarks/bench_vnncomp.py --all --family safenlp --log sweep.jsonl   # resumable: re-run continues
 
 For each instance: our result word (sat/unsat/timeout/unknown/error), the
 label in ground_truth.csv, wall seconds (loading included).  ``correct`` counts
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import statistics
 import sys
@@ -107,6 +109,18 @@ def run_one(kit: Path, row: dict, backend: str, timeout: float | None, subproces
     }
 
 
+def _read_log(path: Path, backend: str) -> dict[tuple[str, str, float], dict]:
+    """Results already in a ``--log`` JSONL file, keyed by ``(onnx, vnnlib, timeout)`` (this backend only)."""
+    out = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                if r.pop("backend", None) == backend:
+                    out[(r["onnx"], r["vnnlib"], float(r["timeout"]))] = r
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--backend", default="exact")
@@ -120,6 +134,9 @@ def main(argv=None) -> int:
                     help="time a fresh `fearl run-instance` process per instance (start-up and imports included, "
                          "as the reference verifiers' times are)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "vnncomp.json")
+    ap.add_argument("--log", type=Path, default=None,
+                    help="append each instance's result to this JSONL file as soon as it is decided; instances "
+                         "already in it (same onnx, vnnlib, backend, timeout) are not run again (resumable sweeps)")
     args = ap.parse_args(argv)
     bench = BenchRun("vnncomp", args)
 
@@ -130,8 +147,15 @@ def main(argv=None) -> int:
     todo = select(rows, ref, args)
     print(f"{len(todo)} instances, backend {args.backend}, timeout {args.timeout or 'per kit'}", flush=True)
     results = []
+    done = _read_log(args.log, args.backend) if args.log else {}
     for i, row in enumerate(todo):
-        r = run_one(KIT, row, args.backend, args.timeout, args.subprocess)
+        limit = float(row["timeout"]) if args.timeout is None else args.timeout
+        r = done.get((row["onnx"], row["vnnlib"], limit))
+        if r is None:
+            r = run_one(KIT, row, args.backend, args.timeout, args.subprocess)
+            if args.log:
+                with open(args.log, "a") as f:
+                    f.write(json.dumps({**r, "backend": args.backend}) + "\n")
         results.append(r)
         tools = ref.get((row["onnx"], row["vnnlib"]), {})
         refs = "  ".join(f"{t}={res}/{s:.1f}s" for t, (res, s) in sorted(tools.items()))

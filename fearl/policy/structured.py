@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -53,11 +54,20 @@ class StructuredCConfig:
         text: the language model (default all-MiniLM-L6-v2, offline).
         vision: the ViT (random init from config by default; a folder loads weights).
         lora: LoRA settings for the language model's SFT (``vision`` is ignored: the ViT trains fully).
+        yaw: how the vision head regresses the yaw: ``"angle"`` (one tanh output trained on
+            ``yaw / pi``) or ``"cos_sin"`` (two tanh outputs trained on ``(cos yaw, sin yaw)``,
+            read out as ``atan2(sin, cos) / pi``).  Either way ``z[11] = yaw / pi``; ``cos_sin``
+            has no jump at ``yaw = +-pi``, where ``angle``'s target flips from -1 to 1.
     """
 
     text: TextConfig = field(default_factory=TextConfig)
     vision: VisionConfig = field(default_factory=_vision_default)
     lora: LoRASettings = field(default_factory=LoRASettings)
+    yaw: str = "angle"
+
+    def __post_init__(self) -> None:
+        if self.yaw not in ("angle", "cos_sin"):
+            raise ConfigError(f"StructuredCConfig: yaw must be 'angle' or 'cos_sin', got {self.yaw!r}")
 
 
 class StructuredModuleC(nn.Module):
@@ -76,7 +86,7 @@ class StructuredModuleC(nn.Module):
         self.text = TextEncoder(cfg.text)
         self.text_head = nn.Linear(self.text.dim, N_GOALS)
         self.vision = VisionEncoder(cfg.vision, 1)
-        self.vision_head = nn.Linear(self.vision.dim, N_LABELS)
+        self.vision_head = nn.Linear(self.vision.dim, N_LABELS + (cfg.yaw == "cos_sin"))
         self.lora_params = 0
         self.has_lora = False
         if lora:
@@ -87,10 +97,28 @@ class StructuredModuleC(nn.Module):
         """Goal-index logits ``(B, 3)`` of the instructions."""
         return self.text_head(self.text(texts))
 
-    def labels(self, images: torch.Tensor) -> torch.Tensor:
-        """tanh-bounded image labels ``(B, 9)`` (goal centres / 3, robot position / 3, yaw / pi)."""
+    def _label_outputs(self, images: torch.Tensor) -> torch.Tensor:
+        """The vision head's tanh outputs ``(B, 9)`` (``yaw = "angle"``) or ``(B, 10)`` (``"cos_sin"``)."""
         cond = torch.zeros(images.shape[0], 1)
         return torch.tanh(self.vision_head(self.vision(images, cond)))
+
+    def labels(self, images: torch.Tensor) -> torch.Tensor:
+        """Image labels ``(B, 9)`` in ``[-1, 1]``: goal centres / 3, robot position / 3, yaw / pi."""
+        o = self._label_outputs(images)
+        if self.cfg.yaw == "angle":
+            return o
+        return torch.cat([o[:, :8], (torch.atan2(o[:, 9], o[:, 8]) / math.pi)[:, None]], dim=1)
+
+    def label_loss(self, images: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """MSE of the vision head against labels ``target`` ``(B, 9)`` in :meth:`labels`' layout.
+
+        With ``yaw = "cos_sin"`` the yaw target ``target[:, 8] * pi`` is compared as ``(cos, sin)``.
+        """
+        o = self._label_outputs(images)
+        if self.cfg.yaw == "cos_sin":
+            yaw = target[:, 8:9] * math.pi
+            target = torch.cat([target[:, :8], torch.cos(yaw), torch.sin(yaw)], dim=1)
+        return nn.functional.mse_loss(o, target)
 
     def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
         """``z`` ``(B, 12)`` (``s`` is accepted for the common Module C interface and not read)."""

@@ -13,7 +13,8 @@ The loop, top to bottom (paper appendix, Indoor Navigation, custom Module C):
    env step inside the env wrapper (:class:`FrozenContext`), so PPO's updates never
    run Module C;
 4. optional warm start of Module S by imitation of the scripted expert on the
-   cached ``[s; z]`` (CE + CROWN-IBP, :func:`fearl.train.imitation.fit_head`);
+   cached ``[s; z]`` (CE + CROWN-IBP, :func:`fearl.train.imitation.fit_head`), then
+   ``warm.rounds`` DAgger rounds of Module S alone (the student drives, the expert labels);
 5. SB3 PPO (``MlpPolicy`` on ``[s; z]``, ReLU, the policy head IS Module S) with
    the CROWN-IBP steps after each update (:mod:`fearl.train.ppo`);
 6. export ``module_c/`` (structured), ``module_s.onnx``, curve, config and card.
@@ -36,7 +37,7 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.structured import StructuredCConfig
-from fearl.train.common import EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
+from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 
@@ -90,7 +91,8 @@ class SFTConfig:
         module_c: the structured Module C.
         text, vision: the two SFT stages.
         warm: the expert imitation of Module S on the frozen C (``episodes`` expert
-            episodes, ``head_*`` the certified head stage; ``episodes = 0`` skips it).
+            episodes, ``head_*`` the certified head stage, then ``rounds`` DAgger rounds of
+            ``round_episodes`` each with ``beta``; ``episodes = 0`` skips it).
         ppo: PPO on the frozen C (``total_timesteps = 0`` skips it).
         certified: the CROWN-IBP settings.
         pi: Module S widths.
@@ -229,7 +231,7 @@ def sft_vision(module_c, env, cfg: VisionSFT, *, g, rng, log: Callable[[str], No
         tot = nb = 0
         for i in range(0, n, cfg.batch_size):
             idx = perm[i : i + cfg.batch_size]
-            loss = torch.nn.functional.mse_loss(module_c.labels(torch.from_numpy(img[idx])), torch.from_numpy(lab[idx]))
+            loss = module_c.label_loss(torch.from_numpy(img[idx]), torch.from_numpy(lab[idx]))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -301,7 +303,21 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage="warm-head", history=history,
                  t0=t0)
         warm = {"expert_episodes": cfg.warm.episodes, "expert_success": float(np.mean([x["success"] for x in eps])),
-                "samples": len(buf)}
+                "rounds": []}
+        # DAgger of Module S alone: the student drives (the expert with probability beta), the expert
+        # labels every visited state, the head is refitted on everything (Module C stays frozen)
+        for r in range(1, cfg.warm.rounds + 1):
+            mixed = [run_episode(e, seed=DAGGER_SEED0 + 1000 * r + i, expert=lambda en: expert.act(en.unwrapped),
+                                 module_c=module_c, head=head, beta=cfg.warm.beta, rng=rng, buffer=buf,
+                                 max_steps=cfg.warm.max_steps) for i in range(cfg.warm.round_episodes)]
+            fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage=f"dagger{r}-head",
+                     history=history, t0=t0)
+            val = validate(e, module_c, head, cfg.warm.val_episodes, max_steps=cfg.max_steps)
+            history[-1].update(val)
+            warm["rounds"].append({"round": r, "mixed_policy_success": float(np.mean([x["success"] for x in mixed])),
+                                   "samples": len(buf), **val})
+            log(f"[dagger {r}] {len(buf)} labelled steps, validation success {val['val_success']:.2f}")
+        warm["samples"] = len(buf)
 
     # 5. PPO on the frozen Module C
     p = cfg.ppo

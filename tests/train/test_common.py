@@ -1,5 +1,7 @@
 """start_run: the run set-up every train_<name> shares."""
 
+from pathlib import Path
+
 import pytest
 
 from fearl.errors import ConfigError
@@ -80,3 +82,20 @@ def test_teacher_config_shares_the_ppo_core():
     with pytest.raises(ConfigError, match="unknown key 'target_kl'"):
         from_mapping(TeacherConfig, {"target_kl": 0.1})
     assert from_mapping(TeacherConfig, {"gamma": 1}).gamma == 1.0
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[2] / "benchmarks" / "configs").glob("*.toml")),
+                         ids=lambda p: p.name)
+def test_every_benchmark_config_loads_into_the_procedure_its_first_line_names(path):
+    """Each config's first line is the command that runs it; the file must load into that procedure's config."""
+    import re
+
+    from fearl.train.common import load_config
+    from fearl.train.dagger import DAggerConfig
+    from fearl.train.ppo import PPOConfig
+    from fearl.train.sft import SFTConfig
+
+    m = re.match(r"# fearl train (\w+) (\w+) --config", path.read_text().splitlines()[0])
+    assert m, f"{path.name}: the first line must be '# fearl train PROC ENV --config ...'"
+    cls = {"ppo": PPOConfig, "sft": SFTConfig, "dagger": DAggerConfig}[m.group(1)]
+    load_config(cls, path)

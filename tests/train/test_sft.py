@@ -11,6 +11,9 @@ TINY = """
 max_steps = 12
 val_episodes = 1
 
+[module_c]
+yaw = "cos_sin"
+
 [module_c.text]
 backbone = "config"
 hidden = 16
@@ -36,6 +39,8 @@ epochs = 1
 
 [warm]
 episodes = 1
+rounds = 1
+round_episodes = 1
 max_steps = 12
 head_epochs = 2
 head_spec_warmup = 0
@@ -66,6 +71,9 @@ def test_sft_then_ppo_on_frozen_c(train_tiny):
     assert 0.0 <= t["sft_text"]["held_out_accuracy"] <= 1.0
     assert t["sft_vision"]["held_out_images"] == 2
     assert t["ppo_timesteps"] >= 32
+    rounds = t["module_s_warm_start"]["rounds"]  # DAgger of Module S on the frozen C
+    assert [r["round"] for r in rounds] == [1] and rounds[0]["samples"] > 1
+    assert t["module_s_warm_start"]["samples"] == rounds[0]["samples"]
     md = (out / "model_card.md").read_text()
     assert "SFT stages (held out)" in md and "for-all-z certificate" in md
     net = load_onnx(out / "module_s.onnx")
@@ -96,6 +104,51 @@ def test_structured_c_round_trip_and_layout(tmp_path):
     back = load_module_c(tmp_path / "c")
     assert isinstance(back, StructuredModuleC)
     assert torch.allclose(back(img, ["Go to the red region.", "Reach the blue goal region."]), z, atol=1e-6)
+
+
+def _tiny_structured(yaw):
+    from fearl.policy.config import TextConfig, VisionConfig
+    from fearl.policy.structured import StructuredCConfig, StructuredModuleC
+
+    cfg = StructuredCConfig(text=TextConfig(backbone="config", hidden=16, heads=2, intermediate=32),
+                            vision=VisionConfig(image_size=32, patch_size=16, hidden=16, layers=1, heads=2,
+                                                intermediate=32), yaw=yaw)
+    torch.manual_seed(0)
+    return StructuredModuleC(cfg, lora=False).eval()
+
+
+def test_cos_sin_yaw_reads_out_the_angle_and_has_no_jump_at_pi():
+    import math
+
+    mc = _tiny_structured("cos_sin")
+    assert mc.vision_head.out_features == 10
+    with torch.no_grad():
+        mc.vision_head.weight.zero_()
+        th = 2.5  # rad
+        mc.vision_head.bias.copy_(torch.tensor([0.0] * 8 + [math.atanh(0.5 * math.cos(th)),
+                                                            math.atanh(0.5 * math.sin(th))]))
+    img = torch.zeros(1, 32, 32, 3, dtype=torch.uint8)
+    lab = mc.labels(img).detach()
+    assert lab.shape == (1, 9) and abs(float(lab[0, 8]) - th / math.pi) < 1e-5
+    # the target yaw/pi = 0.999 and -0.999 are 0.36 degrees apart: cos_sin's loss barely differs,
+    # the angle head's target jumps from +1 to -1
+    t_pos, t_neg = torch.zeros(1, 9), torch.zeros(1, 9)
+    t_pos[0, 8], t_neg[0, 8] = 0.999, -0.999
+    with torch.no_grad():
+        d_cs = abs(float(mc.label_loss(img, t_pos)) - float(mc.label_loss(img, t_neg)))
+        angle = _tiny_structured("angle")
+        angle.vision_head.weight.zero_()
+        angle.vision_head.bias.copy_(torch.tensor([0.0] * 8 + [math.atanh(0.9)]))  # predicts yaw/pi = 0.9
+        d_angle = abs(float(angle.label_loss(img, t_pos)) - float(angle.label_loss(img, t_neg)))
+    assert d_cs < 1e-3 and d_angle > 1e-2
+
+
+def test_structured_config_rejects_an_unknown_yaw_encoding():
+    from fearl.errors import ConfigError
+    from fearl.policy.structured import StructuredCConfig
+
+    with pytest.raises(ConfigError, match="yaw"):
+        StructuredCConfig(yaw="degrees")
 
 
 def test_label_errors_units():
