@@ -100,6 +100,12 @@ def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_star
     if cex is not None or pgd_steps <= 0 or pgd_starts <= 0:
         return cex
     start = X[np.argsort(S, kind="stable")[:pgd_starts]]
-    Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps, stop=stop)
+    # one witness is enough: stop at the first unsafe score; if none of those replays, run every step
+    Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps, stop=stop, until_unsafe=True)
     Sp, _ = scores(net, Xp, A, b, sl)
-    return first_replayed(net, query, Xp, Sp)
+    cex = first_replayed(net, query, Xp, Sp)
+    if cex is None and Sp.min() < 0.0:
+        Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps, stop=stop)
+        Sp, _ = scores(net, Xp, A, b, sl)
+        cex = first_replayed(net, query, Xp, Sp)
+    return cex

@@ -163,13 +163,15 @@ def margin_and_grad(net: Network, X: np.ndarray, A: np.ndarray, b: np.ndarray, s
 
 
 def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, steps: int,
-        stop=None) -> np.ndarray:
+        stop=None, until_unsafe: bool = False) -> np.ndarray:
     """Sign-gradient descent on the unsafe score, projected into each point's box.
 
     ``lo``/``hi`` are ``(n_in,)`` or per point ``(P, n_in)``.  Step sizes go
     from 10% to 0.5% of the box width (geometric).  Returns the best point of
     each trajectory.  ``stop``: optional callable checked before every step;
     when it returns true the search ends early (with the best points so far).
+    ``until_unsafe``: also end as soon as some trajectory has an unsafe score
+    (``< 0``): a search that needs one witness has it (the caller replays it).
     """
     if steps <= 0 or X.shape[0] == 0 or A.shape[0] == 0:
         return X
@@ -179,7 +181,7 @@ def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, s
     s, g = margin_and_grad(net, X, A, b, sl)
     best_s = s.copy()
     for a in alphas:
-        if stop is not None and stop():
+        if (stop is not None and stop()) or (until_unsafe and best_s.min() < 0.0):
             break
         X = np.clip(X - a * width * np.sign(g), lo, hi)
         s, g = margin_and_grad(net, X, A, b, sl)

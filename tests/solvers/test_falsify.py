@@ -85,3 +85,24 @@ def test_config_object_and_mapping():
     assert falsify(net, q, rng=np.random.default_rng(0), config={"n_samples": 64, "pgd_steps": 40}) is not None
     with pytest.raises(ConfigError):
         falsify(net, q, rng=np.random.default_rng(0), config={"samples": 3})
+
+
+def test_pgd_until_unsafe_stops_at_the_first_unsafe_trajectory(monkeypatch):
+    from fearl.solvers import margin
+    from fearl.solvers.bounds import unsafe_rows
+
+    net = needle()
+    A, b, sl = unsafe_rows(FORB0)
+    lo, hi = np.zeros(4), np.ones(4)
+    start = np.full((4, 4), 0.6)
+    calls = []
+    real = margin.margin_and_grad
+    monkeypatch.setattr(margin, "margin_and_grad", lambda *a: calls.append(1) or real(*a))
+    full = margin.pgd(net, start, lo, hi, A, b, sl, 40)
+    n_full = len(calls)
+    calls.clear()
+    early = margin.pgd(net, start, lo, hi, A, b, sl, 40, until_unsafe=True)
+    s_early, _ = margin.scores(net, early, A, b, sl)
+    assert s_early.min() < 0.0  # it still returns an unsafe point ...
+    assert len(calls) < n_full  # ... after fewer steps
+    assert margin.scores(net, full, A, b, sl)[0].min() < 0.0
