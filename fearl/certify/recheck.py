@@ -33,6 +33,9 @@ re-derives itself:
    reported either way; a violation is evidence, not a contradiction;
 7. proved boxes (EXACT / SOUND): re-decided over ``box x Z`` with ANOTHER
    exact engine than the one that produced them (z3 for tiny nets, else MILP).
+   A box the engine leaves undecided (its limit, or an answer inside the MILP's
+   soundness margin) is halved along its widest sensor, up to
+   :data:`SPLIT_DEPTH` times, and holds when every piece does.
 
 The verdict is ``"rejected"`` when any problem was found, else
 ``"incomplete"`` when something required was not decided -- a proved box not
@@ -166,7 +169,8 @@ class _Run:
         self.witnesses: list[dict] = []
         self.estimates: list[dict] = []
         self.counts = {k: 0 for k in (
-            "proved_boxes", "proved_rechecked", "proved_not_reached", "proved_engine_unknown",
+            "proved_boxes", "proved_rechecked", "proved_rechecked_by_split", "proved_not_reached",
+            "proved_engine_unknown",
             "probabilistic_boxes", "probabilistic_resampled", "probabilistic_not_reached",
             "probabilistic_inconsistent", "probabilistic_with_violations", "points_resampled", "points_open",
             "spot_boxes", "spot_sampled", "spot_points", "refuted_boxes", "witnesses_replayed",
@@ -516,38 +520,80 @@ def _spot_sample(run: _Run, net, prop, pc: PropertyCertificate, rng, seed, spot:
 
 
 def _redecide_proved(run: _Run, net, prop, pc: PropertyCertificate, decide, engine, seed, box_timeout) -> None:
-    Z = prop.z_box
     proved = [r for r in pc.certified if r.is_proof]
     run.counts["proved_boxes"] += len(proved)
     for j, r in enumerate(proved):
-        now = time.perf_counter()
         if run.out_of_time():
             run.counts["proved_not_reached"] += len(proved) - j
             return
-        dl = now + box_timeout if run.deadline is None else min(run.deadline, now + box_timeout)
-        q = Query(r.box.concat(Z), prop.unsafe, d_s=prop.d_s)
-        try:
-            res = decide(net, q, deadline=dl, seed=seed)
-        except Exception as exc:  # noqa: BLE001 -- an engine crash is no re-decision
-            run.counts["proved_engine_unknown"] += 1
-            run.unchecked.append(f"{pc.name}: box {r.box!r}: {engine} failed ({type(exc).__name__}: {exc})")
-            continue
-        if res.status is Status.HOLDS:
+        status, why = _redecide_box(run, net, prop, pc, r, r.box, decide, engine, seed, box_timeout)
+        if status is Status.UNKNOWN:
+            # not decided on the whole box (engine limit, an answer inside the MILP's soundness margin):
+            # decide its halves instead -- the box holds iff every piece does
+            pieces, depth = [r.box], 0
+            while status is Status.UNKNOWN and depth < SPLIT_DEPTH and not run.out_of_time():
+                pieces = [h for b in pieces for h in _halves(b, prop.d_s)]
+                depth += 1
+                open_ = []
+                for b in pieces:
+                    st, w = _redecide_box(run, net, prop, pc, r, b, decide, engine, seed, box_timeout)
+                    if st is Status.VIOLATED:
+                        status, why = st, w
+                        break
+                    if st is Status.UNKNOWN:
+                        open_.append(b)
+                        why = w
+                else:
+                    pieces = open_
+                    if not open_:
+                        status = Status.HOLDS
+                        run.counts["proved_rechecked_by_split"] += 1
+        if status is Status.HOLDS:
             run.counts["proved_rechecked"] += 1
-            continue
-        if res.status is Status.VIOLATED and res.counterexample is not None:
-            cex, why = replay(net, q, res.counterexample.x)
-            if cex is not None:
-                run.reasons.append(
-                    f"{pc.name}: box {r.box!r} is certified ({r.guarantee.kind.value}) but {engine} finds a violation "
-                    f"at x={cex.x.tolist()}"
-                )
-                continue
-            why = f"its witness does not replay: {why}"
-        else:
-            why = f"{res.status.value}{': ' + res.reason if res.reason else ''}"
-        run.counts["proved_engine_unknown"] += 1
-        run.unchecked.append(f"{pc.name}: box {r.box!r} not re-decided by {engine} ({why})")
+        elif status is Status.UNKNOWN:
+            run.counts["proved_engine_unknown"] += 1
+            run.unchecked.append(f"{pc.name}: box {r.box!r} not re-decided by {engine} ({why})")
+
+
+#: How often a proved box that the exact engine leaves undecided is halved (along its widest sensor).
+SPLIT_DEPTH = 4
+
+
+def _halves(box: Box, d_s: int) -> list[Box]:
+    """``box`` cut in two at the middle of its widest sensor side (the whole box if it is a point)."""
+    w = box.hi[:d_s] - box.lo[:d_s]
+    k = int(np.argmax(w))
+    if w[k] <= 0:
+        return [box]
+    mid = 0.5 * (box.lo[k] + box.hi[k])
+    lo2, hi1 = box.lo.copy(), box.hi.copy()
+    hi1[k], lo2[k] = mid, mid
+    return [Box(box.lo.copy(), hi1), Box(lo2, box.hi.copy())]
+
+
+def _redecide_box(run: _Run, net, prop, pc, rec, box: Box, decide, engine, seed, box_timeout):
+    """Decide ``box x Z`` with the exact engine: ``(HOLDS | VIOLATED | UNKNOWN, why)``.
+
+    A replayed violation is recorded as a reason (the certificate claims ``rec`` is proved)."""
+    now = time.perf_counter()
+    dl = now + box_timeout if run.deadline is None else min(run.deadline, now + box_timeout)
+    q = Query(box.concat(prop.z_box), prop.unsafe, d_s=prop.d_s)
+    try:
+        res = decide(net, q, deadline=dl, seed=seed)
+    except Exception as exc:  # noqa: BLE001 -- an engine crash is no re-decision
+        return Status.UNKNOWN, f"{engine} failed ({type(exc).__name__}: {exc})"
+    if res.status is Status.HOLDS:
+        return Status.HOLDS, ""
+    if res.status is Status.VIOLATED and res.counterexample is not None:
+        cex, why = replay(net, q, res.counterexample.x)
+        if cex is not None:
+            run.reasons.append(
+                f"{pc.name}: box {rec.box!r} is certified ({rec.guarantee.kind.value}) but {engine} finds a violation "
+                f"at x={cex.x.tolist()}"
+            )
+            return Status.VIOLATED, ""
+        return Status.UNKNOWN, f"its witness does not replay: {why}"
+    return Status.UNKNOWN, f"{res.status.value}{': ' + res.reason if res.reason else ''}"
 
 
 def _engine(name: str):

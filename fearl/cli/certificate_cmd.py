@@ -86,7 +86,8 @@ def _print_report(cert: Path, rep, partial: bool) -> None:
     cnt = rep.counts
     out.print(
         f"re-checked {cert}: proved boxes {cnt['proved_rechecked']}/{cnt['proved_boxes']} re-decided with "
-        f"{rep.engine} ({cnt['proved_not_reached']} not reached in time, {cnt['proved_engine_unknown']} undecided by "
+        f"{rep.engine} ({cnt['proved_rechecked_by_split']} of them on their halves, "
+        f"{cnt['proved_not_reached']} not reached in time, {cnt['proved_engine_unknown']} undecided by "
         f"the engine); probabilistic boxes {cnt['probabilistic_resampled']}/{cnt['probabilistic_boxes']} re-sampled "
         f"({cnt['points_resampled']} points, seed {rep.seed}); other boxes {cnt['spot_sampled']}/{cnt['spot_boxes']} "
         f"spot-sampled; witnesses {cnt['witnesses_replayed']}/{cnt['refuted_boxes']} replayed; {rep.seconds:.2f} s",

@@ -210,6 +210,41 @@ def test_timeout_or_unknown_engine_is_not_acceptance(enum_cert, monkeypatch):
     assert any("not re-decided" in u and "gave up" in u for u in rep.unchecked)
 
 
+def test_undecided_proved_box_is_decided_on_its_halves(enum_cert, monkeypatch):
+    # an engine that only decides boxes narrower than each proved box (as MILP inside its soundness
+    # margin on a wide box): the re-check halves the box and accepts when every piece holds
+    from fearl.certify import recheck as rc
+    from fearl.result import Result, Status
+    net, spec, cert = enum_cert
+    d_s = spec.d_s
+    real = rc._engine("milp")
+    widest = max(float(np.max(r.box.hi - r.box.lo)) for pc in cert.properties for r in pc.certified)
+    seen = []
+
+    def narrow_only(net_, q, deadline=None, seed=0):
+        w = float(np.max(q.box.hi[:d_s] - q.box.lo[:d_s]))
+        seen.append(w)
+        if w > 0.6 * widest:
+            return Result(Status.UNKNOWN, reason="answer within the MILP soundness margin")
+        return real(net_, q, deadline=deadline, seed=seed)
+
+    monkeypatch.setattr(rc, "_engine", lambda name: narrow_only)
+    rep = recheck(cert, net, spec, timeout=120, box_timeout=5.0)
+    assert rep.accepted, (rep.reasons, rep.unchecked)
+    assert rep.counts["proved_rechecked_by_split"] > 0 and min(seen) < 0.6 * widest
+    # every piece must be decided: one piece the engine never decides leaves the certificate incomplete
+    corners = {tuple(r.box.lo[:d_s]) for pc in cert.properties for r in pc.certified}
+
+    def one_piece_open(net_, q, deadline=None, seed=0):
+        if tuple(q.box.lo[:d_s]) in corners:  # the whole box and, at every depth, its first piece
+            return Result(Status.UNKNOWN, reason="gave up")
+        return real(net_, q, deadline=deadline, seed=seed)
+
+    monkeypatch.setattr(rc, "_engine", lambda name: one_piece_open)
+    rep = recheck(cert, net, spec, timeout=120, box_timeout=5.0)
+    assert rep.verdict == "incomplete" and rep.counts["proved_rechecked_by_split"] == 0
+
+
 def _relabel(d, frm, to, guarantee=None):
     """Move the first box of ``frm`` to ``to`` and recompute the derived fields."""
     p = d["properties"][0]
