@@ -60,6 +60,8 @@ def select(rows, ref, args) -> list[dict]:
         rows = [r for r in rows if r["benchmark"] in args.family]
     if args.reference:
         return [r for r in rows if (r["onnx"], r["vnnlib"]) in ref]
+    if args.no_run and not args.log:
+        raise SystemExit("--no-run needs --log")
     if args.all:
         return rows
     rng = np.random.default_rng(args.seed)
@@ -137,6 +139,8 @@ def main(argv=None) -> int:
     ap.add_argument("--log", type=Path, default=None,
                     help="append each instance's result to this JSONL file as soon as it is decided; instances "
                          "already in it (same onnx, vnnlib, backend, timeout) are not run again (resumable sweeps)")
+    ap.add_argument("--no-run", action="store_true",
+                    help="with --log: only summarise what the log holds (instances not in it are counted as not run)")
     args = ap.parse_args(argv)
     bench = BenchRun("vnncomp", args)
 
@@ -148,9 +152,13 @@ def main(argv=None) -> int:
     print(f"{len(todo)} instances, backend {args.backend}, timeout {args.timeout or 'per kit'}", flush=True)
     results = []
     done = _read_log(args.log, args.backend) if args.log else {}
+    not_run: list[dict] = []
     for i, row in enumerate(todo):
         limit = float(row["timeout"]) if args.timeout is None else args.timeout
         r = done.get((row["onnx"], row["vnnlib"], limit))
+        if r is None and args.no_run:
+            not_run.append(row)
+            continue
         if r is None:
             r = run_one(KIT, row, args.backend, args.timeout, args.subprocess)
             if args.log:
@@ -198,6 +206,8 @@ def main(argv=None) -> int:
         "mode": "subprocess" if args.subprocess else "in-process (loading included, interpreter start-up not)",
         "selection": "all" if args.all else ("reference" if args.reference else f"sample {args.sample}/family"),
         "note": "timings on a shared machine are noisy; re-run on a quiet one for reporting",
+        "selected": len(todo), "not_run": len(not_run),
+        "not_run_per_family": {f: sum(1 for r in not_run if r["benchmark"] == f) for f in sorted({r["benchmark"] for r in not_run})},
         "n": len(results), "solved": sum(r["solved"] for r in results),
         "correct": sum(r["correct"] for r in results), "wrong": wrong,
         "families": summary, "reference_comparison": comparison, "instances": results,
