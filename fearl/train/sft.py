@@ -98,6 +98,10 @@ class SFTConfig:
         pi: Module S widths.
         max_steps: horizon ``T`` (paper: 500).
         val_episodes: greedy validation episodes (seeds ``900_000 + i``).
+        module_c_from: a previous ``fearl train sft`` output folder: its ``module_c/`` is
+            reused as the frozen Module C (both SFT stages skipped; ``module_c``, ``text`` and
+            ``vision`` are then ignored) and its card's SFT figures are copied.  For retraining
+            Module S alone on a Module C that is already trained.
     """
 
     seed: int = 0
@@ -112,6 +116,7 @@ class SFTConfig:
     pi: tuple[int, ...] = (32, 32)
     max_steps: int = 500
     val_episodes: int = 20
+    module_c_from: str | None = None
 
     def __post_init__(self) -> None:
         if (self.ppo.n_envs * self.ppo.n_steps) % self.ppo.batch_size:
@@ -275,15 +280,24 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     def small_env():
         return ResizeImage(make_env(env_id, max_steps=cfg.max_steps), size)
 
-    # 1-2. the two SFT stages
-    module_c = StructuredModuleC(cfg.module_c)
-    text_res = sft_text(module_c, cfg.text, g=g, log=log)
-    history.append({"stage": "sft-text", "wall_s": round(time.perf_counter() - t0, 1),
-                    "val_success": text_res["held_out_accuracy"]})
-    venv_views = small_env()
-    vision_res = sft_vision(module_c, venv_views, cfg.vision, g=g, rng=rng, log=log)
-    history.append({"stage": "sft-vision", "wall_s": round(time.perf_counter() - t0, 1),
-                    "aux": vision_res["held_out"]["mse"]})
+    # 1-2. the two SFT stages (or a Module C trained by an earlier run)
+    if cfg.module_c_from is not None:
+        src = Path(cfg.module_c_from)
+        module_c = StructuredModuleC.load(src / "module_c")
+        size = module_c.cfg.vision.image_size
+        sft_card = json.loads((src / "model_card.json").read_text())["training"]
+        text_res = {**sft_card["sft_text"], "from": str(src)}
+        vision_res = {**sft_card["sft_vision"], "from": str(src)}
+        log(f"[sft] Module C reused from {src} (both SFT stages skipped)")
+    else:
+        module_c = StructuredModuleC(cfg.module_c)
+        text_res = sft_text(module_c, cfg.text, g=g, log=log)
+        history.append({"stage": "sft-text", "wall_s": round(time.perf_counter() - t0, 1),
+                        "val_success": text_res["held_out_accuracy"]})
+        venv_views = small_env()
+        vision_res = sft_vision(module_c, venv_views, cfg.vision, g=g, rng=rng, log=log)
+        history.append({"stage": "sft-vision", "wall_s": round(time.perf_counter() - t0, 1),
+                        "aux": vision_res["held_out"]["mse"]})
 
     # 3. freeze Module C
     module_c.requires_grad_(False)

@@ -86,6 +86,20 @@ def test_sft_then_ppo_on_frozen_c(train_tiny):
     assert abs(z[0, :3].sum() - 1.0) < 1e-5  # the goal part is a distribution over the three goals
 
 
+def test_module_s_retrained_on_a_reused_module_c(train_tiny):
+    """``module_c_from``: both SFT stages skipped, the earlier run's Module C reused unchanged."""
+    from fearl.train.sft import SFTConfig, train_sft
+
+    first, out1 = train_tiny(train_sft, SFTConfig, "indoor", TINY, out_name="first")
+    toml = f'module_c_from = "{out1}"\n' + TINY.replace("[ppo]\ntotal_timesteps = 32", "[ppo]\ntotal_timesteps = 0")
+    card, out2 = train_tiny(train_sft, SFTConfig, "indoor", toml, out_name="second")
+    w1 = (out1 / "module_c" / "module_c.safetensors").read_bytes()
+    assert (out2 / "module_c" / "module_c.safetensors").read_bytes() == w1
+    t = card["training"]
+    assert t["sft_text"]["from"] == str(out1) and t["sft_vision"]["held_out"] == first["training"]["sft_vision"]["held_out"]
+    assert t["ppo_timesteps"] == 0 and (out2 / "module_s.onnx").exists()
+
+
 def test_structured_c_round_trip_and_layout(tmp_path):
     from fearl.policy.config import TextConfig, VisionConfig
     from fearl.policy.registry import load_module_c
