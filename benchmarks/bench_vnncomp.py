@@ -118,6 +118,7 @@ def _read_log(path: Path, backend: str) -> dict[tuple[str, str, float], dict]:
         for line in path.read_text().splitlines():
             if line.strip():
                 r = json.loads(line)
+                r.setdefault("mode", "in-process")
                 if r.pop("backend", None) == backend:
                     out[(r["onnx"], r["vnnlib"], float(r["timeout"]))] = r
     return out
@@ -163,7 +164,8 @@ def main(argv=None) -> int:
             r = run_one(KIT, row, args.backend, args.timeout, args.subprocess)
             if args.log:
                 with open(args.log, "a") as f:
-                    f.write(json.dumps({**r, "backend": args.backend}) + "\n")
+                    f.write(json.dumps({**r, "backend": args.backend,
+                                        "mode": "subprocess" if args.subprocess else "in-process"}) + "\n")
         results.append(r)
         tools = ref.get((row["onnx"], row["vnnlib"]), {})
         refs = "  ".join(f"{t}={res}/{s:.1f}s" for t, (res, s) in sorted(tools.items()))
