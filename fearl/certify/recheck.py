@@ -528,26 +528,10 @@ def _redecide_proved(run: _Run, net, prop, pc: PropertyCertificate, decide, engi
             return
         status, why = _redecide_box(run, net, prop, pc, r, r.box, decide, engine, seed, box_timeout)
         if status is Status.UNKNOWN:
-            # not decided on the whole box (engine limit, an answer inside the MILP's soundness margin):
-            # decide its halves instead -- the box holds iff every piece does
-            pieces, depth = [r.box], 0
-            while status is Status.UNKNOWN and depth < SPLIT_DEPTH and not run.out_of_time():
-                pieces = [h for b in pieces for h in _halves(b, prop.d_s)]
-                depth += 1
-                open_ = []
-                for b in pieces:
-                    st, w = _redecide_box(run, net, prop, pc, r, b, decide, engine, seed, box_timeout)
-                    if st is Status.VIOLATED:
-                        status, why = st, w
-                        break
-                    if st is Status.UNKNOWN:
-                        open_.append(b)
-                        why = w
-                else:
-                    pieces = open_
-                    if not open_:
-                        status = Status.HOLDS
-                        run.counts["proved_rechecked_by_split"] += 1
+            # not decided whole (engine limit, an answer inside the MILP's soundness margin): its halves
+            status, why = _redecide_by_halves(run, net, prop, pc, r, decide, engine, seed, box_timeout, why)
+            if status is Status.HOLDS:
+                run.counts["proved_rechecked_by_split"] += 1
         if status is Status.HOLDS:
             run.counts["proved_rechecked"] += 1
         elif status is Status.UNKNOWN:
@@ -557,6 +541,28 @@ def _redecide_proved(run: _Run, net, prop, pc: PropertyCertificate, decide, engi
 
 #: How often a proved box that the exact engine leaves undecided is halved (along its widest sensor).
 SPLIT_DEPTH = 4
+
+
+def _redecide_by_halves(run: _Run, net, prop, pc, rec, decide, engine, seed, box_timeout, why: str):
+    """Re-decide ``rec.box`` piece by piece, halving the open pieces up to :data:`SPLIT_DEPTH` times.
+
+    ``HOLDS`` only when every piece holds (the pieces cover the box); ``VIOLATED`` at the first
+    replayed violation; else ``UNKNOWN`` with the last reason."""
+    open_ = [rec.box]
+    for _ in range(SPLIT_DEPTH):
+        if run.out_of_time():
+            break
+        pieces, open_ = [h for b in open_ for h in _halves(b, prop.d_s)], []
+        for b in pieces:
+            st, w = _redecide_box(run, net, prop, pc, rec, b, decide, engine, seed, box_timeout)
+            if st is Status.VIOLATED:
+                return st, w
+            if st is Status.UNKNOWN:
+                open_.append(b)
+                why = w
+        if not open_:
+            return Status.HOLDS, ""
+    return Status.UNKNOWN, why
 
 
 def _halves(box: Box, d_s: int) -> list[Box]:

@@ -312,7 +312,11 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         buf = Buffer()
         e = small_env()
         expert = expert_for(e)
-        eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=lambda en: expert.act(en.unwrapped), buffer=buf,
+
+        def act(en):
+            return expert.act(en.unwrapped)
+
+        eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=act, buffer=buf,
                            max_steps=cfg.warm.max_steps) for i in range(cfg.warm.episodes)]
         fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage="warm-head", history=history,
                  t0=t0)
@@ -321,7 +325,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         # DAgger of Module S alone: the student drives (the expert with probability beta), the expert
         # labels every visited state, the head is refitted on everything (Module C stays frozen)
         for r in range(1, cfg.warm.rounds + 1):
-            mixed = [run_episode(e, seed=DAGGER_SEED0 + 1000 * r + i, expert=lambda en: expert.act(en.unwrapped),
+            mixed = [run_episode(e, seed=DAGGER_SEED0 + 1000 * r + i, expert=act,
                                  module_c=module_c, head=head, beta=cfg.warm.beta, rng=rng, buffer=buf,
                                  max_steps=cfg.warm.max_steps) for i in range(cfg.warm.round_episodes)]
             fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage=f"dagger{r}-head",
