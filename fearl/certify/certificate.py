@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping, Sequence
@@ -353,19 +354,34 @@ class Certificate:
         return json.dumps(self.to_json(), indent=1, sort_keys=False, allow_nan=False)
 
     def save(self, path: str | Path) -> Path:
+        """Write the certificate as JSON; a name ending in ``.gz`` is gzip-compressed (large
+        certificates: tens of thousands of boxes compress about 10x)."""
         path = Path(path)
         if path.parent and not path.parent.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.dumps() + "\n", encoding="utf-8")
+        data = (self.dumps() + "\n").encode("utf-8")
+        if path.suffix == ".gz":
+            import gzip
+
+            data = gzip.compress(data, compresslevel=9, mtime=0)  # mtime 0: same certificate, same bytes
+        path.write_bytes(data)
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> "Certificate":
+        """Read and validate a certificate file (``.json``, or ``.json.gz`` gzip-compressed)."""
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise CertificateError(f"{path}: cannot read certificate: {exc.strerror or exc}") from None
+            raw = path.read_bytes()
+            if raw[:2] == b"\x1f\x8b":  # gzip magic, whatever the name
+                import gzip
+
+                raw = gzip.decompress(raw)
+            text = raw.decode("utf-8")
+        except (OSError, EOFError, zlib.error) as exc:
+            raise CertificateError(f"{path}: cannot read certificate: {getattr(exc, 'strerror', None) or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise CertificateError(f"{path}: not a UTF-8 certificate: {exc.reason}") from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:

@@ -134,12 +134,13 @@ def dagger(
 @app.command("sft")
 @handle_errors
 def sft(
-    env: str = typer.Argument(..., help="indoor"),
+    env: str = typer.Argument(..., help="indoor or outdoor"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML with SFTConfig fields"),
     out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md, ...)"),
     seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
 ) -> None:
-    """SFT of the structured Module C (LM + LoRA -> goal, ViT -> labels), then PPO of Module S on it frozen."""
+    """SFT of the structured Module C (LM + LoRA -> goal, ViT -> labels), then Module S on it frozen
+    (imitation / DAgger rounds, PPO)."""
     from fearl.train.common import load_config
     from fearl.train.sft import SFTConfig, train_sft
 

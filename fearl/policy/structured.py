@@ -1,11 +1,32 @@
-"""The custom structured Module C (Indoor Navigation, paper appendix): ``z`` in ``[-1, 1]^12``.
+"""The custom structured Module C (paper appendix, Indoor Navigation): ``z`` in ``[-1, 1]^d_c``.
 
-Two supervised parts, concatenated::
+Two supervised parts, concatenated.  ``layout = "indoor"`` (``d_c = 12``, the paper's)::
 
     z = [ softmax(text_head(LM(instruction)))   (3: which goal, one-hot target)
           tanh(vision_head(ViT(image)))         (9: goal centres x/3, y/3 (6); robot x/3, y/3 (2); yaw/pi (1)) ]
 
 the same layout as :meth:`fearl.envs.indoor.IndoorNavEnv.privileged_context`.
+``layout = "outdoor"`` (``d_c = 11``; FEARL's, for the GO2 workspace whose ``s`` is
+already the pose, so ``z`` needs only the targets)::
+
+    z = [ p = softmax(text_head(LM(instruction)))   (3: which target)
+          c = tanh(vision_head(ViT(image)))         (6: target centres x/8 - 1, y/8 - 1)
+          sum_k p_k c_k                             (2: the instructed target's centre) ]
+
+the first 9 are :meth:`fearl.envs.outdoor.OutdoorNavEnv.privileged_context`'s first 9; the last
+two are a convex combination of tanh values, so in ``[-1, 1]`` too.  ``layout = "outdoor_target"``
+(``d_c = 2``) trains the same heads and emits only those last two, the instructed target's centre,
+clipped to the region targets are drawn from (``[3, 13]^2`` m, ``[-0.625, 0.625]^2`` in these
+units): every z it can emit lies in that box, so ``specs/outdoor_nav_target.spec`` declares it as Z.
+``layout = "indoor_bearing"`` (``d_c = 12``, the Indoor spec unchanged; FEARL's) trains the same
+vision head as ``"indoor"`` but hands Module S the instructed goal in the robot's frame, computed
+from Module C's own estimates (goal ``g = sum_k p_k c_k``, position ``q``, yaw ``psi``)::
+
+    z = [ p (3); goal centres / 3 (6);
+          tanh(R(-psi) (g - q) / 3) (2: forward / leftward offset, tanh of metres / 3);
+          atan2(leftward, forward) / pi (1: the bearing of the goal, 0 = straight ahead) ]
+
+so a reactive head needs no trigonometry of its own.
 The one-hot part is a softmax (values in ``[0, 1]``, so inside the spec's
 context box); the regressed part is tanh-bounded.  The language model is a
 BERT-family encoder with LoRA (:mod:`fearl.policy.text`, :mod:`fearl.policy.lora`),
@@ -39,7 +60,38 @@ from fearl.policy.vision import VisionEncoder
 
 FORMAT = "fearl-structured-c/1"
 N_GOALS = 3
-N_LABELS = 9  # goal centres (6), robot position (2), yaw (1)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What one ``layout`` of the structured Module C regresses and emits.
+
+    Attributes:
+        env: the environment (short name) it is for.
+        labels: vision-head labels (the env's ``privileged_context()[3 : 3 + labels]``).
+        d_c: length of ``z``.
+        z_layout: the layout in words (written into ``module_c.json``).
+        z_clip: ``z`` is clipped to ``[-z_clip, z_clip]``, so a spec may declare that smaller
+            context box soundly (``None``: no clip, ``z`` in ``[-1, 1]``).
+    """
+
+    env: str
+    labels: int
+    d_c: int
+    z_layout: str
+    z_clip: float | None = None
+
+
+LAYOUTS = {
+    "indoor": Layout("indoor", 9, 12, "softmax goal (3) | tanh: goal centres x/3, y/3 (6) | robot x/3, y/3 (2) | yaw/pi (1)"),
+    "indoor_bearing": Layout("indoor", 9, 12, "softmax goal (3) | tanh: goal centres x/3, y/3 (6) | instructed goal in the "
+                                    "robot frame: tanh(forward/3), tanh(leftward/3) (2) | bearing/pi (1)"),
+    # targets are drawn in [3, 13]^2 m (fearl.envs.outdoor), i.e. [-0.625, 0.625]^2 in z's units x/8 - 1
+    "outdoor_target": Layout("outdoor", 6, 2, "instructed target centre = clip(sum_k softmax_k * tanh centre_k, "
+                                               "-0.625, 0.625): x/8-1, y/8-1 (2)", z_clip=0.625),
+    "outdoor": Layout("outdoor", 6, 11, "softmax target (3) | tanh: target centres x/8-1, y/8-1 (6) | "
+                             "instructed target centre = sum_k softmax_k * centre_k (2)"),
+}
 
 
 def _vision_default() -> VisionConfig:
@@ -54,39 +106,56 @@ class StructuredCConfig:
         text: the language model (default all-MiniLM-L6-v2, offline).
         vision: the ViT (random init from config by default; a folder loads weights).
         lora: LoRA settings for the language model's SFT (``vision`` is ignored: the ViT trains fully).
-        yaw: how the vision head regresses the yaw: ``"angle"`` (one tanh output trained on
-            ``yaw / pi``) or ``"cos_sin"`` (two tanh outputs trained on ``(cos yaw, sin yaw)``,
-            read out as ``atan2(sin, cos) / pi``).  Either way ``z[11] = yaw / pi``; ``cos_sin``
-            has no jump at ``yaw = +-pi``, where ``angle``'s target flips from -1 to 1.
+        yaw: (``layout = "indoor"``) how the vision head regresses the yaw: ``"angle"`` (one tanh
+            output trained on ``yaw / pi``) or ``"cos_sin"`` (two tanh outputs trained on
+            ``(cos yaw, sin yaw)``, read out as ``atan2(sin, cos) / pi``).  Either way
+            ``z[11] = yaw / pi``; ``cos_sin`` has no jump at ``yaw = +-pi``, where ``angle``'s
+            target flips from -1 to 1.
+        layout: ``"indoor"`` (``d_c = 12``), ``"indoor_bearing"`` (``d_c = 12``, same labels) or
+            ``"outdoor"`` (``d_c = 11``) or ``"outdoor_target"`` (``d_c = 2``, same labels): see the
+            module docstring.
     """
 
     text: TextConfig = field(default_factory=TextConfig)
     vision: VisionConfig = field(default_factory=_vision_default)
     lora: LoRASettings = field(default_factory=LoRASettings)
     yaw: str = "angle"
+    layout: str = "indoor"
 
     def __post_init__(self) -> None:
+        problems = []
         if self.yaw not in ("angle", "cos_sin"):
-            raise ConfigError(f"StructuredCConfig: yaw must be 'angle' or 'cos_sin', got {self.yaw!r}")
+            problems.append(f"yaw must be 'angle' or 'cos_sin', got {self.yaw!r}")
+        if self.layout not in LAYOUTS:
+            problems.append(f"layout must be one of {sorted(LAYOUTS)}, got {self.layout!r}")
+        elif LAYOUTS[self.layout].env != "indoor" and self.yaw != "angle":
+            problems.append(f"yaw applies to layout 'indoor' only (layout {self.layout!r} regresses no yaw)")
+        if problems:
+            raise ConfigError("StructuredCConfig: " + "; ".join(problems))
+
+    @property
+    def d_c(self) -> int:
+        """Length of ``z``."""
+        return LAYOUTS[self.layout].d_c
 
 
 class StructuredModuleC(nn.Module):
-    """``(images, instructions) -> z`` with ``z = [goal one-hot (3); labels (9)]``, ``d_c = 12``.
+    """``(images, instructions) -> z`` in the config's ``layout`` (``d_c`` 12 indoor, 11 outdoor).
 
     Args:
         cfg: the :class:`StructuredCConfig`.
         lora: put LoRA adapters on the language model now (SFT; loading re-applies them).
     """
 
-    d_c = N_GOALS + N_LABELS
-
     def __init__(self, cfg: StructuredCConfig = StructuredCConfig(), *, lora: bool = True):
         super().__init__()
         self.cfg = cfg
+        self.d_c = cfg.d_c
+        self.n_labels = LAYOUTS[cfg.layout].labels
         self.text = TextEncoder(cfg.text)
         self.text_head = nn.Linear(self.text.dim, N_GOALS)
         self.vision = VisionEncoder(cfg.vision, 1)
-        self.vision_head = nn.Linear(self.vision.dim, N_LABELS + (cfg.yaw == "cos_sin"))
+        self.vision_head = nn.Linear(self.vision.dim, self.n_labels + (cfg.yaw == "cos_sin"))
         self.lora_params = 0
         self.has_lora = False
         if lora:
@@ -98,19 +167,20 @@ class StructuredModuleC(nn.Module):
         return self.text_head(self.text(texts))
 
     def _label_outputs(self, images: torch.Tensor) -> torch.Tensor:
-        """The vision head's tanh outputs ``(B, 9)`` (``yaw = "angle"``) or ``(B, 10)`` (``"cos_sin"``)."""
+        """The vision head's tanh outputs ``(B, n_labels)``, one more with ``yaw = "cos_sin"``."""
         cond = torch.zeros(images.shape[0], 1)
         return torch.tanh(self.vision_head(self.vision(images, cond)))
 
     def labels(self, images: torch.Tensor) -> torch.Tensor:
-        """Image labels ``(B, 9)`` in ``[-1, 1]``: goal centres / 3, robot position / 3, yaw / pi."""
+        """Image labels ``(B, n_labels)`` in ``[-1, 1]`` (indoor: goal centres / 3, robot position / 3,
+        yaw / pi; outdoor: target centres / 8 - 1)."""
         o = self._label_outputs(images)
         if self.cfg.yaw == "angle":
             return o
         return torch.cat([o[:, :8], (torch.atan2(o[:, 9], o[:, 8]) / math.pi)[:, None]], dim=1)
 
     def label_loss(self, images: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """MSE of the vision head against labels ``target`` ``(B, 9)`` in :meth:`labels`' layout.
+        """MSE of the vision head against labels ``target`` ``(B, n_labels)`` in :meth:`labels`' layout.
 
         With ``yaw = "cos_sin"`` the yaw target ``target[:, 8] * pi`` is compared as ``(cos, sin)``.
         """
@@ -121,8 +191,38 @@ class StructuredModuleC(nn.Module):
         return nn.functional.mse_loss(o, target)
 
     def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
-        """``z`` ``(B, 12)`` (``s`` is accepted for the common Module C interface and not read)."""
-        return torch.cat([torch.softmax(self.goal_logits(texts), dim=1), self.labels(images)], dim=1)
+        """``z`` ``(B, d_c)`` (``s`` is accepted for the common Module C interface and not read)."""
+        p, c = torch.softmax(self.goal_logits(texts), dim=1), self.labels(images)
+        if self.cfg.layout == "indoor":
+            return torch.cat([p, c], dim=1)
+        goal = (p[:, :, None] * c[:, : 2 * N_GOALS].reshape(-1, N_GOALS, 2)).sum(1)
+        if self.cfg.layout == "outdoor":
+            return torch.cat([p, c, goal], dim=1)
+        if self.cfg.layout == "outdoor_target":
+            clip = LAYOUTS["outdoor_target"].z_clip
+            return goal.clamp(-clip, clip)
+        d, yaw = goal - c[:, 6:8], c[:, 8] * math.pi  # indoor_bearing: the goal in the robot's frame
+        fwd = d[:, 0] * torch.cos(yaw) + d[:, 1] * torch.sin(yaw)
+        left = -d[:, 0] * torch.sin(yaw) + d[:, 1] * torch.cos(yaw)
+        rel = torch.stack([torch.tanh(fwd), torch.tanh(left), torch.atan2(left, fwd) / math.pi], dim=1)
+        return torch.cat([p, c[:, :6], rel], dim=1)
+
+    def with_layout(self, layout: str) -> "StructuredModuleC":
+        """This Module C (same weights) read out in another ``layout`` with the same vision labels.
+
+        Raises:
+            ConfigError: ``layout`` regresses different labels.
+        """
+        import copy
+        from dataclasses import replace
+
+        if LAYOUTS[layout].labels != self.n_labels:
+            raise ConfigError(f"layout {layout!r} needs {LAYOUTS[layout].labels} vision labels, this Module C "
+                              f"regresses {self.n_labels} (layout {self.cfg.layout!r})")
+        other = copy.deepcopy(self)
+        other.cfg = replace(self.cfg, layout=layout)
+        other.d_c = other.cfg.d_c
+        return other
 
     # ---------------------------------------------------------------- files
     def _text_base_keys(self) -> set[str]:
@@ -144,7 +244,7 @@ class StructuredModuleC(nn.Module):
                 "text_base_digest": _digest({k: sd[k] for k in sorted(skip)}) if skip else None,
                 "weights_sha256": hashlib.sha256((out / WEIGHTS_FILE).read_bytes()).hexdigest(),
                 "parameters": int(sum(p.numel() for p in self.parameters())),
-                "z_layout": "softmax goal (3) | tanh: goal centres x/3, y/3 (6) | robot x/3, y/3 (2) | yaw/pi (1)"}
+                "z_layout": LAYOUTS[self.cfg.layout].z_layout}
         (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")
         return out
 

@@ -1,7 +1,8 @@
 """Certified (IBP) training term: make Module S provably safe for EVERY context z.
 
 Sampling ``z`` (even adversarially) trains a network that is safe for typical
-contexts; the verifiers, however, quantify over all of ``Z = [-1, 1]^d_c``.
+contexts; the verifiers, however, quantify over all of the spec's context box ``Z``
+(``[-1, 1]^d_c`` unless the spec declares other bounds).
 This term bounds the network soundly with interval bound propagation (IBP,
 Gowal et al. 2018) over random sub-boxes ``B`` of each property's precondition
 times the **whole** context box ``Z`` and penalises
@@ -12,8 +13,8 @@ i.e. it asks that on all of ``B x Z`` some allowed action provably beats every
 forbidden one.  When the loss is 0 for a sub-box, IBP (and so CROWN, which is
 at least as tight after intersection) proves the box safe for all z.
 
-The context radius is ramped from 0 to 1 (the usual IBP curriculum), so the
-task is learnt first.  torch is imported lazily by the caller.
+The context radius ``r`` is ramped from 0 to 1 (the usual IBP curriculum), so the
+task is learnt first: radius ``r`` bounds over ``Z`` shrunk by ``r`` about its centre.  torch is imported lazily by the caller.
 """
 
 from __future__ import annotations
@@ -40,6 +41,14 @@ class IBPSpecLoss:
         self.d_z = d_z
         self.samples = samples
         self.min_log2, self.max_log2 = min_log2, max_log2
+        # the spec's context box Z (first d_z coordinates): z_radius r trains on zc +- r zh
+        zb = spec.z_box
+        z_lo = np.asarray(zb.lo, dtype=np.float64)[:d_z] if zb.dim else np.zeros(0)
+        z_hi = np.asarray(zb.hi, dtype=np.float64)[:d_z] if zb.dim else np.zeros(0)
+        if len(z_lo) != d_z:
+            raise ValueError(f"IBPSpecLoss: d_z {d_z} exceeds the spec's context dimension {zb.dim}")
+        self.zc = torch.tensor((z_lo + z_hi) / 2, dtype=torch.float64)
+        self.zh = torch.tensor((z_hi - z_lo) / 2, dtype=torch.float64)
         n = spec.n_outputs
         self.props = []
         for p in spec.properties:
@@ -58,12 +67,17 @@ class IBPSpecLoss:
             hi = torch.tensor(np.stack([b.hi for b in p.sensor_boxes]), dtype=torch.float64)
             self.props.append((lo, hi, C))
 
+    def z_bounds(self, n: int, z_radius: float):
+        """``(lo, hi)`` of the context part, ``zc -+ r zh`` (``Z`` itself at ``r = 1``), each ``(n, d_z)``."""
+        r = float(z_radius)
+        return ((self.zc - r * self.zh).expand(n, self.d_z), (self.zc + r * self.zh).expand(n, self.d_z))
+
     def upper_gaps(self, linears, s_lo, s_hi, z_radius: float, C):
-        """IBP upper bounds of ``C y`` over ``[s_lo, s_hi] x [-r, r]^d_z``: shape ``(N, F, A)``."""
+        """IBP upper bounds of ``C y`` over ``[s_lo, s_hi] x`` (``Z`` shrunk about its centre by ``r``):
+        shape ``(N, F, A)``."""
         t = self.torch
-        n = s_lo.shape[0]
-        zr = t.full((n, self.d_z), float(z_radius), dtype=t.float64)
-        lo, hi = t.cat([s_lo, -zr], 1), t.cat([s_hi, zr], 1)
+        zl, zu = self.z_bounds(s_lo.shape[0], z_radius)
+        lo, hi = t.cat([s_lo, zl], 1), t.cat([s_hi, zu], 1)
         for lin in linears[:-1]:
             mid, rad = (lo + hi) / 2, (hi - lo) / 2
             mid = mid @ lin.weight.T + lin.bias
@@ -80,8 +94,8 @@ class IBPSpecLoss:
         linear back-substitution from the spec rows; Zhang et al. 2020).  Shape ``(N, F, A)``."""
         t = self.torch
         n = s_lo.shape[0]
-        zr = t.full((n, self.d_z), float(z_radius), dtype=t.float64)
-        x_lo, x_hi = t.cat([s_lo, -zr], 1), t.cat([s_hi, zr], 1)
+        zl, zu = self.z_bounds(n, z_radius)
+        x_lo, x_hi = t.cat([s_lo, zl], 1), t.cat([s_hi, zu], 1)
         pre = []  # IBP pre-activation bounds of every hidden layer
         lo, hi = x_lo, x_hi
         for lin in linears[:-1]:

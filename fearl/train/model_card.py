@@ -71,6 +71,7 @@ def build(*, env_id: str, spec_path: str, module_c, onnx_path: Path, cfg: dict, 
                      "sha256": _sha256(onnx_path)},
         "module_c": {"folder": "module_c", "text_backbone": meta["text_source"],
                      "vision_backbone": meta["vision_source"], "lora": meta["lora"], "d_c": module_c.d_c,
+                     "z": meta.get("z_layout", "adapter z = tanh(W h + b)"),
                      "parameters": meta["parameters"], "weights_sha256": meta["weights_sha256"]},
         "config": cfg,
         "training": training,
@@ -114,19 +115,24 @@ def render(card: dict) -> str:
         "| field | value |",
         "|---|---|",
         f"| Module C | text: {mc['text_backbone']}; vision: ViT, {mc['vision_backbone']}; "
-        f"adapter z = tanh(W h + b), d_c = {mc['d_c']}; {mc['parameters']} parameters |",
+        f"{mc.get('z', 'adapter z = tanh(W h + b)')}, d_c = {mc['d_c']}; {mc['parameters']} parameters |",
         f"| LoRA | {mc['lora']} |",
         f"| Module S | {ms['architecture']} (`{ms['file']}`, digest `{ms['digest'][:16]}...`) |",
         f"| spec | `{card['spec']}` |",
         f"| procedure | {t['procedure']}"
         + (" after a warm start (BC + DAgger of the whole policy from the privileged expert)" if t.get("warm_start")
            else "") + " |",
-        f"| PPO timesteps | {t.get('ppo_timesteps')} (best validation checkpoint at {t.get('best_checkpoint_step')}) |",
-        f"| throughput | {t.get('env_steps_per_s')} env-steps/s with Module C in the loop, "
-        f"{t.get('threads')} torch thread(s) |",
-        f"| wall time | warm start {sec.get('warm_start')} s, PPO {sec.get('ppo')} s, total {sec.get('total')} s |",
-        f"| validation (seeds 900000+) | success {_pct(t.get('final_validation', {}).get('val_success'))} |",
     ]
+    if t.get("ppo_timesteps"):
+        lines += [f"| PPO timesteps | {t.get('ppo_timesteps')} (best validation checkpoint at "
+                  f"{t.get('best_checkpoint_step')}) |",
+                  f"| throughput | {t.get('env_steps_per_s')} env-steps/s with Module C in the loop, "
+                  f"{t.get('threads')} torch thread(s) |"]
+    lines += [f"| wall time | {', '.join(f'{k} {v} s' for k, v in sec.items())} ({t.get('threads')} torch "
+              f"thread(s)) |",
+              f"| validation (seeds 900000+) | success {_pct(t.get('final_validation', {}).get('val_success'))} |"]
+    if (t.get("sft_vision") or {}).get("from"):
+        lines.append(f"| Module C | reused from `{t['sft_vision']['from']}` (its SFT figures below) |")
     w = t.get("warm_start")
     if w:
         lines += ["", "## Warm start", "",
@@ -139,10 +145,30 @@ def render(card: dict) -> str:
                   "|---|---|---|---|"]
         lines += [f"| {r['round']} | {_pct(r['mixed_policy_success'])} | {r['samples']} | {_pct(r['val_success'])} |"
                   for r in w["rounds"]]
+    ws = t.get("module_s_warm_start")
+    if ws:
+        lab = ws.get("labeller") or {"kind": "scripted expert"}
+        certified = ((card.get("config") or {}).get("certified") or {}).get("weight", 1.0) > 0
+        fit = "the certified head stage" if certified else "a head fit WITHOUT the certified term"
+        lines += ["", "## Module S on the frozen Module C", "",
+                  f"Labeller: {lab['kind']}; {ws['expert_episodes']} of its episodes (success "
+                  f"{_pct(ws['expert_success'])}), then DAgger rounds of Module S alone, each followed by "
+                  f"{fit}; {ws['samples']} labelled states in all; round "
+                  f"{ws.get('kept_round', '-')} kept (best validation).", "",
+                  "| round | mixed-policy success | samples | validation success |", "|---|---|---|---|"]
+        lines += [f"| {r['round']} | {_pct(r['mixed_policy_success'])} | {r['samples']} | {_pct(r['val_success'])} |"
+                  for r in ws.get("rounds", [])]
     fc = t.get("final_certified_repair")
     if fc:
-        lines += ["", f"Final certified repair: {fc['steps']} CROWN-IBP steps, loss {fc['loss']:.4g}, sampled "
-                      f"certified share {_pct(fc['certified_share_sampled'])} (a training signal, not a proof)."]
+        how = ""
+        if fc.get("finished") is False:
+            how = (f" It did not finish (validation success {_pct(fc['val_success_before'])} before, "
+                   f"{_pct(fc['val_success_after'])} after): the "
+                   f"{'repaired' if fc['kept'] else 'pre-repair'} head was kept.")
+        loss = "-" if fc["loss"] is None else f"{fc['loss']:.4g}"
+        lines += ["", f"Final certified repair: {fc['steps']} CROWN-IBP steps, loss {loss}, sampled certified "
+                      f"share {_pct(fc['certified_share_sampled'])} of the exported head (a training signal, "
+                      f"not a proof).{how}"]
     if card.get("notes"):  # procedure-specific sections (DAgger rounds, SFT accuracies, ...)
         lines += ["", *card["notes"]]
     ev = card.get("evaluation")

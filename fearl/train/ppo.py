@@ -323,21 +323,12 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
 
     # 5. final certified repair, export
     final_cert = None
-    if cert is not None:
-        opt = torch.optim.Adam(sb3_head.parameters(), lr=cfg.certified.lr)
-        clean = 0
-        for i in range(cfg.certified.final_steps):
-            loss = cert(sb3_head, 1.0)
-            clean = clean + 1 if float(loss.detach()) == 0.0 else 0
-            if clean >= 20:
-                break
-            opt.zero_grad()
-            loss.float().backward()
-            opt.step()
-        final_cert = {"steps": i + 1, "loss": float(loss.detach()),
-                      "certified_share_sampled": cert.share(sb3_head, n=2048)}
-        log(f"[repair] {final_cert}")
     module_c.eval()
+    if cert is not None:
+        final_cert = certified_repair(
+            sb3_head, cert, steps=cfg.certified.final_steps, lr=cfg.certified.lr,
+            success=lambda: validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)["val_success"])
+        log(f"[repair] {final_cert}")
     final_val = validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)
     history.append({"stage": "final", "wall_s": round(time.perf_counter() - t0, 1), **final_val,
                     **({"certified_share_sampled": final_cert["certified_share_sampled"]} if final_cert else {})})
@@ -362,6 +353,57 @@ def train_ppo(env: str, cfg: PPOConfig, out: str | Path, *, log: Callable[[str],
     model_card.write(card, out)
     log(f"done in {wall:.0f} s -> {out}")
     return card
+
+
+REPAIR_CLEAN_STEPS = 20  # consecutive zero-loss steps that end the final repair as finished
+
+
+def certified_repair(head, cert, *, steps: int, lr: float, success: Callable[[], float]) -> dict:
+    """The final certified repair of Module S: Adam on the CROWN-IBP term alone until its sampled loss
+    stays 0 for :data:`REPAIR_CLEAN_STEPS` steps, or ``steps`` run out.
+
+    A repair that finishes is kept (it is what makes the head certifiable).  One that does not
+    finish has traded task success for a head that is still not certified: it is kept only when
+    ``success()`` (greedy validation success of ``head``) did not fall; otherwise the head is
+    restored to its state before the repair.
+
+    Args:
+        head: Module S (changed in place).
+        cert: the :class:`~fearl.train.certified.CertifiedTerm` (``cert(head, 1.0)`` is the loss).
+        steps: the most Adam steps.
+        lr: their learning rate.
+        success: validation success of ``head`` as it is now.
+
+    Returns:
+        ``steps``, ``loss``, ``finished``, ``kept``, ``certified_share_sampled`` (of the exported
+        head), and for an unfinished repair ``val_success_before`` / ``val_success_after``.
+    """
+    import torch
+
+    before = copy.deepcopy(head.state_dict())
+    opt = torch.optim.Adam(head.parameters(), lr=lr)
+    clean = i = 0
+    loss = None
+    for i in range(steps):
+        loss = cert(head, 1.0)
+        clean = clean + 1 if float(loss.detach()) == 0.0 else 0
+        if clean >= REPAIR_CLEAN_STEPS:
+            break
+        opt.zero_grad()
+        loss.float().backward()
+        opt.step()
+    out = {"steps": i + 1 if steps else 0, "loss": None if loss is None else float(loss.detach()),
+           "finished": clean >= REPAIR_CLEAN_STEPS, "kept": True}
+    if not out["finished"]:
+        repaired = copy.deepcopy(head.state_dict())
+        ok_after = success()
+        head.load_state_dict(before)
+        ok_before = success()
+        out.update(val_success_before=ok_before, val_success_after=ok_after, kept=ok_after >= ok_before)
+        if out["kept"]:
+            head.load_state_dict(repaired)
+    out["certified_share_sampled"] = cert.share(head, n=2048)
+    return out
 
 
 def _no_spec(cfg: ImitationConfig) -> ImitationConfig:

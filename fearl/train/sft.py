@@ -1,20 +1,22 @@
-"""``fearl train sft indoor``: SFT of the structured Module C, then PPO of Module S on the frozen Module C.
+"""``fearl train sft indoor|outdoor``: SFT of the structured Module C, then Module S on the frozen Module C.
 
-The loop, top to bottom (paper appendix, Indoor Navigation, custom Module C):
+The loop, top to bottom (paper appendix, Indoor Navigation, custom Module C; Outdoor uses the
+same stages with the ``"outdoor"`` layout of :mod:`fearl.policy.structured`):
 
 1. **language SFT**: the BERT-family LM with LoRA + a 3-way head, cross-entropy on
    instruction -> goal index; instruction templates listed in
    ``text.held_out_templates`` are never trained on and give the held-out accuracy;
-2. **vision SFT**: the ViT + a 9-output head, MSE on simulator image -> labels
-   (goal centres, robot position, yaw; :meth:`IndoorNavEnv.privileged_context`)
-   over random layouts and poses; held-out layouts (validation seeds) give the
-   errors in metres / degrees;
-3. Module C frozen: ``z = [softmax goal (3); tanh labels (9)]`` is computed once per
-   env step inside the env wrapper (:class:`FrozenContext`), so PPO's updates never
-   run Module C;
-4. optional warm start of Module S by imitation of the scripted expert on the
+2. **vision SFT**: the ViT + a label head, MSE on simulator image -> labels
+   (the env's ``privileged_context()[3:]``: Indoor goal centres, robot position, yaw;
+   Outdoor target centres) over random layouts and poses; held-out layouts
+   (validation seeds) give the errors in metres / degrees;
+3. Module C frozen: ``z`` is computed once per env step inside the env wrapper
+   (:class:`FrozenContext`), so PPO's updates never run Module C;
+4. optional warm start of Module S by imitation of the labeller (the scripted expert,
+   or with ``labeller = "teacher"`` the PPO teacher of :mod:`fearl.train.teacher`) on the
    cached ``[s; z]`` (CE + CROWN-IBP, :func:`fearl.train.imitation.fit_head`), then
-   ``warm.rounds`` DAgger rounds of Module S alone (the student drives, the expert labels);
+   ``warm.rounds`` DAgger rounds of Module S alone (the student drives, the labeller
+   labels); the head with the best greedy validation success is kept;
 5. SB3 PPO (``MlpPolicy`` on ``[s; z]``, ReLU, the policy head IS Module S) with
    the CROWN-IBP steps after each update (:mod:`fearl.train.ppo`);
 6. export ``module_c/`` (structured), ``module_s.onnx``, curve, config and card.
@@ -36,15 +38,20 @@ from gymnasium import spaces
 
 from fearl.config import to_dict
 from fearl.errors import ConfigError
-from fearl.policy.structured import StructuredCConfig
+from fearl.policy.structured import LAYOUTS, StructuredCConfig
 from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
+from fearl.train.teacher import TeacherConfig
+
+SFT_ENVS = ("indoor", "outdoor")  # env -> its structured Module C layout (same name)
+LABELLERS = ("expert", "teacher")
 
 
 @dataclass(frozen=True)
 class TextSFT:
-    """Language SFT. ``held_out_templates``: indices into :data:`fearl.envs.prompts.INDOOR_TEMPLATES`."""
+    """Language SFT. ``held_out_templates``: indices into the env's templates
+    (:data:`fearl.envs.prompts.INDOOR_TEMPLATES` / ``OUTDOOR_TEMPLATES``)."""
 
     epochs: int = 40
     lr: float = 1e-3
@@ -88,11 +95,16 @@ class SFTConfig:
 
     Attributes:
         seed, threads, spec: as in PPO.
-        module_c: the structured Module C.
+        module_c: the structured Module C (its ``layout`` must name the env).
         text, vision: the two SFT stages.
-        warm: the expert imitation of Module S on the frozen C (``episodes`` expert
-            episodes, ``head_*`` the certified head stage, then ``rounds`` DAgger rounds of
-            ``round_episodes`` each with ``beta``; ``episodes = 0`` skips it).
+        warm: the imitation of Module S on the frozen C (``episodes`` labeller episodes,
+            ``head_*`` the certified head stage, then ``rounds`` DAgger rounds of
+            ``round_episodes`` each with ``beta``; ``episodes = 0`` skips it).  With
+            ``val_episodes > 0`` each fit is validated and the best head goes on.
+        labeller: who acts and labels in ``warm``: ``"expert"`` (the env's scripted privileged
+            expert) or ``"teacher"`` (Outdoor: the low-dim PPO teacher, loaded from
+            ``teacher_path`` or trained first with ``teacher``).
+        teacher, teacher_path: the PPO teacher (``labeller = "teacher"`` only).
         ppo: PPO on the frozen C (``total_timesteps = 0`` skips it).
         certified: the CROWN-IBP settings.
         pi: Module S widths.
@@ -102,6 +114,8 @@ class SFTConfig:
             reused as the frozen Module C (both SFT stages skipped; ``module_c``, ``text`` and
             ``vision`` are then ignored) and its card's SFT figures are copied.  For retraining
             Module S alone on a Module C that is already trained.
+        module_c_layout: with ``module_c_from``: read the reused Module C out in this layout
+            (same weights, same vision labels: ``"indoor_bearing"`` on an ``"indoor"`` Module C).
     """
 
     seed: int = 0
@@ -117,10 +131,22 @@ class SFTConfig:
     max_steps: int = 500
     val_episodes: int = 20
     module_c_from: str | None = None
+    module_c_layout: str | None = None
+    labeller: str = "expert"
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    teacher_path: str | None = None
 
     def __post_init__(self) -> None:
+        problems = []
         if (self.ppo.n_envs * self.ppo.n_steps) % self.ppo.batch_size:
-            raise ConfigError(f"SFTConfig: ppo.batch_size {self.ppo.batch_size} must divide n_envs * n_steps")
+            problems.append(f"ppo.batch_size {self.ppo.batch_size} must divide n_envs * n_steps")
+        if self.labeller not in LABELLERS:
+            problems.append(f"labeller must be one of {LABELLERS}, got {self.labeller!r}")
+        if self.module_c_layout is not None and (self.module_c_from is None or self.module_c_layout not in LAYOUTS):
+            problems.append(f"module_c_layout needs module_c_from and one of {sorted(LAYOUTS)}, "
+                            f"got {self.module_c_layout!r}")
+        if problems:
+            raise ConfigError("SFTConfig: " + "; ".join(problems))
 
 
 class FrozenContext(gym.ObservationWrapper):
@@ -145,22 +171,22 @@ class FrozenContext(gym.ObservationWrapper):
 
 
 # ---------------------------------------------------------------- SFT stages
-def text_split(held_out: tuple[int, ...]) -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
-    """``(train, held_out)`` instruction -> goal pairs over the Indoor templates."""
-    from fearl.envs.prompts import GOAL_COLORS, INDOOR_TEMPLATES
+def text_split(held_out: tuple[int, ...], env: str = "indoor") -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
+    """``(train, held_out)`` instruction -> goal pairs over ``env``'s templates (template order)."""
+    from fearl.envs.prompts import GOAL_COLORS, instructions
 
     train, test = [], []
-    for k, tpl in enumerate(INDOOR_TEMPLATES):
-        for g, color in enumerate(GOAL_COLORS):
-            (test if k in held_out else train).append((tpl.format(color=color), g))
+    for k in range(len(instructions(env, 0))):
+        for g in range(len(GOAL_COLORS)):
+            (test if k in held_out else train).append((instructions(env, g)[k], g))
     return train, test
 
 
-def sft_text(module_c, cfg: TextSFT, *, g, log: Callable[[str], None]) -> dict:
+def sft_text(module_c, cfg: TextSFT, *, env: str, g, log: Callable[[str], None]) -> dict:
     """Cross-entropy SFT of LoRA + the goal head; returns train / held-out accuracy."""
     import torch
 
-    train, test = text_split(cfg.held_out_templates)
+    train, test = text_split(cfg.held_out_templates, env)
     if not train:
         raise ConfigError("text SFT: every template is held out")
     params = [p for p in list(module_c.text.parameters()) + list(module_c.text_head.parameters()) if p.requires_grad]
@@ -192,24 +218,38 @@ def sft_text(module_c, cfg: TextSFT, *, g, log: Callable[[str], None]) -> dict:
     return out
 
 
-def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random.Generator):
-    """Images and labels (``privileged_context()[3:12]``) over random layouts and random-walk poses."""
+def walk_probabilities(n_actions: int) -> list[float]:
+    """The random walk's action distribution: Indoor's 3 actions (forward, left, right) favour
+    driving forward; otherwise uniform."""
+    return [0.3, 0.3, 0.4] if n_actions == 3 else [1.0 / n_actions] * n_actions
+
+
+def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random.Generator, n_labels: int = 9):
+    """Images and labels (``privileged_context()[3 : 3 + n_labels]``) over random layouts and random-walk poses."""
     imgs, labels = [], []
+    p = walk_probabilities(int(env.action_space.n))
     for i in range(layouts):
         obs, _ = env.reset(seed=seed0 + i)
         for k in range(per_layout):
             imgs.append(np.asarray(obs["image"]))
-            labels.append(np.asarray(env.unwrapped.privileged_context()[3:], dtype=np.float32))
+            labels.append(np.asarray(env.unwrapped.privileged_context()[3 : 3 + n_labels], dtype=np.float32))
             for _ in range(int(rng.integers(1, 6))):
-                obs, _, term, trunc, _ = env.step(int(rng.choice(3, p=[0.3, 0.3, 0.4])))
+                obs, _, term, trunc, _ = env.step(int(rng.choice(len(p), p=p)))
                 if term or trunc:
                     obs, _ = env.reset(seed=seed0 + i)  # same layout, start pose again
                     break
     return np.stack(imgs), np.stack(labels)
 
 
-def label_errors(pred: np.ndarray, target: np.ndarray) -> dict:
-    """Held-out errors: goal-centre and position error in metres, yaw error in degrees (circular)."""
+def label_errors(pred: np.ndarray, target: np.ndarray, env: str = "indoor") -> dict:
+    """Held-out errors: goal-centre (and, Indoor, position) error in metres, yaw error in degrees (circular)."""
+    if env == "outdoor":
+        from fearl.envs.outdoor import SIZE
+
+        gp, gt = pred[:, :6].reshape(-1, 3, 2) * SIZE / 2, target[:, :6].reshape(-1, 3, 2) * SIZE / 2
+        return {"goal_centre_error_m": float(np.linalg.norm(gp - gt, axis=2).mean()),
+                "goal_centre_error_p90_m": float(np.quantile(np.linalg.norm(gp - gt, axis=2), 0.9)),
+                "mse": float(np.mean((pred - target) ** 2))}
     from fearl.envs.indoor_world import ARENA_HALF
 
     gp, gt = pred[:, :6].reshape(-1, 3, 2) * ARENA_HALF, target[:, :6].reshape(-1, 3, 2) * ARENA_HALF
@@ -221,12 +261,14 @@ def label_errors(pred: np.ndarray, target: np.ndarray) -> dict:
             "yaw_error_deg": float(np.degrees(dyaw).mean()), "mse": float(np.mean((pred - target) ** 2))}
 
 
-def sft_vision(module_c, env, cfg: VisionSFT, *, g, rng, log: Callable[[str], None]) -> dict:
-    """MSE SFT of the ViT + label head; returns held-out errors (and those of predicting the mean)."""
+def sft_vision(module_c, env, cfg: VisionSFT, *, name: str, g, rng, log: Callable[[str], None]) -> dict:
+    """MSE SFT of the ViT + label head; returns held-out errors (and those of predicting the mean).
+
+    ``name``: the env's short name (picks the error units of :func:`label_errors`)."""
     import torch
 
-    img, lab = collect_views(env, cfg.layouts, cfg.states_per_layout, STATE_SEED0, rng)
-    vimg, vlab = collect_views(env, cfg.val_layouts, cfg.states_per_layout, VAL_SEED0, rng)
+    img, lab = collect_views(env, cfg.layouts, cfg.states_per_layout, STATE_SEED0, rng, module_c.n_labels)
+    vimg, vlab = collect_views(env, cfg.val_layouts, cfg.states_per_layout, VAL_SEED0, rng, module_c.n_labels)
     params = list(module_c.vision.parameters()) + list(module_c.vision_head.parameters())
     opt = torch.optim.Adam(params, lr=cfg.lr)
     n = len(lab)
@@ -245,8 +287,8 @@ def sft_vision(module_c, env, cfg: VisionSFT, *, g, rng, log: Callable[[str], No
     module_c.vision.eval()
     with torch.no_grad():
         pred = torch.cat([module_c.labels(torch.from_numpy(vimg[i : i + 256])) for i in range(0, len(vimg), 256)])
-    out = {"train_images": n, "held_out_images": len(vlab), "held_out": label_errors(pred.numpy(), vlab),
-           "held_out_predict_mean": label_errors(np.broadcast_to(lab.mean(0), vlab.shape), vlab)}
+    out = {"train_images": n, "held_out_images": len(vlab), "held_out": label_errors(pred.numpy(), vlab, name),
+           "held_out_predict_mean": label_errors(np.broadcast_to(lab.mean(0), vlab.shape), vlab, name)}
     log(f"[sft vision] held-out {out['held_out']} (predicting the mean: {out['held_out_predict_mean']})")
     return out
 
@@ -254,12 +296,12 @@ def sft_vision(module_c, env, cfg: VisionSFT, *, g, rng, log: Callable[[str], No
 # ---------------------------------------------------------------- the procedure
 def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str], None] = print,
               config_text: str | None = None) -> dict:
-    """SFT of the structured Module C, then PPO of Module S on it frozen; exports; returns the model card."""
+    """SFT of the structured Module C, then Module S on it frozen (imitation / DAgger, PPO); exports;
+    returns the model card."""
     torch = setup_torch(cfg.seed, cfg.threads)
     from stable_baselines3.common.env_util import make_vec_env
     from torch import nn
 
-    from fearl.envs.experts import expert_for
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.policy.sb3 import module_s_of
     from fearl.policy.structured import StructuredModuleC
@@ -268,9 +310,19 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     from fearl.train.imitation import Buffer, fit_head, run_episode, validate
     from fearl.train.ppo import copy_head, make_certified_ppo
 
-    if env != "indoor":
-        raise ConfigError(f"fearl train sft supports 'indoor' (the structured 12-D Module C), got {env!r}")
-    run = start_run(env, cfg.spec, out, d_c=StructuredModuleC.d_c, d_c_source="the structured Module C gives d_c =")
+    if env not in SFT_ENVS:
+        raise ConfigError(f"fearl train sft supports {SFT_ENVS} (the structured Module C), got {env!r}")
+    if cfg.module_c_from is None and LAYOUTS[cfg.module_c.layout].env != env:
+        raise ConfigError(f"fearl train sft {env}: set [module_c] layout = {env!r} (got {cfg.module_c.layout!r})")
+    if cfg.labeller == "teacher" and env != "outdoor":
+        raise ConfigError(f"labeller 'teacher' (the low-dim PPO teacher) exists for outdoor only, not {env!r}")
+    reused = StructuredModuleC.load(Path(cfg.module_c_from) / "module_c") if cfg.module_c_from is not None else None
+    if reused is not None and cfg.module_c_layout is not None:
+        reused = reused.with_layout(cfg.module_c_layout)
+    if reused is not None and LAYOUTS[reused.cfg.layout].env != env:
+        raise ConfigError(f"{cfg.module_c_from}: its Module C has layout {reused.cfg.layout!r}, not one for {env!r}")
+    d_c = reused.d_c if reused is not None else cfg.module_c.d_c
+    run = start_run(env, cfg.spec, out, d_c=d_c, d_c_source="the structured Module C gives d_c =")
     t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
     g = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -283,7 +335,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     # 1-2. the two SFT stages (or a Module C trained by an earlier run)
     if cfg.module_c_from is not None:
         src = Path(cfg.module_c_from)
-        module_c = StructuredModuleC.load(src / "module_c")
+        module_c = reused
         size = module_c.cfg.vision.image_size
         sft_card = json.loads((src / "model_card.json").read_text())["training"]
         text_res = {**sft_card["sft_text"], "from": str(src)}
@@ -291,17 +343,18 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         log(f"[sft] Module C reused from {src} (both SFT stages skipped)")
     else:
         module_c = StructuredModuleC(cfg.module_c)
-        text_res = sft_text(module_c, cfg.text, g=g, log=log)
+        text_res = sft_text(module_c, cfg.text, env=env, g=g, log=log)
         history.append({"stage": "sft-text", "wall_s": round(time.perf_counter() - t0, 1),
                         "val_success": text_res["held_out_accuracy"]})
         venv_views = small_env()
-        vision_res = sft_vision(module_c, venv_views, cfg.vision, g=g, rng=rng, log=log)
+        vision_res = sft_vision(module_c, venv_views, cfg.vision, name=env, g=g, rng=rng, log=log)
         history.append({"stage": "sft-vision", "wall_s": round(time.perf_counter() - t0, 1),
                         "aux": vision_res["held_out"]["mse"]})
 
-    # 3. freeze Module C
+    # 3. freeze Module C (and save it now: a later stage that fails keeps the SFT's result on disk)
     module_c.requires_grad_(False)
     module_c.eval()
+    module_c.save(out / "module_c")
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
     cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     t_sft = time.perf_counter() - t0
@@ -311,30 +364,34 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     if cfg.warm.episodes > 0:
         buf = Buffer()
         e = small_env()
-        expert = expert_for(e)
-
-        def act(en):
-            return expert.act(en.unwrapped)
-
+        act, labeller = make_labeller(cfg, e, run, log)
         eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=act, buffer=buf,
                            max_steps=cfg.warm.max_steps) for i in range(cfg.warm.episodes)]
-        fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage="warm-head", history=history,
-                 t0=t0)
-        warm = {"expert_episodes": cfg.warm.episodes, "expert_success": float(np.mean([x["success"] for x in eps])),
-                "rounds": []}
-        # DAgger of Module S alone: the student drives (the expert with probability beta), the expert
-        # labels every visited state, the head is refitted on everything (Module C stays frozen)
-        for r in range(1, cfg.warm.rounds + 1):
+        warm = {"labeller": labeller, "expert_episodes": cfg.warm.episodes,
+                "expert_success": float(np.mean([x["success"] for x in eps])), "rounds": []}
+        best = {"val_success": -1.0}
+        # round 0 fits the labeller's episodes; round r >= 1 is DAgger of Module S alone: the student
+        # drives (the labeller with probability beta), the labeller labels every visited state, the head
+        # is refitted on everything (Module C stays frozen)
+        for r in range(cfg.warm.rounds + 1):
             mixed = [run_episode(e, seed=DAGGER_SEED0 + 1000 * r + i, expert=act,
                                  module_c=module_c, head=head, beta=cfg.warm.beta, rng=rng, buffer=buf,
-                                 max_steps=cfg.warm.max_steps) for i in range(cfg.warm.round_episodes)]
-            fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, stage=f"dagger{r}-head",
-                     history=history, t0=t0)
+                                 max_steps=cfg.warm.max_steps) for i in range(cfg.warm.round_episodes if r else 0)]
+            fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log,
+                     stage=f"dagger{r}-head" if r else "warm-head", history=history, t0=t0)
+            if cfg.warm.val_episodes <= 0:
+                continue
             val = validate(e, module_c, head, cfg.warm.val_episodes, max_steps=cfg.max_steps)
             history[-1].update(val)
-            warm["rounds"].append({"round": r, "mixed_policy_success": float(np.mean([x["success"] for x in mixed])),
-                                   "samples": len(buf), **val})
+            warm["rounds"].append({"round": r, "samples": len(buf), **val, "mixed_policy_success":
+                                   float(np.mean([x["success"] for x in mixed])) if mixed else None})
             log(f"[dagger {r}] {len(buf)} labelled steps, validation success {val['val_success']:.2f}")
+            if val["val_success"] > best["val_success"]:  # ties keep the earlier (smaller-data) head
+                best = {"val_success": val["val_success"], "round": r, "s": copy.deepcopy(head.state_dict())}
+        if "s" in best:
+            head.load_state_dict(best["s"])
+            warm["kept_round"] = best["round"]
+            log(f"[warm] keeping round {best['round']} (validation success {best['val_success']:.2f})")
         warm["samples"] = len(buf)
 
     # 5. PPO on the frozen Module C
@@ -370,14 +427,14 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     wall = time.perf_counter() - t0
     card = model_card.build(
         env_id=env_id, spec_path=spec_path, module_c=module_c, onnx_path=out / "module_s.onnx", cfg=to_dict(cfg),
-        training={"procedure": "sft -> ppo (frozen Module C)", "sft_text": text_res, "sft_vision": vision_res,
+        training={"procedure": procedure_name(None if warm is None else cfg.warm.rounds, int(model.num_timesteps)), "sft_text": text_res, "sft_vision": vision_res,
                   "module_s_warm_start": warm, "lora_parameters": {"text": module_c.lora_params},
                   "ppo_timesteps": int(model.num_timesteps), "final_validation": final_val,
                   "certified_share_sampled": share,
                   "seconds": {"sft": round(t_sft, 1), "ppo": round(t_ppo, 1), "total": round(wall, 1)},
                   "env_steps_per_s": round(model.num_timesteps / t_ppo, 2) if t_ppo > 0 and model.num_timesteps else None,
                   "threads": cfg.threads})
-    card["notes"] = sft_notes(text_res, vision_res)
+    card["notes"] = sft_notes(text_res, vision_res, env, module_c.cfg.layout)
     (out / "training_history.json").write_text(json.dumps(history, indent=1) + "\n")
     model_card.plot_history(history, out / "training_curve.png")
     model_card.write(card, out)
@@ -385,10 +442,44 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     return card
 
 
-def sft_notes(text_res: dict, vision_res: dict) -> list[str]:
-    """Markdown for the card: each SFT stage's held-out figures and what the certificate means here."""
+def procedure_name(dagger_rounds: int | None, ppo_steps: int) -> str:
+    """What ran on Module S after the SFT stages (``dagger_rounds``: ``None`` = no warm stage),
+    e.g. ``"sft -> dagger (frozen Module C)"``."""
+    parts = ["sft"]
+    if dagger_rounds is not None:
+        parts.append("dagger" if dagger_rounds > 0 else "imitation")
+    if ppo_steps:
+        parts.append("ppo")
+    return " -> ".join(parts) + " (frozen Module C)"
+
+
+def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple[Callable, dict]:
+    """The warm stage's ``act(env) -> action`` and a summary of who it is (for the card)."""
+    if cfg.labeller == "expert":
+        from fearl.envs.experts import expert_for
+
+        expert = expert_for(env)
+        return (lambda en: expert.act(en.unwrapped)), {"kind": "scripted expert", "class": type(expert).__name__}
+    from fearl.train.teacher import Teacher, train_teacher, validate_teacher
+
+    if cfg.teacher_path:
+        teacher = Teacher.load(cfg.teacher_path)
+        summary = {"loaded_from": cfg.teacher_path,
+                   **validate_teacher(teacher, run.env_id, cfg.teacher.val_episodes, cfg.max_steps)}
+    else:
+        teacher, summary = train_teacher(run.env_id, cfg.teacher, seed=cfg.seed, max_steps=cfg.max_steps,
+                                         out=run.out / "teacher", log=log)
+    return teacher.act, {"kind": "PPO teacher (low-dim privileged state)", **summary}
+
+
+def sft_notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "indoor") -> list[str]:
+    """Markdown for the card: each SFT stage's held-out figures and what the certificate means here
+    (``layout``: the structured Module C's)."""
     h, m = vision_res["held_out"], vision_res["held_out_predict_mean"]
     acc = text_res["held_out_accuracy"]
+    if env == "outdoor":
+        return outdoor_notes(text_res, h, m, LAYOUTS[layout].z_layout)
+    layout = LAYOUTS[layout].z_layout
     return [
         "## SFT stages (held out)", "",
         "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
@@ -402,10 +493,32 @@ def sft_notes(text_res: dict, vision_res: dict) -> list[str]:
         f"| ViT image -> yaw | same | mean circular error | {h['yaw_error_deg']:.1f} deg | {m['yaw_error_deg']:.1f} deg |",
         "",
         "## What the for-all-z certificate means here", "",
-        "z = [goal one-hot (3); goal centres (6); robot position (2); yaw (1)] copies the robot pose, so to a "
+        f"z = [{layout}] is read from the robot pose and the goals, so to a "
         "for-all-z verifier z is an arbitrary pose, goal and goal layout. Indoor's safety input s is the LiDAR "
         "(11 ranges), not the pose, so this is the paper's layout and it is sound and meaningful: a certified "
         "LiDAR box is one where Module S's action is safe for EVERY value Module C could output -- a wrong goal, "
         "a mislocalised robot, garbage. The guarantee therefore does not depend on the SFT accuracy above; the "
+        "SFT accuracy only affects task success.",
+    ]
+
+
+def outdoor_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:
+    """:func:`sft_notes` for the Outdoor layouts (targets only; ``s`` is the pose)."""
+    acc = text_res["held_out_accuracy"]
+    return [
+        "## SFT stages (held out)", "",
+        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        f"| language (LoRA) instruction -> target | {text_res['held_out_instructions']} instructions from templates "
+        f"{text_res['held_out_templates']} never trained on | accuracy | "
+        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"| ViT bird's-eye image -> target centres | views of unseen layouts | mean error (90th percentile) | "
+        f"{h['goal_centre_error_m']:.3f} m ({h.get('goal_centre_error_p90_m', float('nan')):.3f} m) | "
+        f"{m['goal_centre_error_m']:.3f} m |",
+        "",
+        "## What the for-all-z certificate means here", "",
+        f"z = [{z_layout}] carries the targets only; the pose is the safety input "
+        "s = (x/16, y/16, (psi + pi)/(2 pi)), as in the paper's Outdoor properties. A "
+        "certified pose box is one where Module S's action is safe for EVERY value Module C could output -- any "
+        "instruction, any (mis)localised target. The guarantee does not depend on the SFT accuracy above; the "
         "SFT accuracy only affects task success.",
     ]

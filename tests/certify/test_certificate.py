@@ -74,6 +74,21 @@ def test_round_trip_exact_bytes(tmp_path):
     assert c2.content_digest() == c.content_digest()
 
 
+def test_gzip_round_trip_same_bytes_and_a_truncated_file_is_a_located_error(tmp_path):
+    import gzip
+
+    recs = [BoxRecord(Box([0, 0], [0.5, 1]), "certified", PROB, depth=1),
+            BoxRecord(Box([0.5, 0], [1, 1]), "refuted", witness=_wit([0.9, 0.25], [-0.5]), depth=1)]
+    c = _cert(recs, backend="eprove")
+    p = c.save(tmp_path / "c.json.gz")
+    assert p.read_bytes()[:2] == b"\x1f\x8b" and gzip.decompress(p.read_bytes()).decode() == c.dumps() + "\n"
+    assert c.save(tmp_path / "again.json.gz").read_bytes() == p.read_bytes()  # deterministic (mtime 0)
+    assert Certificate.load(p).content_digest() == c.content_digest()
+    (tmp_path / "cut.json.gz").write_bytes(p.read_bytes()[:-10])
+    with pytest.raises(CertificateError, match="cut.json.gz: cannot read certificate"):
+        Certificate.load(tmp_path / "cut.json.gz")
+
+
 def test_result_json_contract():
     recs = [BoxRecord(Box([0, 0], [0.5, 1]), "certified", EXACT),
             BoxRecord(Box([0.5, 0], [1, 1]), "refuted", witness=_wit([0.7, 0.2]))]

@@ -66,3 +66,24 @@ def test_torch_ibp_equals_the_verifiers_ibp_and_crown_ibp_is_sound(seed):
         pts = np.hstack([rng.uniform(s_lo[i], s_hi[i], size=(256, 2)), rng.uniform(-r, r, size=(256, 3))])
         gaps = np.einsum("fao,no->nfa", Cn, net.forward(pts))
         assert (gaps <= ibp[i] + 1e-9).all() and (gaps <= crown[i] + 1e-9).all()
+
+
+def test_the_term_trains_on_the_specs_own_context_box():
+    """A spec that declares Z = [0.2, 0.6] x [-0.5, 0.5] is bounded over that box (was: always [-1, 1]^d_c)."""
+    spec = lower(parse_spec(SPEC.replace("(context z 3)", "(context z 2 (0.2 0.6) (-0.5 0.5))")))
+    net = Network.random([4, 32, 32, 4], seed=7)
+    loss = IBPSpecLoss(spec, d_z=2, torch=torch, samples=8)
+    _, _, C = loss.props[0]
+    s_lo, s_hi = np.array([[0.9, 0.1]]), np.array([[0.95, 0.2]])
+    lin = _linears(net)
+    ibp = loss.upper_gaps(lin, torch.from_numpy(s_lo), torch.from_numpy(s_hi), 1.0, C).detach().numpy()
+    bounds = interval_bounds(net, np.array([[0.9, 0.1, 0.2, -0.5]]), np.array([[0.95, 0.2, 0.6, 0.5]]))
+    hl, hu = np.maximum(bounds[-2][0], 0), np.maximum(bounds[-2][1], 0)
+    Cn = C.numpy()
+    W = np.einsum("fao,oh->fah", Cn, net.weights[-1])
+    b = np.einsum("fao,o->fa", Cn, net.biases[-1])
+    ref = np.einsum("nh,fah->nfa", (hl + hu) / 2, W) + np.einsum("nh,fah->nfa", (hu - hl) / 2, np.abs(W)) + b
+    np.testing.assert_allclose(ibp, ref, rtol=1e-9, atol=1e-9)
+    zl, zu = loss.z_bounds(1, 0.5)  # the curriculum shrinks Z about its centre
+    np.testing.assert_allclose(zl.numpy(), [[0.3, -0.25]])
+    np.testing.assert_allclose(zu.numpy(), [[0.5, 0.25]])

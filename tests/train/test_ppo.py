@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("torch")
+torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("peft")
 
@@ -132,3 +132,56 @@ def test_shipped_playground_policy_matches_its_card_and_config():
     weights = (root / "module_c" / "module_c.safetensors").read_bytes()
     assert meta["weights_sha256"] == hashlib.sha256(weights).hexdigest()
     assert card["module_c"]["weights_sha256"] == meta["weights_sha256"]
+
+
+class _StuckCert:
+    """A certified term whose loss never reaches 0 (it pushes the weights up forever)."""
+
+    def __call__(self, head, weight):
+        return weight * (10.0 - sum(p.sum() for p in head.parameters()))
+
+    def share(self, head, n=2048):
+        return 0.5
+
+
+class _CleanCert(_StuckCert):
+    def __call__(self, head, weight):
+        return 0.0 * sum(p.sum() for p in head.parameters())
+
+
+def _head():
+    from fearl.policy.module_s import ModuleS
+
+    torch.manual_seed(0)
+    return ModuleS(4, (8, 8), 3)
+
+
+def test_unfinished_repair_that_costs_success_restores_the_pre_repair_head():
+    from fearl.train.ppo import certified_repair
+
+    head = _head()
+    w0 = {k: v.clone() for k, v in head.state_dict().items()}
+    # validation success falls as the repair moves the weights away from where they were
+    moved = lambda: float(sum((head.state_dict()[k] - w0[k]).abs().sum() for k in w0))  # noqa: E731
+    out = certified_repair(head, _StuckCert(), steps=30, lr=1e-2, success=lambda: 0.8 if moved() == 0 else 0.3)
+    assert not out["finished"] and not out["kept"]
+    assert (out["val_success_before"], out["val_success_after"]) == (0.8, 0.3)
+    assert all(torch.equal(head.state_dict()[k], w0[k]) for k in w0)
+
+
+def test_unfinished_repair_that_keeps_success_is_kept():
+    from fearl.train.ppo import certified_repair
+
+    head = _head()
+    w0 = {k: v.clone() for k, v in head.state_dict().items()}
+    out = certified_repair(head, _StuckCert(), steps=30, lr=1e-2, success=lambda: 0.5)
+    assert not out["finished"] and out["kept"] and out["steps"] == 30
+    assert any(not torch.equal(head.state_dict()[k], w0[k]) for k in w0)
+
+
+def test_finished_repair_is_kept_without_validation():
+    from fearl.train.ppo import REPAIR_CLEAN_STEPS, certified_repair
+
+    calls = []
+    out = certified_repair(_head(), _CleanCert(), steps=500, lr=1e-2, success=lambda: calls.append(1) or 0.0)
+    assert out["finished"] and out["kept"] and out["steps"] == REPAIR_CLEAN_STEPS and not calls

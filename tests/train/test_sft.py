@@ -1,4 +1,6 @@
-"""Tiny-config smoke runs of `fearl train sft indoor` (SFT of the structured Module C, PPO on it frozen)."""
+"""Tiny-config smoke runs of `fearl train sft indoor|outdoor` (SFT of the structured Module C, Module S on it frozen)."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,9 +73,12 @@ def test_sft_then_ppo_on_frozen_c(train_tiny):
     assert 0.0 <= t["sft_text"]["held_out_accuracy"] <= 1.0
     assert t["sft_vision"]["held_out_images"] == 2
     assert t["ppo_timesteps"] >= 32
-    rounds = t["module_s_warm_start"]["rounds"]  # DAgger of Module S on the frozen C
-    assert [r["round"] for r in rounds] == [1] and rounds[0]["samples"] > 1
-    assert t["module_s_warm_start"]["samples"] == rounds[0]["samples"]
+    warm = t["module_s_warm_start"]
+    rounds = warm["rounds"]  # round 0: the expert's episodes; round 1: DAgger of Module S on the frozen C
+    assert [r["round"] for r in rounds] == [0, 1] and rounds[0]["samples"] < rounds[1]["samples"]
+    assert warm["samples"] == rounds[-1]["samples"] and warm["labeller"]["kind"] == "scripted expert"
+    assert warm["kept_round"] == max(rounds, key=lambda r: (r["val_success"], -r["round"]))["round"]
+    assert t["procedure"] == "sft -> dagger -> ppo (frozen Module C)"
     md = (out / "model_card.md").read_text()
     assert "SFT stages (held out)" in md and "for-all-z certificate" in md
     net = load_onnx(out / "module_s.onnx")
@@ -185,3 +190,126 @@ def test_text_split_holds_templates_out():
     train, test = text_split((6, 7))
     assert not {t for t, _ in train} & {t for t, _ in test}
     assert sorted({g for _, g in test}) == [0, 1, 2]
+
+
+SPEC_11 = Path(__file__).resolve().parents[2] / "specs" / "outdoor_nav_structured.spec"
+# top-level keys first (TOML), then the indoor tables with the outdoor layout, then the tiny teacher
+OUTDOOR_TINY = f'spec = "{SPEC_11}"\nlabeller = "teacher"\n' + TINY.replace(
+    'yaw = "cos_sin"', 'layout = "outdoor"').replace("max_steps = 12", "max_steps = 8") + """
+[teacher]
+total_timesteps = 64
+n_envs = 1
+n_steps = 32
+batch_size = 32
+n_epochs = 1
+val_episodes = 1
+"""
+
+
+def test_outdoor_sft_then_dagger_from_the_ppo_teacher(train_tiny):
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.train.common import make_env
+    from fearl.train.sft import SFTConfig, train_sft
+
+    card, out = train_tiny(train_sft, SFTConfig, "outdoor", OUTDOOR_TINY)
+    t = card["training"]
+    assert t["sft_text"]["train_instructions"] == 18 and t["sft_text"]["held_out_instructions"] == 6
+    assert "goal_centre_error_m" in t["sft_vision"]["held_out"] and "yaw_error_deg" not in t["sft_vision"]["held_out"]
+    assert t["module_s_warm_start"]["labeller"]["kind"].startswith("PPO teacher")
+    assert (out / "teacher" / "teacher.zip").exists()
+    net = load_onnx(out / "module_s.onnx")
+    assert (net.input_dim, net.output_dim) == (3 + 11, 4)
+    env = make_env("fearl/OutdoorNav-v0", max_steps=8)
+    obs, _ = env.reset(seed=3)
+    z = DeployedPolicy(out).context([obs])[0]
+    assert z.shape == (11,) and np.all(np.abs(z) <= 1.0)
+    centres = z[3:9].reshape(3, 2)
+    assert np.allclose(z[9:11], z[:3] @ centres, atol=1e-5)  # the instructed target's centre
+    assert "target centres" in (out / "model_card.md").read_text()
+
+
+def test_sft_refuses_a_layout_that_is_not_the_env(train_tiny):
+    from fearl.errors import ConfigError
+    from fearl.train.sft import SFTConfig, train_sft
+
+    with pytest.raises(ConfigError, match="layout = 'outdoor'"):
+        train_tiny(train_sft, SFTConfig, "outdoor", TINY)
+
+
+def test_outdoor_layout_config_checks():
+    from fearl.errors import ConfigError
+    from fearl.policy.structured import StructuredCConfig
+
+    assert StructuredCConfig(layout="outdoor").d_c == 11 and StructuredCConfig().d_c == 12
+    with pytest.raises(ConfigError, match="layout"):
+        StructuredCConfig(layout="kitchen")
+    with pytest.raises(ConfigError, match="yaw applies"):
+        StructuredCConfig(layout="outdoor", yaw="cos_sin")
+    from fearl.train.sft import SFTConfig
+
+    with pytest.raises(ConfigError, match="module_c_layout needs module_c_from"):
+        SFTConfig(module_c_layout="indoor_bearing")
+    with pytest.raises(ConfigError, match="labeller"):
+        SFTConfig(labeller="oracle")
+
+
+def test_outdoor_label_errors_and_text_split():
+    from fearl.envs.prompts import OUTDOOR_TEMPLATES
+    from fearl.train.sft import label_errors, text_split
+
+    t = np.zeros((2, 6), dtype=np.float32)
+    p = t.copy()
+    p[:, 0] = 0.25  # target 0's x off by 0.25 * 8 = 2 m
+    e = label_errors(p, t, "outdoor")
+    assert abs(e["goal_centre_error_m"] - 2.0 / 3.0) < 1e-5
+    train, test = text_split((0,), "outdoor")
+    assert len(test) == 3 and len(train) == 3 * (len(OUTDOOR_TEMPLATES) - 1)
+    assert test[2] == (OUTDOOR_TEMPLATES[0].format(color="blue"), 2)
+
+
+def test_indoor_bearing_layout_gives_the_goal_in_the_robot_frame():
+    import math
+
+    mc = _tiny_structured("angle")
+    with torch.no_grad():  # labels fixed by the bias: goals (1, 0), (0, 1), (-1, 0) m; robot at (0, 0) m facing +y
+        mc.vision_head.weight.zero_()
+        lab = torch.tensor([1 / 3, 0.0, 0.0, 1 / 3, -1 / 3, 0.0, 0.0, 0.0, 0.5])
+        mc.vision_head.bias.copy_(torch.atanh(lab))
+        mc.text_head.weight.zero_()
+        mc.text_head.bias.copy_(torch.tensor([20.0, 0.0, 0.0]))  # goal 0, at (1, 0) m: on the robot's right
+    bearing = mc.with_layout("indoor_bearing")
+    assert bearing.cfg.layout == "indoor_bearing" and bearing.d_c == 12 and mc.cfg.layout == "indoor"
+    img = torch.zeros(1, 32, 32, 3, dtype=torch.uint8)
+    z = bearing(img, ["Go to the red region."]).detach()[0]
+    assert torch.allclose(z[:9], mc(img, ["Go to the red region."]).detach()[0, :9], atol=1e-6)
+    assert abs(float(z[9])) < 1e-4  # no forward offset
+    assert abs(float(z[10]) - math.tanh(-1 / 3)) < 1e-4  # 1 m to the right
+    assert abs(float(z[11]) + 0.5) < 1e-4  # bearing -90 degrees
+    with pytest.raises(Exception, match="vision labels"):
+        bearing.with_layout("outdoor")
+
+
+def test_outdoor_target_layout_clips_to_the_box_its_spec_declares():
+    from fearl.envs.outdoor import OutdoorNavEnv
+    from fearl.policy.config import TextConfig, VisionConfig
+    from fearl.policy.structured import LAYOUTS, StructuredCConfig, StructuredModuleC
+    from fearl.spec import load_spec
+
+    cfg = StructuredCConfig(text=TextConfig(backbone="config", hidden=16, heads=2, intermediate=32),
+                            vision=VisionConfig(image_size=32, patch_size=16, hidden=16, layers=1, heads=2,
+                                                intermediate=32), layout="outdoor")
+    torch.manual_seed(0)
+    mc = StructuredModuleC(cfg, lora=False).eval().with_layout("outdoor_target")
+    with torch.no_grad():  # every target centre predicted at x/8 - 1 = 0.9, y/8 - 1 = -0.95: outside the region
+        mc.vision_head.weight.zero_()
+        mc.vision_head.bias.copy_(torch.atanh(torch.tensor([0.9, -0.95] * 3)))
+    z = mc(torch.zeros(1, 32, 32, 3, dtype=torch.uint8), ["Walk to the red target."]).detach().numpy()[0]
+    clip = LAYOUTS["outdoor_target"].z_clip
+    np.testing.assert_allclose(z, [clip, -clip], atol=1e-6)
+    spec = load_spec(SPEC_11.with_name("outdoor_nav_target.spec"))
+    assert spec.d_c == 2 and np.allclose(spec.z_box.lo, -clip) and np.allclose(spec.z_box.hi, clip)
+    env = OutdoorNavEnv(render_image=False)
+    for seed in range(20):  # the env draws every target inside the clipped box
+        env.reset(seed=seed)
+        assert np.all(np.abs(env.privileged_context()[3:9]) <= clip + 1e-12)
