@@ -44,7 +44,7 @@ from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 from fearl.train.teacher import TeacherConfig
 
-SFT_ENVS = ("indoor", "outdoor")  # env -> its structured Module C layout (same name)
+SFT_ENVS = ("indoor", "outdoor")  # envs with a structured Module C layout (fearl.policy.structured.LAYOUTS)
 LABELLERS = ("expert", "teacher")
 
 
@@ -95,7 +95,7 @@ class SFTConfig:
 
     Attributes:
         seed, threads, spec: as in PPO.
-        module_c: the structured Module C (its ``layout`` must name the env).
+        module_c: the structured Module C (its ``layout`` must be one for the env).
         text, vision: the two SFT stages.
         warm: the imitation of Module S on the frozen C (``episodes`` labeller episodes,
             ``head_*`` the certified head stage, then ``rounds`` DAgger rounds of
@@ -305,7 +305,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.policy.sb3 import module_s_of
     from fearl.policy.structured import StructuredModuleC
-    from fearl.train import model_card
+    from fearl.train import model_card, sft_card
     from fearl.train.dagger import ResizeImage
     from fearl.train.imitation import Buffer, fit_head, run_episode, validate
     from fearl.train.ppo import copy_head, make_certified_ppo
@@ -337,9 +337,9 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         src = Path(cfg.module_c_from)
         module_c = reused
         size = module_c.cfg.vision.image_size
-        sft_card = json.loads((src / "model_card.json").read_text())["training"]
-        text_res = {**sft_card["sft_text"], "from": str(src)}
-        vision_res = {**sft_card["sft_vision"], "from": str(src)}
+        reused_training = json.loads((src / "model_card.json").read_text())["training"]
+        text_res = {**reused_training["sft_text"], "from": str(src)}
+        vision_res = {**reused_training["sft_vision"], "from": str(src)}
         log(f"[sft] Module C reused from {src} (both SFT stages skipped)")
     else:
         module_c = StructuredModuleC(cfg.module_c)
@@ -427,30 +427,21 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     wall = time.perf_counter() - t0
     card = model_card.build(
         env_id=env_id, spec_path=spec_path, module_c=module_c, onnx_path=out / "module_s.onnx", cfg=to_dict(cfg),
-        training={"procedure": procedure_name(None if warm is None else cfg.warm.rounds, int(model.num_timesteps)), "sft_text": text_res, "sft_vision": vision_res,
+        training={"procedure": sft_card.procedure_name(None if warm is None else cfg.warm.rounds,
+                                                       int(model.num_timesteps)),
+                  "sft_text": text_res, "sft_vision": vision_res,
                   "module_s_warm_start": warm, "lora_parameters": {"text": module_c.lora_params},
                   "ppo_timesteps": int(model.num_timesteps), "final_validation": final_val,
                   "certified_share_sampled": share,
                   "seconds": {"sft": round(t_sft, 1), "ppo": round(t_ppo, 1), "total": round(wall, 1)},
                   "env_steps_per_s": round(model.num_timesteps / t_ppo, 2) if t_ppo > 0 and model.num_timesteps else None,
                   "threads": cfg.threads})
-    card["notes"] = sft_notes(text_res, vision_res, env, module_c.cfg.layout)
+    card["notes"] = sft_card.notes(text_res, vision_res, env, module_c.cfg.layout)
     (out / "training_history.json").write_text(json.dumps(history, indent=1) + "\n")
     model_card.plot_history(history, out / "training_curve.png")
     model_card.write(card, out)
     log(f"done in {wall:.0f} s -> {out}")
     return card
-
-
-def procedure_name(dagger_rounds: int | None, ppo_steps: int) -> str:
-    """What ran on Module S after the SFT stages (``dagger_rounds``: ``None`` = no warm stage),
-    e.g. ``"sft -> dagger (frozen Module C)"``."""
-    parts = ["sft"]
-    if dagger_rounds is not None:
-        parts.append("dagger" if dagger_rounds > 0 else "imitation")
-    if ppo_steps:
-        parts.append("ppo")
-    return " -> ".join(parts) + " (frozen Module C)"
 
 
 def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple[Callable, dict]:
@@ -470,55 +461,3 @@ def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple
         teacher, summary = train_teacher(run.env_id, cfg.teacher, seed=cfg.seed, max_steps=cfg.max_steps,
                                          out=run.out / "teacher", log=log)
     return teacher.act, {"kind": "PPO teacher (low-dim privileged state)", **summary}
-
-
-def sft_notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "indoor") -> list[str]:
-    """Markdown for the card: each SFT stage's held-out figures and what the certificate means here
-    (``layout``: the structured Module C's)."""
-    h, m = vision_res["held_out"], vision_res["held_out_predict_mean"]
-    acc = text_res["held_out_accuracy"]
-    if env == "outdoor":
-        return outdoor_notes(text_res, h, m, LAYOUTS[layout].z_layout)
-    layout = LAYOUTS[layout].z_layout
-    return [
-        "## SFT stages (held out)", "",
-        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
-        f"| language (LoRA) instruction -> goal | {text_res['held_out_instructions']} instructions from templates "
-        f"{text_res['held_out_templates']} never trained on | accuracy | "
-        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
-        f"| ViT image -> goal centres | {vision_res['held_out_images']} views of unseen layouts | mean error | "
-        f"{h['goal_centre_error_m']:.3f} m | {m['goal_centre_error_m']:.3f} m |",
-        f"| ViT image -> robot position | same | mean error | {h['position_error_m']:.3f} m | "
-        f"{m['position_error_m']:.3f} m |",
-        f"| ViT image -> yaw | same | mean circular error | {h['yaw_error_deg']:.1f} deg | {m['yaw_error_deg']:.1f} deg |",
-        "",
-        "## What the for-all-z certificate means here", "",
-        f"z = [{layout}] is read from the robot pose and the goals, so to a "
-        "for-all-z verifier z is an arbitrary pose, goal and goal layout. Indoor's safety input s is the LiDAR "
-        "(11 ranges), not the pose, so this is the paper's layout and it is sound and meaningful: a certified "
-        "LiDAR box is one where Module S's action is safe for EVERY value Module C could output -- a wrong goal, "
-        "a mislocalised robot, garbage. The guarantee therefore does not depend on the SFT accuracy above; the "
-        "SFT accuracy only affects task success.",
-    ]
-
-
-def outdoor_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:
-    """:func:`sft_notes` for the Outdoor layouts (targets only; ``s`` is the pose)."""
-    acc = text_res["held_out_accuracy"]
-    return [
-        "## SFT stages (held out)", "",
-        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
-        f"| language (LoRA) instruction -> target | {text_res['held_out_instructions']} instructions from templates "
-        f"{text_res['held_out_templates']} never trained on | accuracy | "
-        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
-        f"| ViT bird's-eye image -> target centres | views of unseen layouts | mean error (90th percentile) | "
-        f"{h['goal_centre_error_m']:.3f} m ({h.get('goal_centre_error_p90_m', float('nan')):.3f} m) | "
-        f"{m['goal_centre_error_m']:.3f} m |",
-        "",
-        "## What the for-all-z certificate means here", "",
-        f"z = [{z_layout}] carries the targets only; the pose is the safety input "
-        "s = (x/16, y/16, (psi + pi)/(2 pi)), as in the paper's Outdoor properties. A "
-        "certified pose box is one where Module S's action is safe for EVERY value Module C could output -- any "
-        "instruction, any (mis)localised target. The guarantee does not depend on the SFT accuracy above; the "
-        "SFT accuracy only affects task success.",
-    ]

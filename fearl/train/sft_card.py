@@ -1,0 +1,69 @@
+"""Model-card text of ``fearl train sft``: the procedure's name, each SFT stage's held-out figures and
+what the for-all-z certificate means for the structured Module C's layout."""
+
+from __future__ import annotations
+
+from fearl.policy.structured import LAYOUTS
+
+
+def procedure_name(dagger_rounds: int | None, ppo_steps: int) -> str:
+    """What ran on Module S after the SFT stages (``dagger_rounds``: ``None`` = no warm stage),
+    e.g. ``"sft -> dagger (frozen Module C)"``."""
+    parts = ["sft"]
+    if dagger_rounds is not None:
+        parts.append("dagger" if dagger_rounds > 0 else "imitation")
+    if ppo_steps:
+        parts.append("ppo")
+    return " -> ".join(parts) + " (frozen Module C)"
+
+
+def notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "indoor") -> list[str]:
+    """Markdown for the card: each SFT stage's held-out figures and what the certificate means here
+    (``layout``: the structured Module C's)."""
+    h, m = vision_res["held_out"], vision_res["held_out_predict_mean"]
+    acc = text_res["held_out_accuracy"]
+    if env == "outdoor":
+        return outdoor_notes(text_res, h, m, LAYOUTS[layout].z_layout)
+    layout = LAYOUTS[layout].z_layout
+    return [
+        "## SFT stages (held out)", "",
+        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        f"| language (LoRA) instruction -> goal | {text_res['held_out_instructions']} instructions from templates "
+        f"{text_res['held_out_templates']} never trained on | accuracy | "
+        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"| ViT image -> goal centres | {vision_res['held_out_images']} views of unseen layouts | mean error | "
+        f"{h['goal_centre_error_m']:.3f} m | {m['goal_centre_error_m']:.3f} m |",
+        f"| ViT image -> robot position | same | mean error | {h['position_error_m']:.3f} m | "
+        f"{m['position_error_m']:.3f} m |",
+        f"| ViT image -> yaw | same | mean circular error | {h['yaw_error_deg']:.1f} deg | {m['yaw_error_deg']:.1f} deg |",
+        "",
+        "## What the for-all-z certificate means here", "",
+        f"z = [{layout}] is read from the robot pose and the goals, so to a "
+        "for-all-z verifier z is an arbitrary pose, goal and goal layout. Indoor's safety input s is the LiDAR "
+        "(11 ranges), not the pose, so this is the paper's layout and it is sound and meaningful: a certified "
+        "LiDAR box is one where Module S's action is safe for EVERY value Module C could output -- a wrong goal, "
+        "a mislocalised robot, garbage. The guarantee therefore does not depend on the SFT accuracy above; the "
+        "SFT accuracy only affects task success.",
+    ]
+
+
+def outdoor_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:
+    """:func:`sft_notes` for the Outdoor layouts (targets only; ``s`` is the pose)."""
+    acc = text_res["held_out_accuracy"]
+    return [
+        "## SFT stages (held out)", "",
+        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        f"| language (LoRA) instruction -> target | {text_res['held_out_instructions']} instructions from templates "
+        f"{text_res['held_out_templates']} never trained on | accuracy | "
+        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"| ViT bird's-eye image -> target centres | views of unseen layouts | mean error (90th percentile) | "
+        f"{h['goal_centre_error_m']:.3f} m ({h.get('goal_centre_error_p90_m', float('nan')):.3f} m) | "
+        f"{m['goal_centre_error_m']:.3f} m |",
+        "",
+        "## What the for-all-z certificate means here", "",
+        f"z = [{z_layout}] carries the targets only; the pose is the safety input "
+        "s = (x/16, y/16, (psi + pi)/(2 pi)), as in the paper's Outdoor properties. A "
+        "certified pose box is one where Module S's action is safe for EVERY value Module C could output -- any "
+        "instruction, any (mis)localised target. The guarantee does not depend on the SFT accuracy above; the "
+        "SFT accuracy only affects task success.",
+    ]
