@@ -313,3 +313,37 @@ def test_outdoor_target_layout_clips_to_the_box_its_spec_declares():
     for seed in range(20):  # the env draws every target inside the clipped box
         env.reset(seed=seed)
         assert np.all(np.abs(env.privileged_context()[3:9]) <= clip + 1e-12)
+
+
+def test_shipped_outdoor_sft_policy_matches_its_card_config_and_certificate():
+    """models/outdoor_sft: config parses into the card's, digests match, the certificate is this Module S's,
+    and the deployed Module C emits z inside the spec's context box."""
+    import hashlib
+    import json
+    import tomllib
+
+    from fearl.certify.certificate import Certificate
+    from fearl.config import from_mapping, to_dict
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.spec import load_spec
+    from fearl.train.common import make_env
+    from fearl.train.sft import SFTConfig
+
+    root = Path(__file__).resolve().parents[2] / "models" / "outdoor_sft"
+    if not (root / "module_c").is_dir():
+        pytest.skip("Outdoor SFT policy not shipped")
+    cfg = from_mapping(SFTConfig, tomllib.loads((root / "train_config.toml").read_text()))
+    card = json.loads((root / "model_card.json").read_text())
+    assert card["config"] == json.loads(json.dumps(to_dict(cfg)))
+    net = load_onnx(root / "module_s.onnx")
+    assert card["module_s"]["digest"] == net.digest and (net.input_dim, net.output_dim) == (3 + 2, 4)
+    meta = json.loads((root / "module_c" / "module_c.json").read_text())
+    assert meta["weights_sha256"] == hashlib.sha256((root / "module_c" / "module_c.safetensors").read_bytes()).hexdigest()
+    cert = Certificate.load(root / "certificate.enumerate.json.gz")
+    assert cert.model["digest"] == net.digest
+    spec = load_spec(SPEC_11.with_name("outdoor_nav_target.spec"))
+    env = make_env("fearl/OutdoorNav-v0", max_steps=40)
+    obs, _ = env.reset(seed=5)
+    z = DeployedPolicy(root).context([obs])[0]
+    assert np.all(z >= spec.z_box.lo) and np.all(z <= spec.z_box.hi)
