@@ -43,10 +43,10 @@ class IBPSpecLoss:
         self.min_log2, self.max_log2 = min_log2, max_log2
         # the spec's context box Z (first d_z coordinates): z_radius r trains on zc +- r zh
         zb = spec.z_box
-        z_lo = np.asarray(zb.lo, dtype=np.float64)[:d_z] if zb.dim else np.zeros(0)
-        z_hi = np.asarray(zb.hi, dtype=np.float64)[:d_z] if zb.dim else np.zeros(0)
-        if len(z_lo) != d_z:
+        if d_z > zb.dim:
             raise ValueError(f"IBPSpecLoss: d_z {d_z} exceeds the spec's context dimension {zb.dim}")
+        z_lo = np.asarray(zb.lo, dtype=np.float64).reshape(-1)[:d_z]
+        z_hi = np.asarray(zb.hi, dtype=np.float64).reshape(-1)[:d_z]
         self.zc = torch.tensor((z_lo + z_hi) / 2, dtype=torch.float64)
         self.zh = torch.tensor((z_hi - z_lo) / 2, dtype=torch.float64)
         n = spec.n_outputs

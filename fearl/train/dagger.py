@@ -174,7 +174,7 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     from fearl.policy.module_s import ModuleS, export_onnx
     from fearl.train import model_card
     from fearl.train.imitation import Buffer, fit, fit_head, validate
-    from fearl.train.teacher import Teacher, train_teacher, validate_teacher
+    from fearl.train.teacher import load_or_train_teacher
 
     if env != "outdoor":
         raise ConfigError(f"fearl train dagger supports 'outdoor' (a low-dim PPO teacher), got {env!r}")
@@ -183,13 +183,8 @@ def train_dagger(env: str, cfg: DAggerConfig, out: str | Path, *, log: Callable[
     history: list[dict] = []
 
     # 1. teacher
-    if cfg.teacher_path:
-        teacher = Teacher.load(cfg.teacher_path)
-        t_summary = {"loaded_from": cfg.teacher_path,
-                     **validate_teacher(teacher, env_id, cfg.teacher.val_episodes, cfg.max_steps)}
-    else:
-        teacher, t_summary = train_teacher(env_id, cfg.teacher, seed=cfg.seed, max_steps=cfg.max_steps,
-                                           out=out / "teacher", log=log)
+    teacher, t_summary = load_or_train_teacher(env_id, cfg.teacher, cfg.teacher_path, seed=cfg.seed,
+                                               max_steps=cfg.max_steps, out=out / "teacher", log=log)
     history.append({"stage": "teacher", "wall_s": round(time.perf_counter() - t0, 1),
                     "val_success": t_summary["teacher_val_success"]})
 

@@ -242,23 +242,23 @@ def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random
 
 
 def label_errors(pred: np.ndarray, target: np.ndarray, env: str = "indoor") -> dict:
-    """Held-out errors: goal-centre (and, Indoor, position) error in metres, yaw error in degrees (circular)."""
-    if env == "outdoor":
-        from fearl.envs.outdoor import SIZE
-
-        gp, gt = pred[:, :6].reshape(-1, 3, 2) * SIZE / 2, target[:, :6].reshape(-1, 3, 2) * SIZE / 2
-        return {"goal_centre_error_m": float(np.linalg.norm(gp - gt, axis=2).mean()),
-                "goal_centre_error_p90_m": float(np.quantile(np.linalg.norm(gp - gt, axis=2), 0.9)),
-                "mse": float(np.mean((pred - target) ** 2))}
+    """Held-out errors: goal-centre error in metres (Outdoor also its 90th percentile; Indoor also the
+    position error in metres and the circular yaw error in degrees)."""
     from fearl.envs.indoor_world import ARENA_HALF
+    from fearl.envs.outdoor import SIZE
 
-    gp, gt = pred[:, :6].reshape(-1, 3, 2) * ARENA_HALF, target[:, :6].reshape(-1, 3, 2) * ARENA_HALF
-    pp, pt = pred[:, 6:8] * ARENA_HALF, target[:, 6:8] * ARENA_HALF
-    dyaw = (pred[:, 8] - target[:, 8]) * math.pi
-    dyaw = np.abs((dyaw + math.pi) % (2 * math.pi) - math.pi)
-    return {"goal_centre_error_m": float(np.linalg.norm(gp - gt, axis=2).mean()),
-            "position_error_m": float(np.linalg.norm(pp - pt, axis=1).mean()),
-            "yaw_error_deg": float(np.degrees(dyaw).mean()), "mse": float(np.mean((pred - target) ** 2))}
+    scale = SIZE / 2 if env == "outdoor" else ARENA_HALF  # metres per label unit
+    goal = np.linalg.norm((pred[:, :6] - target[:, :6]).reshape(-1, 3, 2) * scale, axis=2)
+    out = {"goal_centre_error_m": float(goal.mean())}
+    if env == "outdoor":
+        out["goal_centre_error_p90_m"] = float(np.quantile(goal, 0.9))
+    else:
+        dyaw = (pred[:, 8] - target[:, 8]) * math.pi
+        dyaw = np.abs((dyaw + math.pi) % (2 * math.pi) - math.pi)
+        out["position_error_m"] = float(np.linalg.norm((pred[:, 6:8] - target[:, 6:8]) * scale, axis=1).mean())
+        out["yaw_error_deg"] = float(np.degrees(dyaw).mean())
+    out["mse"] = float(np.mean((pred - target) ** 2))
+    return out
 
 
 def sft_vision(module_c, env, cfg: VisionSFT, *, name: str, g, rng, log: Callable[[str], None]) -> dict:
@@ -451,13 +451,8 @@ def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple
 
         expert = expert_for(env)
         return (lambda en: expert.act(en.unwrapped)), {"kind": "scripted expert", "class": type(expert).__name__}
-    from fearl.train.teacher import Teacher, train_teacher, validate_teacher
+    from fearl.train.teacher import load_or_train_teacher
 
-    if cfg.teacher_path:
-        teacher = Teacher.load(cfg.teacher_path)
-        summary = {"loaded_from": cfg.teacher_path,
-                   **validate_teacher(teacher, run.env_id, cfg.teacher.val_episodes, cfg.max_steps)}
-    else:
-        teacher, summary = train_teacher(run.env_id, cfg.teacher, seed=cfg.seed, max_steps=cfg.max_steps,
-                                         out=run.out / "teacher", log=log)
+    teacher, summary = load_or_train_teacher(run.env_id, cfg.teacher, cfg.teacher_path, seed=cfg.seed,
+                                             max_steps=cfg.max_steps, out=run.out / "teacher", log=log)
     return teacher.act, {"kind": "PPO teacher (low-dim privileged state)", **summary}

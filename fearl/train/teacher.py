@@ -149,3 +149,13 @@ def train_teacher(env_id: str, cfg: TeacherConfig, *, seed: int, max_steps: int,
         f"{summary['teacher_val_success']:.2f}")
     venv.close()
     return teacher, summary
+
+
+def load_or_train_teacher(env_id: str, cfg: TeacherConfig, path: str | None, *, seed: int, max_steps: int,
+                          out: Path, log: Callable[[str], None] = print) -> tuple[Teacher, dict]:
+    """The teacher saved at ``path`` (validated again, summary with ``loaded_from``), or, with no
+    ``path``, a new one trained by :func:`train_teacher` and saved to ``out/teacher.zip``."""
+    if path:
+        teacher = Teacher.load(path)
+        return teacher, {"loaded_from": path, **validate_teacher(teacher, env_id, cfg.val_episodes, max_steps)}
+    return train_teacher(env_id, cfg, seed=seed, max_steps=max_steps, out=out, log=log)
