@@ -199,7 +199,11 @@ def card(
         name, path = item.split("=", 1)
         c = Certificate.load(path)
         share, _, _ = c.weighted_shares()
-        certs[name] = {"file": Path(path).name, "backend": c.backend, "status": str(c.status.value
+        shipped = Path(path).resolve().parent == Path(folder).resolve()
+        size_mb = Path(path).stat().st_size / 1e6
+        file = Path(path).name if shipped else (f"not shipped ({size_mb:.0f} MB; fearl verify --backend {c.backend} "
+                                                 f"re-makes it)")
+        certs[name] = {"file": file, "backend": c.backend, "status": str(c.status.value
                        if hasattr(c.status, "value") else c.status), "certified_share": share,
                        "seconds": round(c.seconds, 1),
                        "per_property": {p.name: p.certified_share for p in c.properties}}

@@ -77,6 +77,12 @@ def safety_vector(x: float, y: float, psi: float) -> np.ndarray:
     return np.array([x / SIZE, y / SIZE, (wrap_angle(psi) + math.pi) / (2.0 * math.pi)])
 
 
+def pose_from_safety(s) -> tuple[float, float, float]:
+    """The inverse of :func:`safety_vector`: ``s (3,)`` in ``[0, 1]^3`` -> ``(x m, y m, psi rad)``."""
+    sx, sy, spsi = (float(v) for v in s)
+    return sx * SIZE, sy * SIZE, wrap_angle(spsi * 2.0 * math.pi - math.pi)
+
+
 class OutdoorNavEnv(gym.Env):
     """Outdoor Navigation with an abstracted (or optionally simulated) GO2.
 

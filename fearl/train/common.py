@@ -36,6 +36,7 @@ EXPERT_SEED0 = 10_000
 DAGGER_SEED0 = 50_000
 STATE_SEED0 = 300_000
 PPO_SEED0 = 200_000
+REGION_SEED0 = 600_000  # fearl.train.sft.add_region_states
 VAL_SEED0 = 900_000
 EVAL_SEED0 = 1_000_000
 
@@ -151,6 +152,25 @@ def load_config(cls: type[T], path: str | Path | None, overrides: Mapping[str, A
     return from_mapping(cls, mapping, where=str(path or cls.__name__))
 
 
+def fix_malloc_mmap_threshold(nbytes: int = 128 * 1024) -> bool:
+    """Pin glibc's mmap threshold (``mallopt(M_MMAP_THRESHOLD)``); returns whether it was set.
+
+    glibc raises the threshold each time a large mmapped block is freed, so torch's transient
+    activations move onto the heap; the labelled images a DAgger buffer keeps (~28 KB each) then
+    pin the heap and it is never trimmed.  Measured on an Outdoor DAgger round: resident memory grew
+    ~1-2 MB per labelled step (15 GB, then swapping, for 28k steps) instead of ~80 KB.  A fixed
+    threshold keeps large blocks mmapped and returned to the OS.  No-op off glibc.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(-3, int(nbytes)))  # M_MMAP_THRESHOLD = -3 (malloc.h)
+    except (OSError, AttributeError):  # not glibc
+        return False
+
+
 def setup_torch(seed: int, threads: int = 1):
     """Seed torch/numpy, fix the thread count (one per process on shared cores), quiet transformers."""
     import os
@@ -161,6 +181,7 @@ def setup_torch(seed: int, threads: int = 1):
     import torch
 
     torch.set_num_threads(int(threads))
+    fix_malloc_mmap_threshold()
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     try:

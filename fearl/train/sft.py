@@ -39,7 +39,7 @@ from gymnasium import spaces
 from fearl.config import to_dict
 from fearl.errors import ConfigError
 from fearl.policy.structured import LAYOUTS, StructuredCConfig
-from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, PPO_SEED0, PPOHyper, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
+from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, PPO_SEED0, PPOHyper, REGION_SEED0, STATE_SEED0, VAL_SEED0, make_env, setup_torch, start_run
 from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 from fearl.train.teacher import TeacherConfig
@@ -105,6 +105,13 @@ class SFTConfig:
             expert) or ``"teacher"`` (Outdoor: the low-dim PPO teacher, loaded from
             ``teacher_path`` or trained first with ``teacher``).
         teacher, teacher_path: the PPO teacher (``labeller = "teacher"`` only).
+        region_states: extra labelled states in the warm buffer (before round 0) whose safety
+            vector is drawn uniformly from the spec's preconditions, property by property in
+            turn, on fresh layouts (seeds ``600_000 + i``); the labeller labels each.  The
+            expert and the student rarely visit those regions (Outdoor's 2 m wall bands lie
+            outside the start / target region), so without them the head's behaviour there is
+            unconstrained extrapolation, which is exactly what the verifier quantifies over.
+            Needs an env whose ``s`` is its pose (Outdoor: ``reset(options={"pose": ...})``).
         ppo: PPO on the frozen C (``total_timesteps = 0`` skips it).
         certified: the CROWN-IBP settings.
         pi: Module S widths.
@@ -135,6 +142,7 @@ class SFTConfig:
     labeller: str = "expert"
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     teacher_path: str | None = None
+    region_states: int = 0
 
     def __post_init__(self) -> None:
         problems = []
@@ -145,6 +153,8 @@ class SFTConfig:
         if self.module_c_layout is not None and (self.module_c_from is None or self.module_c_layout not in LAYOUTS):
             problems.append(f"module_c_layout needs module_c_from and one of {sorted(LAYOUTS)}, "
                             f"got {self.module_c_layout!r}")
+        if self.region_states < 0:
+            problems.append(f"region_states must be >= 0, got {self.region_states}")
         if problems:
             raise ConfigError("SFTConfig: " + "; ".join(problems))
 
@@ -314,6 +324,8 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         raise ConfigError(f"fearl train sft supports {SFT_ENVS} (the structured Module C), got {env!r}")
     if cfg.module_c_from is None and LAYOUTS[cfg.module_c.layout].env != env:
         raise ConfigError(f"fearl train sft {env}: set [module_c] layout = {env!r} (got {cfg.module_c.layout!r})")
+    if cfg.region_states and env != "outdoor":
+        raise ConfigError(f"region_states needs an env whose safety vector is its pose (outdoor), not {env!r}")
     if cfg.labeller == "teacher" and env != "outdoor":
         raise ConfigError(f"labeller 'teacher' (the low-dim PPO teacher) exists for outdoor only, not {env!r}")
     reused = StructuredModuleC.load(Path(cfg.module_c_from) / "module_c") if cfg.module_c_from is not None else None
@@ -369,6 +381,9 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
                            max_steps=cfg.warm.max_steps) for i in range(cfg.warm.episodes)]
         warm = {"labeller": labeller, "expert_episodes": cfg.warm.episodes,
                 "expert_success": float(np.mean([x["success"] for x in eps])), "rounds": []}
+        if cfg.region_states:
+            warm["region_states"] = add_region_states(e, spec, cfg.region_states, act, buf, rng)
+            log(f"[warm] + {cfg.region_states} labelled states in the spec's preconditions")
         best = {"val_success": -1.0}
         # round 0 fits the labeller's episodes; round r >= 1 is DAgger of Module S alone: the student
         # drives (the labeller with probability beta), the labeller labels every visited state, the head
@@ -442,6 +457,27 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     model_card.write(card, out)
     log(f"done in {wall:.0f} s -> {out}")
     return card
+
+
+def add_region_states(env, spec, n: int, act: Callable, buf, rng: np.random.Generator) -> dict:
+    """Label ``n`` states whose ``s`` is uniform in the spec's preconditions (property ``i % P`` for state
+    ``i``, one of its sensor boxes at random), each on a fresh layout (``reset(seed=REGION_SEED0 + i,
+    options={"pose": ...})``); returns ``{"states": n, "per_property": [...]}`` for the card."""
+    from fearl.envs.outdoor import pose_from_safety
+    from fearl.train.imitation import aux_labels
+
+    props = [p for p in spec.properties if p.sensor_boxes]
+    if not props:
+        raise ConfigError("region_states: the spec has no property with a sensor precondition")
+    per = [0] * len(props)
+    for i in range(n):
+        k = i % len(props)
+        box = props[k].sensor_boxes[int(rng.integers(len(props[k].sensor_boxes)))]
+        lo, hi = np.asarray(box.lo, dtype=np.float64).reshape(-1), np.asarray(box.hi, dtype=np.float64).reshape(-1)
+        obs, _ = env.reset(seed=REGION_SEED0 + i, options={"pose": pose_from_safety(rng.uniform(lo, hi))})
+        buf.add(obs, int(act(env)), aux_labels(env))
+        per[k] += 1
+    return {"states": n, "per_property": per}
 
 
 def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple[Callable, dict]:

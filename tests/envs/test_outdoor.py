@@ -51,6 +51,12 @@ def test_safety_vector_formula():
     np.testing.assert_allclose(od.safety_vector(0, 0, 3 * math.pi / 2), [0, 0, 0.25])
 
 
+@given(st.floats(0, 1), st.floats(0, 1), st.floats(0, 1, exclude_max=True))
+@settings(max_examples=200, deadline=None)
+def test_pose_from_safety_inverts_the_safety_vector(sx, sy, spsi):
+    np.testing.assert_allclose(od.safety_vector(*od.pose_from_safety([sx, sy, spsi])), [sx, sy, spsi], atol=1e-9)
+
+
 @pytest.mark.parametrize("psi", [0.0, 0.7, -2.0, 3.0])
 def test_macro_steps_move_exactly_half_a_metre_or_radian(env, psi):
     place(env, 8, 8, psi)

@@ -99,3 +99,13 @@ def test_every_benchmark_config_loads_into_the_procedure_its_first_line_names(pa
     assert m, f"{path.name}: the first line must be '# fearl train PROC ENV --config ...'"
     cls = {"ppo": PPOConfig, "sft": SFTConfig, "dagger": DAggerConfig}[m.group(1)]
     load_config(cls, path)
+
+
+def test_malloc_mmap_threshold_is_pinned_on_glibc():
+    import platform
+
+    from fearl.train.common import fix_malloc_mmap_threshold
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("mallopt is glibc's")
+    assert fix_malloc_mmap_threshold() is True

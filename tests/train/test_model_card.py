@@ -45,5 +45,11 @@ def test_card_command_records_eval_and_certificate(tmp_path):
     assert card["certificates"]["enumerate"]["certified_share"] == 1.0
     md = (folder / "model_card.md").read_text()
     assert "90.0 %" in md and "100.0000 %" in md and "enumerate" in md
+    # a certificate outside the policy folder is recorded as not shipped; one inside by its file name
+    assert card["certificates"]["enumerate"]["file"].startswith("not shipped")
+    (folder / "c.json").write_bytes(cert.read_bytes())
+    res = CliRunner().invoke(app, ["train", "card", str(folder), "--cert", f"enumerate={folder / 'c.json'}"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((folder / "model_card.json").read_text())["certificates"]["enumerate"]["file"] == "c.json"
     bad = CliRunner().invoke(app, ["train", "card", str(folder), "--cert", "nofile"])
     assert bad.exit_code != 0

@@ -194,7 +194,7 @@ def test_text_split_holds_templates_out():
 
 SPEC_11 = Path(__file__).resolve().parents[2] / "specs" / "outdoor_nav_structured.spec"
 # top-level keys first (TOML), then the indoor tables with the outdoor layout, then the tiny teacher
-OUTDOOR_TINY = f'spec = "{SPEC_11}"\nlabeller = "teacher"\n' + TINY.replace(
+OUTDOOR_TINY = f'spec = "{SPEC_11}"\nlabeller = "teacher"\nregion_states = 4\n' + TINY.replace(
     'yaw = "cos_sin"', 'layout = "outdoor"').replace("max_steps = 12", "max_steps = 8") + """
 [teacher]
 total_timesteps = 64
@@ -217,6 +217,7 @@ def test_outdoor_sft_then_dagger_from_the_ppo_teacher(train_tiny):
     assert t["sft_text"]["train_instructions"] == 18 and t["sft_text"]["held_out_instructions"] == 6
     assert "goal_centre_error_m" in t["sft_vision"]["held_out"] and "yaw_error_deg" not in t["sft_vision"]["held_out"]
     assert t["module_s_warm_start"]["labeller"]["kind"].startswith("PPO teacher")
+    assert t["module_s_warm_start"]["region_states"]["states"] == 4
     assert (out / "teacher" / "teacher.zip").exists()
     net = load_onnx(out / "module_s.onnx")
     assert (net.input_dim, net.output_dim) == (3 + 11, 4)
@@ -347,3 +348,37 @@ def test_shipped_outdoor_sft_policy_matches_its_card_config_and_certificate():
     obs, _ = env.reset(seed=5)
     z = DeployedPolicy(root).context([obs])[0]
     assert np.all(z >= spec.z_box.lo) and np.all(z <= spec.z_box.hi)
+
+
+def test_region_states_lie_in_the_spec_preconditions_and_carry_the_expert_label():
+    """``region_states``: each added state's ``s`` is in its property's precondition, the label is the
+    expert's action there (never the forbidden one), and the same rng gives the same states."""
+    from fearl.envs.experts import OutdoorExpert
+    from fearl.envs.outdoor import OutdoorNavEnv
+    from fearl.spec import load_spec
+    from fearl.train.imitation import Buffer
+    from fearl.train.sft import add_region_states
+
+    spec = load_spec(SPEC_11.with_name("outdoor_nav_target.spec"))
+    props = [p for p in spec.properties if p.sensor_boxes]
+    expert = OutdoorExpert()
+    bufs = []
+    for _ in range(2):
+        env, buf = OutdoorNavEnv(), Buffer()
+        summary = add_region_states(env, spec, 2 * len(props), lambda e: expert.act(e), buf, np.random.default_rng(3))
+        bufs.append(buf)
+    assert summary == {"states": 2 * len(props), "per_property": [2] * len(props)}
+    for i, (s, a) in enumerate(zip(bufs[0].s, bufs[0].a)):
+        p = props[i % len(props)]
+        assert any(b.contains(np.asarray(s, dtype=np.float64)) for b in p.sensor_boxes), (i, s)
+        assert a not in p.unsafe.forbidden_actions
+    np.testing.assert_array_equal(np.stack(bufs[0].s), np.stack(bufs[1].s))
+    assert bufs[0].a == bufs[1].a
+
+
+def test_region_states_need_an_env_whose_safety_vector_is_its_pose(train_tiny):
+    from fearl.errors import ConfigError
+    from fearl.train.sft import SFTConfig, train_sft
+
+    with pytest.raises(ConfigError, match="region_states"):
+        train_tiny(train_sft, SFTConfig, "indoor", "region_states = 4\n" + TINY)
