@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping, TypeVar
 
+import numpy as np
+
 from fearl.certify import stats
 from fearl.config import from_mapping, resolve
 from fearl.errors import ConfigError
@@ -91,6 +93,23 @@ class EproveConfig:
             guarantee then covers the joint (s, z) volume, NOT "for all z".
         time_budget: seconds for the whole run (``None``: no limit beyond
             ``timeout``); open boxes become undecided when it runs out.
+        exact_boxes: ``"on"``: from ``exact_from_depth`` on, an open box
+            without a witness is decided over ``box x Z`` by the exact backend
+            (branch and bound, then the MILP; ``box_timeout`` seconds) before it
+            is sampled or split: certified EXACT (a proof), or it gets a
+            replayed witness and is split.  This is
+            :mod:`fearl.certify.enumerate`'s step inside eprove's sound
+            refinement.  ``"off"``: never.  ``"auto"`` (default): on when ``Z``
+            has at most ``exact_auto_max_dc`` dimensions of nonzero width.
+            Measured (2-core machine, other jobs on it, docs/eprove.md "Exact
+            boxes"): Outdoor (``d_c = 2``) 62.0 -> 87.0 % certified in 163 s
+            (``enumerate``: 90.7 % beside it); the shipped Indoor model
+            (``d_c = 12``) 97.98 -> 95.47 % in 76 s: there each exact call costs
+            ~55 ms and decides one small box, while the batched trial splits
+            decide many.
+        exact_from_depth: see ``exact_boxes``.
+        exact_auto_max_dc: see ``exact_boxes``.
+        box_timeout: seconds of the exact backend per box (``exact_boxes``).
     """
 
     rho: float = 0.005
@@ -116,9 +135,19 @@ class EproveConfig:
     pgd_steps: int = 8
     joint_z: bool = False
     time_budget: float | None = None
+    exact_boxes: str = "auto"
+    exact_from_depth: int = 6
+    exact_auto_max_dc: int = 4
+    box_timeout: float = 0.5
 
     def __post_init__(self) -> None:
         errs = []
+        if self.exact_boxes not in ("auto", "on", "off"):
+            errs.append(f"exact_boxes must be 'auto', 'on' or 'off', got {self.exact_boxes!r}")
+        if self.exact_from_depth < 0 or self.exact_auto_max_dc < 0:
+            errs.append("exact_from_depth >= 0 and exact_auto_max_dc >= 0 are required")
+        if self.box_timeout <= 0:
+            errs.append(f"box_timeout must be > 0, got {self.box_timeout!r}")
         if not 0 < self.rho < 1:
             errs.append(f"rho must be in (0, 1), got {self.rho!r}")
         if not 0 < self.delta < 1:
@@ -159,6 +188,13 @@ class EproveConfig:
                 )
         if errs:
             raise ValueError("; ".join(errs))
+
+    def exact_boxes_for(self, z_box) -> bool:
+        """Whether the exact box stage runs for a property whose context box is ``z_box``."""
+        if self.exact_boxes != "auto":
+            return self.exact_boxes == "on"
+        wide = int(np.count_nonzero(np.asarray(z_box.hi) > np.asarray(z_box.lo)))
+        return wide <= self.exact_auto_max_dc
 
     @property
     def points(self) -> int:

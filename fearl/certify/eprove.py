@@ -201,7 +201,7 @@ def eprove_property(
         if progress is not None:
             progress(cert_vol / total_vol, done_vol / total_vol)
 
-    run = _Run(net, prop, cfg, rng, g_prob, emit, deadline, seed, tm)
+    run = _Run(net, prop, cfg, rng, g_prob, emit, deadline, seed, tm, exact_boxes=cfg.exact_boxes_for(prop.z_box))
     from fearl.solvers.bounds import single_blas
 
     # one BLAS thread for the whole run: the falsifier's and the points' small products were measured
@@ -237,6 +237,7 @@ class _Run:
     tm: dict
     sampled: int = 0
     interrupted: Status | None = None
+    exact_boxes: bool = False
 
     def late(self) -> bool:
         """True (and the run marked TIMEOUT) once the deadline has passed."""
@@ -368,6 +369,9 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
                     run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
         _add(tm, "wholly_unsafe", time.perf_counter() - ts)
     rest = [nd for nd in chunk if id(nd) not in final]
+    # 2b. from exact_from_depth on: decide whole boxes exactly (proof, or a replayed witness to split on)
+    if run.exact_boxes:
+        rest = [nd for nd in rest if not _exact_box(run, nd)]
     if not rest:
         return []
     # 3. bound both halves of every side of every remaining box (the split choice; reused by the points)
@@ -388,7 +392,10 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
         if o in ("certified", "refuted", "undecided"):
             continue
         if nd.depth >= cfg.max_depth:
-            run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
+            if nd.witness is not None:  # found by the exact stage at the depth limit
+                run.emit(BoxRecord(nd.box, "refuted", None, nd.witness, nd.depth))
+            else:
+                run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
             continue
         a, b = _split_chosen(nd, trial, i) if trial is not None else split_widest(nd)
         x = _x_of(nd)
@@ -397,6 +404,36 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
                 kid.witness, kid.cand = nd.witness, nd.cand  # the same input, inside the child: still its witness
             kids.append(kid)
     return kids
+
+
+def _exact_box(run: _Run, nd: Node) -> bool:
+    """Decide ``nd x Z`` exactly (``cfg.exact_boxes``); True when the box is final (certified EXACT).
+
+    A violated answer sets ``nd.witness`` (the engine's counterexample, replayed in float64 by it), so
+    the box is split like any box with a witness; no answer in ``box_timeout`` leaves it as it was.
+    """
+    from fearl.certify.exact_box import decide_exactly
+    from fearl.result import EXACT
+
+    cfg, prop = run.cfg, run.prop
+    if nd.witness is not None or nd.cand is not None or nd.depth < cfg.exact_from_depth:
+        return False
+    now = time.perf_counter()
+    if run.deadline is not None and now >= run.deadline:
+        return False
+    dl = now + cfg.box_timeout if run.deadline is None else min(run.deadline, now + cfg.box_timeout)
+    res = decide_exactly(run.net, Query(nd.box.concat(prop.z_box), prop.unsafe, name=prop.name, d_s=prop.d_s),
+                         deadline=dl, seed=run.seed)
+    _add(run.tm, "exact_boxes", time.perf_counter() - now)
+    _add(run.tm, "exact_box_calls", 1)
+    if res.status is Status.HOLDS:
+        _add(run.tm, "exact_box_holds", 1)
+        run.emit(BoxRecord(nd.box, "certified", EXACT, None, nd.depth))
+        return True
+    if res.status is Status.VIOLATED and res.counterexample is not None:
+        _add(run.tm, "exact_box_violated", 1)
+        nd.witness = res.counterexample
+    return False
 
 
 def _x_of(nd: Node) -> np.ndarray | None:

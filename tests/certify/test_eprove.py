@@ -223,3 +223,39 @@ def test_deterministic_per_seed_refinement_loop(halfplane):
     a = certify(net, spec, "eprove", config=SMALL_EPROVE, seed=5)
     b = certify(net, spec, "eprove", config=SMALL_EPROVE, seed=5)
     assert a.content_json() == b.content_json()
+
+
+def test_exact_boxes_auto_follows_the_width_of_z():
+    from fearl.box import Box
+    from fearl.certify.configs import EproveConfig
+
+    narrow, wide = Box(-np.ones(2), np.ones(2)), Box(-np.ones(12), np.ones(12))
+    pinned = Box(np.r_[-np.ones(2), np.zeros(10)], np.r_[np.ones(2), np.zeros(10)])  # 10 dims of zero width
+    auto = EproveConfig()
+    assert auto.exact_boxes_for(narrow) and not auto.exact_boxes_for(wide) and auto.exact_boxes_for(pinned)
+    assert EproveConfig(exact_boxes="on").exact_boxes_for(wide)
+    assert not EproveConfig(exact_boxes="off").exact_boxes_for(narrow)
+    with pytest.raises(ValueError, match="exact_boxes"):
+        EproveConfig(exact_boxes="sometimes")
+
+
+@pytest.mark.parametrize("seed", [2, 9])
+def test_exact_box_stage_proves_boxes_that_bounds_leave_open(seed):
+    # with the exact stage, eprove certifies boxes EXACT that CROWN alone leaves open; every such box
+    # holds no violation under brute force, the share is not below the run without it, and the
+    # independent check accepts the certificate
+    from fearl.certify.recheck import recheck
+    from fearl.result import EXACT
+
+    net, prop, spec, _ = _random_case(seed)
+    cfg = {"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 8}
+    on = certify(net, spec, "eprove", config={**cfg, "exact_boxes": "on", "exact_from_depth": 2}, seed=seed)
+    off = certify(net, spec, "eprove", config={**cfg, "exact_boxes": "off"}, seed=seed)
+    exact = [r for r in on.properties[0].certified if r.guarantee.kind is EXACT.kind]
+    assert exact, "the exact stage certified no box"
+    rng = np.random.default_rng(seed)
+    for r in exact:
+        assert not _dense_violation(net, prop, r.box, rng, k=500)
+    assert on.properties[0].certified_share >= off.properties[0].certified_share - 1e-9
+    rep = recheck(on, net, spec, engine="milp", box_timeout=10.0)
+    assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
