@@ -316,8 +316,15 @@ def test_outdoor_target_layout_clips_to_the_box_its_spec_declares():
         assert np.all(np.abs(env.privileged_context()[3:9]) <= clip + 1e-12)
 
 
-def test_shipped_outdoor_sft_policy_matches_its_card_config_and_certificate():
-    """models/outdoor_sft: config parses into the card's, digests match, the certificate is this Module S's,
+SHIPPED_SFT = {  # folder: (spec, env id, max_steps, (d_s, d_c))
+    "outdoor_sft": ("outdoor_nav_target.spec", "fearl/OutdoorNav-v0", 40, (3, 2)),
+    "indoor_sft": ("indoor_nav.spec", "fearl/IndoorNav-v0", 500, (11, 12)),
+}
+
+
+@pytest.mark.parametrize("folder", sorted(SHIPPED_SFT))
+def test_shipped_sft_policy_matches_its_card_config_and_certificate(folder):
+    """models/<folder>: config parses into the card's, digests match, the certificate is this Module S's,
     and the deployed Module C emits z inside the spec's context box."""
     import hashlib
     import json
@@ -331,23 +338,24 @@ def test_shipped_outdoor_sft_policy_matches_its_card_config_and_certificate():
     from fearl.train.common import make_env
     from fearl.train.sft import SFTConfig
 
-    root = Path(__file__).resolve().parents[2] / "models" / "outdoor_sft"
+    spec_name, env_id, max_steps, (d_s, d_c) = SHIPPED_SFT[folder]
+    root = Path(__file__).resolve().parents[2] / "models" / folder
     if not (root / "module_c").is_dir():
-        pytest.skip("Outdoor SFT policy not shipped")
+        pytest.skip(f"{folder} not shipped")
     cfg = from_mapping(SFTConfig, tomllib.loads((root / "train_config.toml").read_text()))
     card = json.loads((root / "model_card.json").read_text())
     assert card["config"] == json.loads(json.dumps(to_dict(cfg)))
     net = load_onnx(root / "module_s.onnx")
-    assert card["module_s"]["digest"] == net.digest and (net.input_dim, net.output_dim) == (3 + 2, 4)
+    assert card["module_s"]["digest"] == net.digest and (net.input_dim, net.output_dim) == (d_s + d_c, 4 if d_s == 3 else 3)
     meta = json.loads((root / "module_c" / "module_c.json").read_text())
     assert meta["weights_sha256"] == hashlib.sha256((root / "module_c" / "module_c.safetensors").read_bytes()).hexdigest()
     cert = Certificate.load(root / "certificate.enumerate.json.gz")
     assert cert.model["digest"] == net.digest
-    spec = load_spec(SPEC_11.with_name("outdoor_nav_target.spec"))
-    env = make_env("fearl/OutdoorNav-v0", max_steps=40)
+    spec = load_spec(SPEC_11.with_name(spec_name))
+    env = make_env(env_id, max_steps=max_steps)
     obs, _ = env.reset(seed=5)
     z = DeployedPolicy(root).context([obs])[0]
-    assert np.all(z >= spec.z_box.lo) and np.all(z <= spec.z_box.hi)
+    assert z.shape == (d_c,) and np.all(z >= spec.z_box.lo) and np.all(z <= spec.z_box.hi)
 
 
 def test_region_states_lie_in_the_spec_preconditions_and_carry_the_expert_label():
