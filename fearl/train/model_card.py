@@ -152,7 +152,10 @@ def render(card: dict) -> str:
         fit = "the certified head stage" if certified else "a head fit WITHOUT the certified term"
         lines += ["", "## Module S on the frozen Module C", "",
                   f"Labeller: {lab['kind']}; {ws['expert_episodes']} of its episodes (success "
-                  f"{_pct(ws['expert_success'])}), then DAgger rounds of Module S alone, each followed by "
+                  f"{_pct(ws['expert_success'])})"
+                  + (f" + {ws['region_states']['states']} labelled states drawn from the spec's preconditions"
+                     if ws.get("region_states") else "")
+                  + ", then DAgger rounds of Module S alone, each followed by "
                   f"{fit}; {ws['samples']} labelled states in all; round "
                   f"{ws.get('kept_round', '-')} kept (best validation).", "",
                   "| round | mixed-policy success | samples | validation success |", "|---|---|---|---|"]

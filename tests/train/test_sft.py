@@ -218,6 +218,7 @@ def test_outdoor_sft_then_dagger_from_the_ppo_teacher(train_tiny):
     assert "goal_centre_error_m" in t["sft_vision"]["held_out"] and "yaw_error_deg" not in t["sft_vision"]["held_out"]
     assert t["module_s_warm_start"]["labeller"]["kind"].startswith("PPO teacher")
     assert t["module_s_warm_start"]["region_states"]["states"] == 4
+    assert "+ 4 labelled states drawn from the spec's preconditions" in (out / "model_card.md").read_text()
     assert (out / "teacher" / "teacher.zip").exists()
     net = load_onnx(out / "module_s.onnx")
     assert (net.input_dim, net.output_dim) == (3 + 11, 4)
