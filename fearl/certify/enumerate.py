@@ -27,7 +27,7 @@ import numpy as np
 
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
 from fearl.certify.configs import EnumerateConfig
-from fearl.certify.exact_box import decide_exactly
+from fearl.certify.exact_box import decide_box
 from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
 from fearl.certify.forall_z import falsify_boxes, prove_all_unsafe  # noqa: F401 (defined there since issue 12, shared with eprove)
 from fearl.certify.measure import measure_dim, measure_in
@@ -156,13 +156,9 @@ def enumerate_property(
             wit = wits[r]
             can_split = nd.depth < cfg.max_depth and alive + 1 <= cfg.max_boxes
             if wit is None and (nd.depth >= cfg.exact_from_depth or not can_split):
-                now = time.perf_counter()
-                if deadline is None or now < deadline:
-                    ts = now
-                    dl = now + cfg.box_timeout if deadline is None else min(deadline, now + cfg.box_timeout)
-                    res = decide_exactly(net, Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s), deadline=dl,
-                                     seed=seed)
-                    _add(tm, "exact", time.perf_counter() - ts)
+                res, secs = decide_box(net, prop, nd.box, box_timeout=cfg.box_timeout, deadline=deadline, seed=seed)
+                if res is not None:
+                    _add(tm, "exact", secs)
                     _add(tm, "exact_calls", 1)
                     if res.status is Status.HOLDS:
                         emit(BoxRecord(nd.box, "certified", EXACT, None, nd.depth))

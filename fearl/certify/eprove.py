@@ -46,9 +46,10 @@ from fearl.box import Box
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
 from fearl.certify.measure import disjoint_pieces, measure_dim, measure_in, union_measure
 from fearl.certify.configs import EproveConfig
+from fearl.certify.exact_box import decide_box
 from fearl.certify.forall_z import joint_points_safe, unsafe_margin
 from fearl.nn.network import Network
-from fearl.result import Guarantee, GuaranteeKind, SOUND, Status
+from fearl.result import EXACT, Guarantee, GuaranteeKind, SOUND, Status
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 from fearl.spec.property import Property
@@ -412,19 +413,13 @@ def _exact_box(run: _Run, nd: Node) -> bool:
     A violated answer sets ``nd.witness`` (the engine's counterexample, replayed in float64 by it), so
     the box is split like any box with a witness; no answer in ``box_timeout`` leaves it as it was.
     """
-    from fearl.certify.exact_box import decide_exactly
-    from fearl.result import EXACT
-
-    cfg, prop = run.cfg, run.prop
-    if nd.witness is not None or nd.cand is not None or nd.depth < cfg.exact_from_depth:
+    if nd.witness is not None or nd.cand is not None or nd.depth < run.cfg.exact_from_depth:
         return False
-    now = time.perf_counter()
-    if run.deadline is not None and now >= run.deadline:
+    res, secs = decide_box(run.net, run.prop, nd.box, box_timeout=run.cfg.box_timeout, deadline=run.deadline,
+                           seed=run.seed)
+    if res is None:
         return False
-    dl = now + cfg.box_timeout if run.deadline is None else min(run.deadline, now + cfg.box_timeout)
-    res = decide_exactly(run.net, Query(nd.box.concat(prop.z_box), prop.unsafe, name=prop.name, d_s=prop.d_s),
-                         deadline=dl, seed=run.seed)
-    _add(run.tm, "exact_boxes", time.perf_counter() - now)
+    _add(run.tm, "exact_boxes", secs)
     _add(run.tm, "exact_box_calls", 1)
     if res.status is Status.HOLDS:
         _add(run.tm, "exact_box_holds", 1)

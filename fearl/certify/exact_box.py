@@ -43,3 +43,21 @@ def decide_exactly(net, query, *, deadline: float, seed: int):
         return res
     got = milp.decide(net, query, deadline=deadline, seed=seed)
     return got if got.status in (Status.HOLDS, Status.VIOLATED) else res
+
+
+def decide_box(net, prop, box, *, box_timeout: float, deadline: float | None, seed: int):
+    """:func:`decide_exactly` on ``box x Z`` of property ``prop`` within ``box_timeout`` seconds
+    (and the run's ``deadline``, absolute ``time.perf_counter()``; ``None``: none).
+
+    Returns:
+        ``(result, seconds)``, or ``(None, 0.0)`` when the deadline has already passed.
+    """
+    from fearl.solvers.query import Query
+
+    now = time.perf_counter()
+    if deadline is not None and now >= deadline:
+        return None, 0.0
+    dl = now + box_timeout if deadline is None else min(deadline, now + box_timeout)
+    res = decide_exactly(net, Query(box.concat(prop.z_box), prop.unsafe, name=prop.name, d_s=prop.d_s),
+                         deadline=dl, seed=seed)
+    return res, time.perf_counter() - now

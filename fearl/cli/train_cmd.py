@@ -199,10 +199,9 @@ def card(
         name, path = item.split("=", 1)
         c = Certificate.load(path)
         share, _, _ = c.weighted_shares()
-        shipped = Path(path).resolve().parent == Path(folder).resolve()
-        size_mb = Path(path).stat().st_size / 1e6
-        file = Path(path).name if shipped else (f"not shipped ({size_mb:.0f} MB; fearl verify --backend {c.backend} "
-                                                 f"re-makes it)")
+        p = Path(path)
+        file = p.name if p.resolve().parent == Path(folder).resolve() else (
+            f"not shipped ({p.stat().st_size / 1e6:.0f} MB; fearl verify --backend {c.backend} re-makes it)")
         certs[name] = {"file": file, "backend": c.backend, "status": str(c.status.value
                        if hasattr(c.status, "value") else c.status), "certified_share": share,
                        "seconds": round(c.seconds, 1),

@@ -192,15 +192,19 @@ class StructuredModuleC(nn.Module):
 
     def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
         """``z`` ``(B, d_c)`` (``s`` is accepted for the common Module C interface and not read)."""
-        p, c = torch.softmax(self.goal_logits(texts), dim=1), self.labels(images)
+        z = self._readout(torch.softmax(self.goal_logits(texts), dim=1), self.labels(images))
+        clip = LAYOUTS[self.cfg.layout].z_clip
+        return z if clip is None else z.clamp(-clip, clip)
+
+    def _readout(self, p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """``z`` of the layout (before its clip) from the goal probabilities ``p`` and the labels ``c``."""
         if self.cfg.layout == "indoor":
             return torch.cat([p, c], dim=1)
         goal = (p[:, :, None] * c[:, : 2 * N_GOALS].reshape(-1, N_GOALS, 2)).sum(1)
         if self.cfg.layout == "outdoor":
             return torch.cat([p, c, goal], dim=1)
         if self.cfg.layout == "outdoor_target":
-            clip = LAYOUTS["outdoor_target"].z_clip
-            return goal.clamp(-clip, clip)
+            return goal
         d, yaw = goal - c[:, 6:8], c[:, 8] * math.pi  # indoor_bearing: the goal in the robot's frame
         fwd = d[:, 0] * torch.cos(yaw) + d[:, 1] * torch.sin(yaw)
         left = -d[:, 0] * torch.sin(yaw) + d[:, 1] * torch.cos(yaw)

@@ -435,8 +435,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     log(f"[ppo] {model.num_timesteps} steps: validation success {final_val['val_success']:.2f}, "
         f"sampled certified share {share}")
 
-    # 6. export
-    module_c.save(out / "module_c")
+    # 6. export (module_c/ was saved when it was frozen, step 3)
     export_onnx(copy.deepcopy(sb3_head), out / "module_s.onnx")
     (out / "train_config.toml").write_text(config_text if config_text is not None else model_card.to_toml(cfg))
     wall = time.perf_counter() - t0
