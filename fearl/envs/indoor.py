@@ -44,7 +44,9 @@ from fearl.envs.indoor_world import (
     GOAL_COLORS_RGB,
     INNER_HALF,
     OBSTACLE_GROUP,
+    OBSTACLE_RGB,
     ROBOT_BODY,
+    WALL_RGB,
     IndoorLayout,
     LayoutConfig,
     generate_layout,
@@ -69,8 +71,8 @@ REWARD_GOAL, REWARD_COLLISION, REWARD_STEP = 1.0, -0.2, -0.01
 CONTEXT_DIM = 12
 
 _FLOOR = (232, 232, 228)
-_WALL = (80, 80, 88)
-_OBSTACLE = (130, 92, 56)
+_WALL = WALL_RGB
+_OBSTACLE = OBSTACLE_RGB
 _ROBOT = (25, 25, 25)
 _HEADING = (255, 200, 0)
 _RAY = (255, 140, 0)

@@ -92,29 +92,11 @@ class IndoorExpert:
     def target(self, env) -> tuple[float, float]:
         """The pursuit point (world m) for the env's current pose."""
         self._plan(env)
-        g, cost = self._grid, self._cost
         x, y, _ = env.pose
-        i, j = g.cell(x, y)
-        if not np.isfinite(cost[i, j]):  # off the plan (should not happen): head for the nearest planned cell
-            fi, fj = np.nonzero(np.isfinite(cost))
-            if fi.size == 0:
-                return tuple(env.layout.goals[env.goal])
-            k = int(np.argmin((fi - i) ** 2 + (fj - j) ** 2))
-            return g.center(int(fi[k]), int(fj[k]))
-        n = g.n
-        for _ in range(self.lookahead):
-            best = (cost[i, j], i, j)
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    a, b = i + di, j + dj
-                    if 0 <= a < n and 0 <= b < n and cost[a, b] < best[0]:
-                        best = (cost[a, b], a, b)
-            if best[1:] == (i, j):
-                break
-            i, j = best[1], best[2]
-        if cost[i, j] == 0.0:  # inside the goal's target cells: aim at the goal centre
+        p = self._grid.pursuit(self._cost, x, y, self.lookahead)
+        if p is None:  # inside the goal's target cells (or nothing planned): aim at the goal centre
             return tuple(float(v) for v in env.layout.goals[env.goal])
-        return g.center(i, j)
+        return p
 
     def preferred(self, env) -> tuple[int, float]:
         """Pure-pursuit action and the heading error (rad, + = target to the left)."""

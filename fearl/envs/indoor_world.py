@@ -36,6 +36,8 @@ WALL_HEIGHT = 0.5
 OBSTACLE_HEIGHT = 0.5
 GOAL_RADIUS = 0.4  #: m; FEARL's choice (paper silent)
 GOAL_COLORS_RGB = ((220, 40, 40), (40, 170, 60), (40, 80, 220))
+WALL_RGB = (80, 80, 88)  #: walls in the top-down image
+OBSTACLE_RGB = (130, 92, 56)  #: obstacles in the top-down image
 
 
 @dataclass(frozen=True)
@@ -187,6 +189,15 @@ def generate_layout(rng: np.random.Generator, cfg: LayoutConfig = DEFAULT_LAYOUT
     raise RuntimeError(f"no solvable indoor layout in {cfg.max_tries} draws")
 
 
+def draw_pose(layout: IndoorLayout, rng: np.random.Generator, clearance: float = 0.3) -> tuple[float, float, float]:
+    """A robot pose drawn uniformly over the floor where the centre keeps ``clearance`` (m) from every
+    wall and obstacle (goal discs included), heading uniform in ``[-pi, pi)`` (rejection sampling)."""
+    while True:
+        x, y = rng.uniform(-INNER_HALF, INNER_HALF, size=2)
+        if float(layout.clearance(x, y)) >= clearance:
+            return float(x), float(y), float(rng.uniform(-math.pi, math.pi))
+
+
 # --------------------------------------------------------------------------- planning grid
 @dataclass(frozen=True, eq=False)
 class OccupancyGrid:
@@ -214,6 +225,32 @@ class OccupancyGrid:
         X, Y = np.meshgrid(c, c)  # rows = y
         cmap = layout.clearance(X, Y)
         return cls(resolution, cmap, cmap >= clearance, clearance)
+
+    @classmethod
+    def from_image(cls, image: np.ndarray, clearance: float) -> "OccupancyGrid":
+        """The grid read off a top-down view (no layout needed): one cell per pixel.
+
+        Args:
+            image: ``(S, S, 3)`` uint8, north up, covering ``[-ARENA_HALF, ARENA_HALF]^2``
+                (:class:`fearl.envs.indoor.IndoorNavEnv`'s ``"image"``): pixels painted exactly
+                :data:`WALL_RGB` or :data:`OBSTACLE_RGB` are occupied (the rasteriser does not
+                anti-alias), everything else (floor, goal discs, the robot) is free.
+            clearance: metres a free cell's centre keeps from occupied pixels.
+
+        Returns:
+            A grid of resolution ``2 * ARENA_HALF / S``; a cell's clearance is the distance to the
+            nearest occupied pixel centre less half a pixel (an estimate of the distance to its edge).
+        """
+        from scipy.ndimage import distance_transform_edt
+
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[0] != img.shape[1] or img.shape[2] != 3:
+            raise ValueError(f"OccupancyGrid.from_image: need a square (S, S, 3) image, got shape {img.shape}")
+        occ = np.all(img == WALL_RGB, axis=2) | np.all(img == OBSTACLE_RGB, axis=2)
+        occ = occ[::-1]  # image row 0 is the top (y max); grid row 0 is y min
+        res = 2 * ARENA_HALF / img.shape[0]
+        cmap = np.maximum(distance_transform_edt(~occ) * res - 0.5 * res, 0.0) if occ.any() else np.full(occ.shape, np.inf)
+        return cls(res, cmap, cmap >= clearance, clearance)
 
     @property
     def n(self) -> int:
@@ -246,16 +283,21 @@ class OccupancyGrid:
     def cost_to_goal(
         self, layout: IndoorLayout, goal: int, penalty: float = 1.0, penalty_width: float = 0.3
     ) -> np.ndarray:
-        """Path cost from every free cell into goal disc ``goal`` (8-connected Dijkstra).
+        """Path cost from every free cell into goal disc ``goal`` of ``layout`` (:meth:`cost_to`)."""
+        return self.cost_to(layout.goals[goal], layout.goal_radius, penalty=penalty, penalty_width=penalty_width)
+
+    def cost_to(self, center, radius: float, penalty: float = 1.0, penalty_width: float = 0.3) -> np.ndarray:
+        """Path cost from every free cell into the disc ``(center, radius)`` (8-connected Dijkstra).
 
         A step of length ``l`` between cells costs ``l * (1 + penalty * max(0,
         1 - (clearance - self.clearance) / penalty_width))`` (mean of its two
         cells): low clearance is dearer, so paths keep off obstacles.  Paths run
         through free cells only; the targets are the free cells within 0.6
-        goal radii of the goal centre.  Non-free / unreachable cells are ``inf``.
-        Cached per ``(goal, penalty, penalty_width)``.
+        radii of the centre (within the radius if none is).  Non-free /
+        unreachable cells are ``inf``.  Cached per ``(center, radius, penalty, penalty_width)``.
         """
-        key = (goal, penalty, penalty_width)
+        center = (float(center[0]), float(center[1]))
+        key = (center, float(radius), penalty, penalty_width)
         if key in self._cache:
             return self._cache[key]
         from scipy.sparse import coo_matrix
@@ -276,10 +318,9 @@ class OccupancyGrid:
         r, c_, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
         ij = (np.concatenate([r, c_]), np.concatenate([c_, r]))
         g = coo_matrix((np.concatenate([ww, ww]), ij), shape=(n * n,) * 2)
-        # targets: free cells whose centre is well inside the goal disc
-        target = self.goal_cells(layout.goals[goal], 0.6 * layout.goal_radius)
+        target = self.goal_cells(center, 0.6 * radius)  # free cells well inside the disc
         if not target.any():
-            target = self.goal_cells(layout.goals[goal], layout.goal_radius)
+            target = self.goal_cells(center, radius)
         src = idx[target]
         if src.size == 0:
             dist = np.full((n, n), np.inf)
@@ -288,6 +329,36 @@ class OccupancyGrid:
         dist[~free] = np.inf
         self._cache[key] = dist
         return dist
+
+    def pursuit(self, cost: np.ndarray, x: float, y: float, steps: int) -> tuple[float, float] | None:
+        """The point ``steps`` cells down the cost field ``cost`` from the cell of ``(x, y)``.
+
+        Steepest descent over the 8 neighbours, stopping early at a local minimum.  Off the
+        plan (the cell's cost is ``inf``) it returns the nearest planned cell's centre, and
+        ``None`` when the walk ends in a target cell (cost 0: aim at the disc's centre) or
+        nothing is planned at all.
+        """
+        i, j = self.cell(x, y)
+        if not np.isfinite(cost[i, j]):
+            fi, fj = np.nonzero(np.isfinite(cost))
+            if fi.size == 0:
+                return None
+            k = int(np.argmin((fi - i) ** 2 + (fj - j) ** 2))
+            return self.center(int(fi[k]), int(fj[k]))
+        n = self.n
+        for _ in range(steps):
+            best = (cost[i, j], i, j)
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    a, b = i + di, j + dj
+                    if 0 <= a < n and 0 <= b < n and cost[a, b] < best[0]:
+                        best = (cost[a, b], a, b)
+            if best[1:] == (i, j):
+                break
+            i, j = best[1], best[2]
+        if cost[i, j] == 0.0:
+            return None
+        return self.center(i, j)
 
 
 # --------------------------------------------------------------------------- MuJoCo model

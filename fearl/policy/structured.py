@@ -26,7 +26,13 @@ from Module C's own estimates (goal ``g = sum_k p_k c_k``, position ``q``, yaw `
           tanh(R(-psi) (g - q) / 3) (2: forward / leftward offset, tanh of metres / 3);
           atan2(leftward, forward) / pi (1: the bearing of the goal, 0 = straight ahead) ]
 
-so a reactive head needs no trigonometry of its own.
+so a reactive head needs no trigonometry of its own.  ``layout = "indoor_waypoint"`` (``d_c = 12``,
+same labels and spec; FEARL's) hands over, in the same three slots, the next point ``w`` on a path
+that Module C plans itself around the obstacles it reads off the image, from its own goal and
+position estimates (:class:`fearl.policy.waypoint.WaypointPlanner`, not learned)::
+
+    z[9:12] = [ tanh(forward / 0.5), tanh(leftward / 0.5) (R(-psi) (w - q), metres) ;
+                atan2(leftward, forward) / pi ]
 The one-hot part is a softmax (values in ``[0, 1]``, so inside the spec's
 context box); the regressed part is tanh-bounded.  The language model is a
 BERT-family encoder with LoRA (:mod:`fearl.policy.text`, :mod:`fearl.policy.lora`),
@@ -47,6 +53,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -60,6 +67,7 @@ from fearl.policy.vision import VisionEncoder
 
 FORMAT = "fearl-structured-c/1"
 N_GOALS = 3
+WAYPOINT_SCALE = 0.5  #: indoor_waypoint: z[9:11] = tanh(metres / WAYPOINT_SCALE)
 
 
 @dataclass(frozen=True)
@@ -86,6 +94,9 @@ LAYOUTS = {
     "indoor": Layout("indoor", 9, 12, "softmax goal (3) | tanh: goal centres x/3, y/3 (6) | robot x/3, y/3 (2) | yaw/pi (1)"),
     "indoor_bearing": Layout("indoor", 9, 12, "softmax goal (3) | tanh: goal centres x/3, y/3 (6) | instructed goal in the "
                                     "robot frame: tanh(forward/3), tanh(leftward/3) (2) | bearing/pi (1)"),
+    "indoor_waypoint": Layout("indoor", 9, 12, "softmax goal (3) | tanh: goal centres x/3, y/3 (6) | next waypoint "
+                                     "of Module C's own plan in the robot frame: tanh(forward/0.5), "
+                                     "tanh(leftward/0.5) (2) | bearing/pi (1)"),
     # targets are drawn in [3, 13]^2 m (fearl.envs.outdoor), i.e. [-0.625, 0.625]^2 in z's units x/8 - 1
     "outdoor_target": Layout("outdoor", 6, 2, "instructed target centre = clip(sum_k softmax_k * tanh centre_k, "
                                                "-0.625, 0.625): x/8-1, y/8-1 (2)", z_clip=0.625),
@@ -111,7 +122,8 @@ class StructuredCConfig:
             ``(cos yaw, sin yaw)``, read out as ``atan2(sin, cos) / pi``).  Either way
             ``z[11] = yaw / pi``; ``cos_sin`` has no jump at ``yaw = +-pi``, where ``angle``'s
             target flips from -1 to 1.
-        layout: ``"indoor"`` (``d_c = 12``), ``"indoor_bearing"`` (``d_c = 12``, same labels) or
+        layout: ``"indoor"`` (``d_c = 12``), ``"indoor_bearing"`` or ``"indoor_waypoint"``
+            (``d_c = 12``, same labels) or
             ``"outdoor"`` (``d_c = 11``) or ``"outdoor_target"`` (``d_c = 2``, same labels): see the
             module docstring.
     """
@@ -158,6 +170,7 @@ class StructuredModuleC(nn.Module):
         self.vision_head = nn.Linear(self.vision.dim, self.n_labels + (cfg.yaw == "cos_sin"))
         self.lora_params = 0
         self.has_lora = False
+        self._planner = None  # indoor_waypoint: built on first use (holds a cache, no weights)
         if lora:
             self.lora_params = add_lora(self.text.model, r=cfg.lora.r, alpha=cfg.lora.alpha, dropout=cfg.lora.dropout)
             self.has_lora = True
@@ -191,13 +204,14 @@ class StructuredModuleC(nn.Module):
         return nn.functional.mse_loss(o, target)
 
     def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
-        """``z`` ``(B, d_c)`` (``s`` is accepted for the common Module C interface and not read)."""
-        z = self._readout(torch.softmax(self.goal_logits(texts), dim=1), self.labels(images))
+        """``z`` ``(B, d_c)`` (``s`` is read by ``indoor_waypoint`` only, to localise on the image's map)."""
+        z = self._readout(torch.softmax(self.goal_logits(texts), dim=1), self.labels(images), images, s)
         clip = LAYOUTS[self.cfg.layout].z_clip
         return z if clip is None else z.clamp(-clip, clip)
 
-    def _readout(self, p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """``z`` of the layout (before its clip) from the goal probabilities ``p`` and the labels ``c``."""
+    def _readout(self, p: torch.Tensor, c: torch.Tensor, images: torch.Tensor, s: torch.Tensor | None) -> torch.Tensor:
+        """``z`` of the layout (before its clip) from the goal probabilities ``p`` and the labels ``c``
+        (``images`` and the LiDAR ``s`` for the ``indoor_waypoint`` planner)."""
         if self.cfg.layout == "indoor":
             return torch.cat([p, c], dim=1)
         goal = (p[:, :, None] * c[:, : 2 * N_GOALS].reshape(-1, N_GOALS, 2)).sum(1)
@@ -205,11 +219,38 @@ class StructuredModuleC(nn.Module):
             return torch.cat([p, c, goal], dim=1)
         if self.cfg.layout == "outdoor_target":
             return goal
-        d, yaw = goal - c[:, 6:8], c[:, 8] * math.pi  # indoor_bearing: the goal in the robot's frame
+        q, yaw, scale = c[:, 6:8], c[:, 8] * math.pi, 1.0
+        if self.cfg.layout == "indoor_waypoint":  # the next point of Module C's own plan (metres / 3)
+            goal, q, yaw = self._waypoints(images, s, goal, c[:, 6:9])
+            scale = 3.0 / WAYPOINT_SCALE
+        d = goal - q  # the goal (indoor_bearing) or the waypoint in the robot's frame
         fwd = d[:, 0] * torch.cos(yaw) + d[:, 1] * torch.sin(yaw)
         left = -d[:, 0] * torch.sin(yaw) + d[:, 1] * torch.cos(yaw)
-        rel = torch.stack([torch.tanh(fwd), torch.tanh(left), torch.atan2(left, fwd) / math.pi], dim=1)
+        rel = torch.stack([torch.tanh(scale * fwd), torch.tanh(scale * left), torch.atan2(left, fwd) / math.pi], dim=1)
         return torch.cat([p, c[:, :6], rel], dim=1)
+
+    def _waypoints(self, images: torch.Tensor, s: torch.Tensor | None, goal: torch.Tensor, pose: torch.Tensor):
+        """``(waypoints (B, 2), positions (B, 2), yaws (B,))`` of the planner
+        (:class:`fearl.policy.waypoint.WaypointPlanner`), positions and waypoints in the labels' units
+        (metres / 3), yaws in rad, from the estimates ``goal`` (metres / 3) and ``pose`` (labels 6:9).
+        The plan is not differentiable (no gradient flows through it)."""
+        from fearl.policy.waypoint import WaypointPlanner
+
+        if s is None:
+            raise ConfigError("layout 'indoor_waypoint' needs the LiDAR s: call module_c(images, texts, s)")
+        if self._planner is None:
+            self._planner = WaypointPlanner()
+        imgs = images if images.dtype == torch.uint8 else (images.clamp(0, 1) * 255).round().to(torch.uint8)
+        if imgs.shape[-1] != 3:  # (B, 3, H, W) -> (B, H, W, 3)
+            imgs = imgs.permute(0, 2, 3, 1)
+        g = goal.detach().double().numpy() * 3.0
+        pz = pose.detach().double().numpy() * np.array([3.0, 3.0, math.pi])
+        sn = s.detach().double().numpy()
+        plans = [self._planner.plan(im, sn[b], g[b], pz[b]) for b, im in enumerate(imgs.numpy())]
+        w = torch.tensor([p[0] for p in plans], dtype=goal.dtype) / 3.0
+        q = torch.tensor([p[1][:2] for p in plans], dtype=goal.dtype) / 3.0
+        yaw = torch.tensor([p[1][2] for p in plans], dtype=goal.dtype)
+        return w, q, yaw
 
     def with_layout(self, layout: str) -> "StructuredModuleC":
         """This Module C (same weights) read out in another ``layout`` with the same vision labels.

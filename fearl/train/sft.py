@@ -61,8 +61,14 @@ class TextSFT:
 
 @dataclass(frozen=True)
 class VisionSFT:
-    """Vision SFT: ``layouts`` random layouts x ``states_per_layout`` poses (random walk), held-out on
-    ``val_layouts`` layouts with validation seeds."""
+    """Vision SFT: ``layouts`` random layouts x ``states_per_layout`` poses, held-out on
+    ``val_layouts`` layouts with validation seeds.
+
+    ``poses``: ``"walk"`` (a short random walk from the layout's start pose) or ``"uniform"``
+    (Indoor: poses drawn uniformly over the free floor, heading uniform, so the views also show the
+    robot where starts never are, e.g. on the goal discs it drives to; a ViT trained on ``"walk"``
+    views mistook the robot's position by about 1 m there).
+    """
 
     layouts: int = 400
     states_per_layout: int = 8
@@ -70,6 +76,11 @@ class VisionSFT:
     epochs: int = 20
     batch_size: int = 64
     lr: float = 1e-3
+    poses: str = "walk"
+
+    def __post_init__(self) -> None:
+        if self.poses not in ("walk", "uniform"):
+            raise ConfigError(f"VisionSFT: poses must be 'walk' or 'uniform', got {self.poses!r}")
 
 
 @dataclass(frozen=True)
@@ -234,12 +245,25 @@ def walk_probabilities(n_actions: int) -> list[float]:
     return [0.3, 0.3, 0.4] if n_actions == 3 else [1.0 / n_actions] * n_actions
 
 
-def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random.Generator, n_labels: int = 9):
-    """Images and labels (``privileged_context()[3 : 3 + n_labels]``) over random layouts and random-walk poses."""
+def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random.Generator, n_labels: int = 9,
+                  poses: str = "walk"):
+    """Images and labels (``privileged_context()[3 : 3 + n_labels]``) over random layouts, at poses
+    along a random walk from the start or (``poses = "uniform"``, Indoor) drawn uniformly over the free floor."""
     imgs, labels = [], []
     p = walk_probabilities(int(env.action_space.n))
     for i in range(layouts):
         obs, _ = env.reset(seed=seed0 + i)
+        if poses == "uniform":
+            from dataclasses import replace as _with
+
+            from fearl.envs.indoor_world import draw_pose
+
+            layout = env.unwrapped.layout
+            for k in range(per_layout):
+                obs, _ = env.reset(options={"layout": _with(layout, start=draw_pose(layout, rng))})
+                imgs.append(np.asarray(obs["image"]))
+                labels.append(np.asarray(env.unwrapped.privileged_context()[3 : 3 + n_labels], dtype=np.float32))
+            continue
         for k in range(per_layout):
             imgs.append(np.asarray(obs["image"]))
             labels.append(np.asarray(env.unwrapped.privileged_context()[3 : 3 + n_labels], dtype=np.float32))
@@ -277,8 +301,9 @@ def sft_vision(module_c, env, cfg: VisionSFT, *, name: str, g, rng, log: Callabl
     ``name``: the env's short name (picks the error units of :func:`label_errors`)."""
     import torch
 
-    img, lab = collect_views(env, cfg.layouts, cfg.states_per_layout, STATE_SEED0, rng, module_c.n_labels)
-    vimg, vlab = collect_views(env, cfg.val_layouts, cfg.states_per_layout, VAL_SEED0, rng, module_c.n_labels)
+    img, lab = collect_views(env, cfg.layouts, cfg.states_per_layout, STATE_SEED0, rng, module_c.n_labels, cfg.poses)
+    vimg, vlab = collect_views(env, cfg.val_layouts, cfg.states_per_layout, VAL_SEED0, rng, module_c.n_labels,
+                               cfg.poses)
     params = list(module_c.vision.parameters()) + list(module_c.vision_head.parameters())
     opt = torch.optim.Adam(params, lr=cfg.lr)
     n = len(lab)

@@ -24,7 +24,17 @@ def notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "
     acc = text_res["held_out_accuracy"]
     if env == "outdoor":
         return outdoor_notes(text_res, h, m, LAYOUTS[layout].z_layout)
-    layout = LAYOUTS[layout].z_layout
+    name, layout = layout, LAYOUTS[layout].z_layout
+    extra = {
+        "indoor_bearing": ["", "This is FEARL's `indoor_bearing` layout, not the paper's: Module C hands over the "
+                           "instructed goal in the robot's frame, computed from its own estimates."],
+        "indoor_waypoint": ["", "This is FEARL's `indoor_waypoint` layout, not the paper's: Module C also plans. It "
+                            "reads the occupancy off the image, refines the ViT's pose on that map with the LiDAR "
+                            "scan, and runs the scripted expert's grid search from its own goal estimate "
+                            "(`fearl.policy.waypoint`, not learned). It hands over the next point of that plan in "
+                            "the robot's frame. The certificate is unaffected: it holds for every z, whatever "
+                            "the planner outputs."],
+    }.get(name, [])
     return [
         "## SFT stages (held out)", "",
         "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
@@ -40,11 +50,11 @@ def notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "
         "## What the for-all-z certificate means here", "",
         f"z = [{layout}] is read from the robot pose and the goals, so to a "
         "for-all-z verifier z is an arbitrary pose, goal and goal layout. Indoor's safety input s is the LiDAR "
-        "(11 ranges), not the pose, so this is the paper's layout and it is sound and meaningful: a certified "
+        "(11 ranges), not the pose, so the certificate is sound and meaningful: a certified "
         "LiDAR box is one where Module S's action is safe for EVERY value Module C could output -- a wrong goal, "
         "a mislocalised robot, garbage. The guarantee therefore does not depend on the SFT accuracy above; the "
         "SFT accuracy only affects task success.",
-    ]
+    ] + extra
 
 
 def outdoor_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:

@@ -391,3 +391,32 @@ def test_region_states_need_an_env_whose_safety_vector_is_its_pose(train_tiny):
 
     with pytest.raises(ConfigError, match="region_states"):
         train_tiny(train_sft, SFTConfig, "indoor", "region_states = 4\n" + TINY)
+
+
+def test_indoor_waypoint_layout_hands_over_the_planner_s_waypoint():
+    import math
+
+    from fearl.envs.indoor import IndoorNavEnv
+    from fearl.policy.waypoint import WaypointPlanner
+
+    env = IndoorNavEnv(image_size=96)
+    obs, _ = env.reset(seed=4, options={"goal": 1})
+    x, y, yaw = env.pose
+    goals = env.layout.goals
+    mc = _tiny_structured("angle")
+    with torch.no_grad():  # the vision head emits the true goal centres and pose (labels fixed by the bias)
+        mc.vision_head.weight.zero_()
+        lab = torch.tensor([*(goals.reshape(-1) / 3), x / 3, y / 3, yaw / math.pi], dtype=torch.float32)
+        mc.vision_head.bias.copy_(torch.atanh(lab.clamp(-0.999, 0.999)))
+        mc.text_head.weight.zero_()
+        mc.text_head.bias.copy_(torch.tensor([0.0, 20.0, 0.0]))
+    wp = mc.with_layout("indoor_waypoint")
+    img, s = torch.from_numpy(obs["image"][None]), torch.from_numpy(obs["safety"][None])
+    z = wp(img, [obs["instruction"]], s).detach()[0]
+    assert z.shape == (12,) and float(z.abs().max()) <= 1.0
+    (w, pose) = WaypointPlanner().plan(obs["image"], obs["safety"], tuple(goals[1]), (x, y, yaw))
+    want = math.atan2(w[1] - pose[1], w[0] - pose[0]) - pose[2]
+    assert abs((float(z[11]) * math.pi - want + math.pi) % (2 * math.pi) - math.pi) < 1e-3
+    with pytest.raises(Exception, match="needs the LiDAR"):
+        wp(img, [obs["instruction"]])
+    env.close()
