@@ -420,3 +420,26 @@ def test_indoor_waypoint_layout_hands_over_the_planner_s_waypoint():
     with pytest.raises(Exception, match="needs the LiDAR"):
         wp(img, [obs["instruction"]])
     env.close()
+
+
+def test_uniform_vision_views_cover_the_floor_and_the_goal_discs():
+    from fearl.envs.indoor import IndoorNavEnv
+    from fearl.errors import ConfigError
+    from fearl.train.sft import VisionSFT, collect_views
+
+    env = IndoorNavEnv(image_size=32)
+    img, lab = collect_views(env, 30, 4, 0, np.random.default_rng(0), 9, "uniform")
+    assert img.shape == (120, 32, 32, 3) and lab.shape == (120, 9)
+    pos = lab[:, 6:8] * 3.0
+    goals = lab[:, :6].reshape(-1, 3, 2) * 3.0
+    # some views put the robot on a goal disc, which start poses (0.3 m off the discs) never do
+    on_disc = (np.linalg.norm(goals - pos[:, None, :], axis=2) < 0.4).any(axis=1)
+    assert on_disc.any()
+    walk_img, walk_lab = collect_views(env, 30, 4, 0, np.random.default_rng(0), 9, "walk")
+    walk_goals = walk_lab[:, :6].reshape(-1, 3, 2) * 3.0
+    assert not (np.linalg.norm(walk_goals - walk_lab[:, None, 6:8] * 3.0, axis=2) < 0.25).any()
+    again, lab2 = collect_views(env, 30, 4, 0, np.random.default_rng(0), 9, "uniform")
+    assert np.array_equal(again, img) and np.array_equal(lab2, lab)  # same seed, same bytes
+    with pytest.raises(ConfigError, match="poses"):
+        VisionSFT(poses="random")
+    env.close()
