@@ -71,8 +71,6 @@ REWARD_GOAL, REWARD_COLLISION, REWARD_STEP = 1.0, -0.2, -0.01
 CONTEXT_DIM = 12
 
 _FLOOR = (232, 232, 228)
-_WALL = WALL_RGB
-_OBSTACLE = OBSTACLE_RGB
 _ROBOT = (25, 25, 25)
 _HEADING = (255, 200, 0)
 _RAY = (255, 140, 0)
@@ -382,7 +380,7 @@ class IndoorNavEnv(gym.Env):
 
     # ------------------------------------------------------------------ drawing
     def _draw_background(self) -> np.ndarray:
-        img = raster.new_image(self.image_size, self.image_size, _WALL)
+        img = raster.new_image(self.image_size, self.image_size, WALL_RGB)
         p = raster.Painter(img, self._transform)
         p.rect(-INNER_HALF, -INNER_HALF, INNER_HALF, INNER_HALF, _FLOOR)
         lay = self.layout
@@ -391,9 +389,9 @@ class IndoorNavEnv(gym.Env):
             p.text(str(k), gx, gy, 0.35, (0, 0, 0))
         for o in lay.obstacles:
             if o.kind == "box":
-                p.rect(o.x - o.hx, o.y - o.hy, o.x + o.hx, o.y + o.hy, _OBSTACLE)
+                p.rect(o.x - o.hx, o.y - o.hy, o.x + o.hx, o.y + o.hy, OBSTACLE_RGB)
             else:
-                p.circle(o.x, o.y, o.hx, _OBSTACLE)
+                p.circle(o.x, o.y, o.hx, OBSTACLE_RGB)
         return img
 
     def _draw(self, rays: bool) -> np.ndarray:

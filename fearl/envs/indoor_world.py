@@ -198,6 +198,12 @@ def draw_pose(layout: IndoorLayout, rng: np.random.Generator, clearance: float =
             return float(x), float(y), float(rng.uniform(-math.pi, math.pi))
 
 
+def occupied_pixels(image: np.ndarray) -> np.ndarray:
+    """``(S, S)`` bool: the pixels of a top-down view painted exactly :data:`WALL_RGB` or
+    :data:`OBSTACLE_RGB` (the rasteriser does not anti-alias)."""
+    return np.all(image == WALL_RGB, axis=2) | np.all(image == OBSTACLE_RGB, axis=2)
+
+
 # --------------------------------------------------------------------------- planning grid
 @dataclass(frozen=True, eq=False)
 class OccupancyGrid:
@@ -241,14 +247,18 @@ class OccupancyGrid:
             A grid of resolution ``2 * ARENA_HALF / S``; a cell's clearance is the distance to the
             nearest occupied pixel centre less half a pixel (an estimate of the distance to its edge).
         """
-        from scipy.ndimage import distance_transform_edt
-
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[0] != img.shape[1] or img.shape[2] != 3:
             raise ValueError(f"OccupancyGrid.from_image: need a square (S, S, 3) image, got shape {img.shape}")
-        occ = np.all(img == WALL_RGB, axis=2) | np.all(img == OBSTACLE_RGB, axis=2)
-        occ = occ[::-1]  # image row 0 is the top (y max); grid row 0 is y min
-        res = 2 * ARENA_HALF / img.shape[0]
+        return cls.from_occupied(occupied_pixels(img), clearance)
+
+    @classmethod
+    def from_occupied(cls, occupied: np.ndarray, clearance: float) -> "OccupancyGrid":
+        """:meth:`from_image` from its :func:`occupied_pixels` mask ``(S, S)`` (image rows, row 0 the top)."""
+        from scipy.ndimage import distance_transform_edt
+
+        occ = occupied[::-1]  # image row 0 is the top (y max); grid row 0 is y min
+        res = 2 * ARENA_HALF / occ.shape[0]
         cmap = np.maximum(distance_transform_edt(~occ) * res - 0.5 * res, 0.0) if occ.any() else np.full(occ.shape, np.inf)
         return cls(res, cmap, cmap >= clearance, clearance)
 

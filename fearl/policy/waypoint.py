@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fearl.envs.indoor_world import ARENA_HALF, GOAL_RADIUS, OBSTACLE_RGB, WALL_RGB, OccupancyGrid
+from fearl.envs.indoor_world import ARENA_HALF, GOAL_RADIUS, OccupancyGrid, occupied_pixels
 from fearl.envs.lidar import MAX_RANGE, RAY_ANGLES
 from fearl.envs.stretch import stretch_geometry
 
@@ -70,13 +70,13 @@ class WaypointPlanner:
         object.__setattr__(self, "_grids", OrderedDict())  # a cache, not configuration
 
     def _grid(self, image: np.ndarray) -> OccupancyGrid:
-        occ = np.all(image == WALL_RGB, axis=2) | np.all(image == OBSTACLE_RGB, axis=2)
+        occ = occupied_pixels(image)
         key = (image.shape, hashlib.sha1(np.packbits(occ).tobytes()).hexdigest())
         grids = self._grids
         if key in grids:
             grids.move_to_end(key)
             return grids[key]
-        grid = OccupancyGrid.from_image(image, self.clearance)
+        grid = OccupancyGrid.from_occupied(occ, self.clearance)
         grids[key] = grid
         if len(grids) > self.cache_size:
             grids.popitem(last=False)

@@ -28,7 +28,7 @@ import copy
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -254,13 +254,11 @@ def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random
     for i in range(layouts):
         obs, _ = env.reset(seed=seed0 + i)
         if poses == "uniform":
-            from dataclasses import replace as _with
-
             from fearl.envs.indoor_world import draw_pose
 
             layout = env.unwrapped.layout
             for k in range(per_layout):
-                obs, _ = env.reset(options={"layout": _with(layout, start=draw_pose(layout, rng))})
+                obs, _ = env.reset(options={"layout": replace(layout, start=draw_pose(layout, rng))})
                 imgs.append(np.asarray(obs["image"]))
                 labels.append(np.asarray(env.unwrapped.privileged_context()[3 : 3 + n_labels], dtype=np.float32))
             continue
