@@ -16,6 +16,11 @@ return (the pool's start-up included):
    12 context dims) with a bounded box budget (``--max-boxes``,
    ``--box-timeout``) so that it finishes without a deadline,
    :func:`fearl.certify.certify`.  Throughput = properties per wall second.
+3. **certify one property** -- the same with ONE property of that spec
+   (``--one-property``, default ``p1_left_rays_close``) cut into ``--shards``
+   shards (:mod:`fearl.certify.shards`, box-level scale-out): the unit of
+   work is then a piece of the property's precondition.  Both runs use the
+   same shards, so they must give the same certificate.
 
 A **control** runs first: four equal pure-Python CPU-bound items through the
 same executor, 1 vs 2 workers -- the parallelism the machine gives at that
@@ -105,16 +110,24 @@ def run_sweep(todo, workers: int, seed: int, config=None) -> dict:
             "load_avg_end": load_avg()}
 
 
-def run_certify(workers: int, seed: int, max_boxes: int, box_timeout: float) -> dict:
-    from fearl.certify import certify
+def run_certify(workers: int, seed: int, max_boxes: int, box_timeout: float, shards: int = 1,
+                only: str | None = None) -> dict:
+    import dataclasses
 
+    from fearl.certify import certify
+    from fearl.spec import load_spec
+
+    spec = load_spec(ROOT / "specs" / "indoor_nav.spec")
+    if only is not None:
+        spec = dataclasses.replace(spec, properties=tuple(p for p in spec.properties if p.name == only))
     load0 = load_avg()
     c0, t0 = _cpu(), time.perf_counter()
-    cert = certify(ROOT / "models" / "indoor" / "module_s.onnx", ROOT / "specs" / "indoor_nav.spec", "enumerate",
-                   config={"max_boxes": max_boxes, "box_timeout": box_timeout}, seed=seed, workers=workers)
+    cert = certify(ROOT / "models" / "indoor" / "module_s.onnx", spec, "enumerate",
+                   config={"max_boxes": max_boxes, "box_timeout": box_timeout, "shards": shards}, seed=seed,
+                   workers=workers)
     wall = time.perf_counter() - t0
-    return {"workers": workers, "wall_s": round(wall, 3), "cores_used": round((_cpu() - c0) / wall, 3),
-            "properties": len(cert.properties),
+    return {"workers": workers, "shards": shards, "wall_s": round(wall, 3),
+            "cores_used": round((_cpu() - c0) / wall, 3), "properties": len(cert.properties),
             "throughput_per_s": round(len(cert.properties) / wall, 4),
             "per_property": [{"name": p.name, "status": p.status.value, "certified": round(p.certified_share, 6),
                               "refuted": round(p.refuted_share, 6), "seconds": round(p.seconds, 3)}
@@ -132,6 +145,9 @@ def main() -> None:
     ap.add_argument("--control-loop", type=int, default=30_000_000, help="iterations of each control item")
     ap.add_argument("--skip-sweep", action="store_true")
     ap.add_argument("--skip-certify", action="store_true")
+    ap.add_argument("--one-property", default="p1_left_rays_close", help="property of workload 3")
+    ap.add_argument("--shards", type=int, default=8, help="shards of that property (workload 3)")
+    ap.add_argument("--skip-one-property", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scaleout.json")
     args = ap.parse_args()
     run = BenchRun("scaleout", args)
@@ -166,6 +182,17 @@ def main() -> None:
               f"{two['wall_s']:.1f} s: {out['certify']['speedup']:.2f}x (best possible with these property "
               f"times: {out['certify']['ideal_speedup_by_property_times']:.2f}x), same statuses and shares: {same}, "
               f"same digest: {out['certify']['same_content_digest']}")
+    if not args.skip_one_property:
+        kw = dict(max_boxes=args.max_boxes, box_timeout=args.box_timeout, shards=args.shards, only=args.one_property)
+        one, two = run_certify(1, args.seed, **kw), run_certify(2, args.seed, **kw)
+        out["certify_one_property"] = {"property": args.one_property, "shards": args.shards, "one": one, "two": two,
+                                       "speedup": round(one["wall_s"] / two["wall_s"], 3),
+                                       "same_content_digest": one["content_digest"] == two["content_digest"]}
+        p1 = one["per_property"][0]
+        print(f"Indoor enumerate of {args.one_property} alone, {args.shards} shards ({p1['certified']:.4f} certified): "
+              f"1 worker {one['wall_s']:.1f} s, 2 workers {two['wall_s']:.1f} s: "
+              f"{out['certify_one_property']['speedup']:.2f}x, same digest: "
+              f"{out['certify_one_property']['same_content_digest']}")
     run.write(args.out, cores=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
                      note="2-core machine shared with other processes (a training run at low priority among "
                           "them); see load_avg_* per run", **out)

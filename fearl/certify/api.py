@@ -24,6 +24,7 @@ from typing import Any
 from fearl.certify import stats
 from fearl.certify.certificate import Certificate
 from fearl.certify.configs import CrossCheckConfig, EnumerateConfig, EproveConfig, resolve
+from fearl.certify.eprove import region_volume
 from fearl.errors import ConfigError
 from fearl.pipeline import FairDeadline, ProgressBar, check_dims, load_model, load_spec, model_meta, spec_meta
 from fearl.result import GuaranteeKind, combine
@@ -57,22 +58,26 @@ def certify(
         seed: seed of all randomness (same seed, same certificate bytes
             except timings).
         timeout: wall-clock seconds for the whole run, shared fairly: each
-            property gets the time left divided by the properties left (time a
-            property does not use passes on).  Open boxes then stay undecided
-            and their properties report TIMEOUT.
+            property (each shard of it, with ``shards > 1`` in ``config``) gets
+            the time left divided by those left (time one does not use passes
+            on).  Open boxes then stay undecided and their properties report
+            TIMEOUT.
         cross_check: ``None``, ``"exact"``/``"milp"``, a
             :class:`CrossCheckConfig` or mapping: re-decide accepted
             probabilistic boxes exactly and record the measured false-positive
             rate in each property's ``false_positive_check``.
         progress: show a rich progress bar with the certified share so far.
         model_path: recorded as ``model.path`` (default: the network's name).
-        workers: properties certified at once, each in its own process
-            (:mod:`fearl.parallel`); ``1`` (default): one after the other
-            here; ``None``: one per core.  Each property draws from its own
-            seeded stream, so the certificate is the same (timings aside);
-            each gets its fair share of the time left when it starts.
+        workers: properties -- or, with ``shards = K > 1`` in ``config``,
+            shards of properties (:mod:`fearl.certify.shards`: ONE property
+            spread over the workers) -- certified at once, each in its own
+            process (:mod:`fearl.parallel`); ``1`` (default): one after the
+            other here; ``None``: one per core.  Each property and shard draws
+            from its own seeded stream, so the certificate is the same
+            whatever the worker count (timings aside); each gets its fair share
+            of the time left when it starts.
         ray: a Ray address (``"auto"``, ``"local"``, ``"host:6379"``): certify
-            the properties on that cluster (needs ``fearl[distributed]``).
+            the properties (shards) on that cluster (needs ``fearl[distributed]``).
 
     Returns:
         The :class:`Certificate` (``.status``, ``.to_result_json()``, ``.save()``).
@@ -112,42 +117,58 @@ def certify(
     try:
         from fearl.parallel import Failed, executor
 
+        n_shards = cfg.shards
+        items = [(i, j) for i in range(len(spec.properties)) for j in range(n_shards)]
         with executor(workers, ray) as ex:
-            if ex.workers == 1 and ray is None or len(spec.properties) <= 1:
-                # one process, in spec order: each property gets the time left divided by the properties left
+            if ex.workers == 1 and ray is None or len(items) <= 1:
+                # one process, in spec order: each shard of each property gets the time left divided by those left
                 start_bar()
-                clock = FairDeadline(timeout, len(spec.properties), start=t_start)
+                clock = FairDeadline(timeout, len(items), start=t_start)
                 props = []
                 for i, prop in enumerate(spec.properties):
                     cb = bars[0].task(prop.name, 1.0)
-                    props.append(certify_one(job, i, seed, clock.slot(), clock.deadline, cb, timings))
-                    clock.done()
+                    parts = []
+                    for j in range(n_shards):
+                        base = _done_share(prop, parts)
+                        scb = None if cb is None else (lambda c, d, b=base: cb(b[0] + c, b[1] + d))
+                        parts.append(certify_part(job, i, j, seed, clock.slot(), scb, timings))
+                        clock.done()
+                    props.append(finish_property(job, i, parts, seed, clock.deadline, timings))
             else:
-                # one property per worker (its own seeded stream: the same certificate as in one process)
+                # one (property, shard) per worker, each with its own seeded stream: the single-process certificate
                 cbs: list = []
+                got_parts: dict[int, list] = {}
 
                 def started() -> None:
                     start_bar()
                     cbs.extend(bars[0].task(p.name, 1.0) for p in spec.properties)
 
-                def done(i: int, got) -> None:
-                    if cbs and cbs[i] is not None and not isinstance(got, Failed):
-                        cbs[i](got[0].certified_share, 1.0)
+                def done(k: int, got) -> None:
+                    i = items[k][0]
+                    if isinstance(got, Failed):
+                        return
+                    got_parts.setdefault(i, []).append(got[0])
+                    if cbs and cbs[i] is not None:
+                        c, d = _done_share(spec.properties[i], got_parts[i])
+                        cbs[i](c, d)
 
-                got = ex.map(certify_property_item, range(len(spec.properties)), shared=job, seed=seed,
-                             timeout=timeout, start=t_start, on_start=started, on_done=done)
-                lost = [spec.properties[i].name for i, g in enumerate(got) if isinstance(g, Failed)]
+                got = ex.map(certify_property_item, items, shared=job, seed=seed, timeout=timeout, start=t_start,
+                             on_start=started, on_done=done)
+                lost = sorted({spec.properties[items[k][0]].name for k, g in enumerate(got) if isinstance(g, Failed)})
                 if lost:
                     from fearl.errors import VerificationError
 
                     why = next(g.reason for g in got if isinstance(g, Failed))
                     raise VerificationError(f"certify: the worker of propert{'y' if len(lost) == 1 else 'ies'} "
                                             f"{', '.join(lost)} died ({why}); no certificate")
-                props = []
-                for pc, tm in got:  # in spec order, timings summed over the workers
-                    props.append(pc)
+                for _, tm in got:  # timings summed over the workers
                     for k, v in tm.items():
                         timings[k] = timings.get(k, 0.0) + v
+                overall = None if timeout is None else t_start + timeout
+                props = []
+                for i in range(len(spec.properties)):  # in spec order, each property's shards in shard order
+                    parts = [got[k][0] for k, (pi, _) in enumerate(items) if pi == i]
+                    props.append(parts[0] if n_shards == 1 else finish_property(job, i, parts, seed, overall, timings))
     finally:
         for bar in bars:
             bar.close()
@@ -188,29 +209,23 @@ class CertifyJob:
     cross_check: CrossCheckConfig | None = None
 
 
-def certify_one(job: CertifyJob, index: int, seed: int, deadline: float | None, overall: float | None,
-                progress=None, timings: dict | None = None):
-    """The certificate of property ``index`` (conflicts labelled, cross-checked when asked).
+def certify_part(job: CertifyJob, index: int, shard: int, seed: int, deadline: float | None, progress=None,
+                 timings: dict | None = None):
+    """The partial certificate of shard ``shard`` of property ``index`` (:func:`fearl.certify.shards.certify_shard`)."""
+    from fearl.certify.shards import certify_shard
 
-    Args:
-        job: the shared context.
-        index: the property's position in ``job.spec``.
-        seed: the run's seed (each property draws from its own stream of it).
-        deadline: this property's ``time.perf_counter()`` limit (``None``: none).
-        overall: the whole run's limit (the cross-check may use up to it).
-        progress: callback ``(certified share, decided share)``.
-        timings: dict to which per-stage seconds are added.
-    """
+    return certify_shard(job.net, job.spec.properties[index], job.cfg, job.backend, shard, seed=seed,
+                         deadline=deadline, progress=progress, timings=timings)
+
+
+def finish_property(job: CertifyJob, index: int, parts: list, seed: int, overall: float | None,
+                    timings: dict | None = None):
+    """Property ``index``'s certificate from its shards' parts: merged, cross-checked when asked, conflicts labelled."""
+    from fearl.certify.shards import merge
+
     prop = job.spec.properties[index]
     tm = timings if timings is not None else {}
-    if job.backend == "enumerate":
-        from fearl.certify.enumerate import enumerate_property
-
-        pc = enumerate_property(job.net, prop, job.cfg, seed=seed, deadline=deadline, progress=progress, timings=tm)
-    else:
-        from fearl.certify.eprove import eprove_property
-
-        pc = eprove_property(job.net, prop, job.cfg, seed=seed, deadline=deadline, progress=progress, timings=tm)
+    pc = merge(prop, parts)
     if job.cross_check is not None:
         from fearl.certify.crosscheck import cross_check_property
 
@@ -221,11 +236,30 @@ def certify_one(job: CertifyJob, index: int, seed: int, deadline: float | None, 
     return _label_conflicts(job.spec, pc)
 
 
-def certify_property_item(job: CertifyJob, index: int, seed: int, slot):
-    """``(property certificate, its timings)`` within ``slot``: the unit of :func:`certify` on several workers."""
+def certify_property_item(job: CertifyJob, item: tuple[int, int], seed: int, slot):
+    """``(certificate part, its timings)`` of ``item = (property, shard)`` within ``slot``: the unit of
+    :func:`certify` on several workers.  Unsharded (``shards = 1``) the part is the property's finished
+    certificate (cross-checked in the worker); sharded, the caller merges and finishes the parts."""
     deadline, overall = slot.deadlines()
     tm: dict[str, float] = {}
-    return certify_one(job, index, seed, deadline, overall, None, tm), tm
+    index, shard = item
+    part = certify_part(job, index, shard, seed, deadline, None, tm)
+    if job.cfg.shards == 1:
+        part = finish_property(job, index, [part], seed, overall, tm)
+    return part, tm
+
+
+def _done_share(prop, parts) -> tuple[float, float]:
+    """``(certified, decided)`` measure of ``parts`` as fractions of ``prop``'s precondition (progress bars)."""
+    from fearl.certify.measure import measure_dim, measure_in
+
+    if not parts:
+        return 0.0, 0.0
+    k = measure_dim(prop.sensor_boxes)
+    total = region_volume(prop) or 1.0
+    cert = sum(measure_in(r.box, k) for p in parts for r in p.certified)
+    done = sum(measure_in(r.box, k) for p in parts for r in p.records)
+    return cert / total, done / total
 
 
 def _label_conflicts(spec, pc):

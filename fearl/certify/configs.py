@@ -23,6 +23,11 @@ SPLITS = ("distr", "widest")
 REFINES = ("try", "widest")
 
 
+def _check_shards(shards, errs: list) -> None:
+    if isinstance(shards, bool) or not isinstance(shards, int) or shards < 1:
+        errs.append(f"shards must be an integer >= 1, got {shards!r}")
+
+
 @dataclass(frozen=True)
 class EproveConfig:
     """epsilon-ProVe for all z (backend ``"eprove"``; ``joint_z`` -> ``"eprove-joint-z"``).
@@ -110,6 +115,12 @@ class EproveConfig:
         exact_from_depth: see ``exact_boxes``.
         exact_auto_max_dc: see ``exact_boxes``.
         box_timeout: seconds of the exact backend per box (``exact_boxes``).
+        shards: cut each property's precondition into this many pieces,
+            certified independently (:mod:`fearl.certify.shards`), so that
+            ``workers`` processes can share ONE property.  Each piece gets its
+            own random stream and ``1/shards`` of ``max_boxes`` (the union
+            bound still counts every sampled box of the property).  The
+            certificate depends on ``shards``, never on the worker count.
     """
 
     rho: float = 0.005
@@ -139,9 +150,11 @@ class EproveConfig:
     exact_from_depth: int = 6
     exact_auto_max_dc: int = 4
     box_timeout: float = 0.5
+    shards: int = 1
 
     def __post_init__(self) -> None:
         errs = []
+        _check_shards(self.shards, errs)
         if self.exact_boxes not in ("auto", "on", "off"):
             errs.append(f"exact_boxes must be 'auto', 'on' or 'off', got {self.exact_boxes!r}")
         if self.exact_from_depth < 0 or self.exact_auto_max_dc < 0:
@@ -186,6 +199,9 @@ class EproveConfig:
                     f"n_points={self.n_points} cannot give delta={self.delta} at rho={self.rho} even for one box "
                     f"(need >= {stats.samples_needed(self.rho, self.delta, 1)})"
                 )
+        if not errs and self.shards > self.box_budget:
+            errs.append(f"shards={self.shards} is more than the box budget max_boxes={self.box_budget}: every "
+                        "shard needs at least one box")
         if errs:
             raise ValueError("; ".join(errs))
 
@@ -236,6 +252,11 @@ class EnumerateConfig:
         falsify_samples: random (s, z) points per open box per level.
         pgd_steps: sign-gradient steps of the falsifier per open box.
         time_budget: seconds for the whole run (``None``: only ``timeout``).
+        shards: cut each property's precondition into this many pieces,
+            enumerated independently (:mod:`fearl.certify.shards`) so that
+            ``workers`` processes can share ONE property; each gets its own
+            random stream and ``1/shards`` of ``max_boxes``.  The certificate
+            depends on ``shards``, never on the worker count.
     """
 
     max_depth: int = 20
@@ -246,9 +267,13 @@ class EnumerateConfig:
     falsify_samples: int = 32
     pgd_steps: int = 8
     time_budget: float | None = None
+    shards: int = 1
 
     def __post_init__(self) -> None:
         errs = []
+        _check_shards(self.shards, errs)
+        if not errs and self.shards > self.max_boxes:
+            errs.append(f"shards={self.shards} is more than max_boxes={self.max_boxes}: every shard needs a box")
         if self.max_depth < 0 or self.max_boxes < 1 or self.exact_from_depth < 0:
             errs.append("max_depth >= 0, max_boxes >= 1 and exact_from_depth >= 0 are required")
         if self.box_timeout <= 0 or self.falsify_samples < 0 or self.pgd_steps < 0:

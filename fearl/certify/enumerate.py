@@ -75,6 +75,8 @@ def enumerate_property(
     deadline: float | None = None,
     progress: Progress | None = None,
     timings: dict | None = None,
+    roots: list[Node] | None = None,
+    stream: tuple[int, ...] = (),
 ) -> PropertyCertificate:
     """Exactly enumerate the forall-z safe part of one property's precondition.
 
@@ -86,12 +88,17 @@ def enumerate_property(
         deadline: absolute ``time.perf_counter()`` limit (open boxes -> undecided, status TIMEOUT).
         progress: callback ``(certified share, decided share)``.
         timings: dict to which per-stage seconds are added.
+        roots: the boxes to refine (default: the whole precondition,
+            :func:`~fearl.certify.eprove.root_nodes`); a shard's pieces
+            (:mod:`fearl.certify.shards`).  Shares and progress stay fractions
+            of the whole precondition.
+        stream: extra words of the random stream's key (a shard's index).
     """
     from fearl.solvers.bounds import prove_safe
 
     t0 = time.perf_counter()
     tm = timings if timings is not None else {}
-    rng = np.random.default_rng([seed, _name_key(prop.name), 1])
+    rng = np.random.default_rng([seed, _name_key(prop.name), 1, *stream])
     Z, unsafe, d_s = prop.z_box, prop.unsafe, prop.d_s
     if cfg.time_budget is not None:
         tb = t0 + cfg.time_budget
@@ -115,7 +122,7 @@ def enumerate_property(
         q = Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s)
         return replay(net, q, x)[0]
 
-    level = root_nodes(prop)
+    level = root_nodes(prop) if roots is None else list(roots)
     alive = len(level)
     while level:
         if deadline is not None and time.perf_counter() >= deadline:

@@ -160,6 +160,8 @@ def eprove_property(
     deadline: float | None = None,
     progress: Progress | None = None,
     timings: dict | None = None,
+    roots: list[Node] | None = None,
+    stream: tuple[int, ...] = (),
 ) -> PropertyCertificate:
     """Run epsilon-ProVe (for all z, or jointly if ``cfg.joint_z``) on one property.
 
@@ -172,13 +174,17 @@ def eprove_property(
             undecided and the status TIMEOUT if boxes remain undecided.
         progress: callback ``(certified share, decided share)`` per chunk.
         timings: dict to which per-stage seconds are added.
+        roots: the boxes to refine (default: the whole precondition,
+            :func:`root_nodes`); a shard's pieces (:mod:`fearl.certify.shards`).
+            Progress stays a fraction of the whole precondition.
+        stream: extra words of the random stream's key (a shard's index).
 
     Returns:
         The property's certificate part.
     """
     t0 = time.perf_counter()
     tm = timings if timings is not None else {}
-    rng = np.random.default_rng([seed, _name_key(prop.name)])
+    rng = np.random.default_rng([seed, _name_key(prop.name), *stream])
     n = cfg.points
     if cfg.time_budget is not None:
         tb = t0 + cfg.time_budget
@@ -190,7 +196,7 @@ def eprove_property(
     records: list[BoxRecord] = []
     cert_vol = 0.0
     done_vol = 0.0
-    level = root_nodes(prop)
+    level = root_nodes(prop) if roots is None else list(roots)
 
     def emit(rec: BoxRecord) -> None:
         nonlocal cert_vol, done_vol

@@ -93,7 +93,11 @@ def verify(
         "real", "--semantics",
         help="real (network in real arithmetic over the file's weights) | float32 | float64: a holds that also "
              "survives evaluation in that format (docs/soundness.md)"),
-    workers: Optional[int] = workers_option("properties", "; same answers"),
+    workers: Optional[int] = workers_option("properties (with --shards: shards of them)", "; same answers"),
+    shards: Optional[int] = typer.Option(
+        None, "--shards",
+        help="eprove/enumerate: cut each property's precondition into N pieces certified independently, so that "
+             "--workers can share one property (the certificate depends on N, not on --workers; docs/parallel.md)"),
     ray: Optional[str] = ray_option("decide the properties on"),
 ) -> None:
     """Verify every property of SPEC on MODEL for every context z.
@@ -110,6 +114,10 @@ def verify(
         raise ConfigError(f"--cross-check must be one of {', '.join(EXACT_BACKENDS)}, got {cross_check!r}")
     if mode == "query" and (out is not None or plot is not None):
         raise ConfigError(f"--out and --plot need a certification backend ({', '.join(CERTIFY_BACKENDS)})")
+    if mode == "query" and shards is not None:
+        raise ConfigError(f"--shards needs a certification backend ({', '.join(CERTIFY_BACKENDS)})")
+    if shards is not None and (isinstance(shards, bool) or shards < 1):
+        raise ConfigError(f"--shards must be an integer >= 1, got {shards!r}")
     if timeout is not None and not timeout > 0:
         raise ConfigError(f"--timeout must be > 0 seconds, got {timeout:g}")
     if semantics not in ("real", "float32", "float64"):
@@ -127,7 +135,10 @@ def verify(
     if mode == "certify":
         from fearl.certify.api import certify
 
-        cert = certify(net, sp, backend, config=tables.get(backend), seed=seed, timeout=timeout,
+        table = tables.get(backend)
+        if shards is not None:
+            table = {**(table or {}), "shards": shards}
+        cert = certify(net, sp, backend, config=table, seed=seed, timeout=timeout,
                        cross_check=cross_check, progress=bar, model_path=str(model), workers=workers, ray=ray)
         result = cert
         doc = cert.to_result_json()

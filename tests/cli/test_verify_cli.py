@@ -92,10 +92,25 @@ def test_backend_error_exit_5(tmp_path, monkeypatch):
     (["--cross-check", "bounds"], "--cross-check must be"),
     (["--out", "c.json"], "--out and --plot need a certification backend"),
     (["--timeout", "-1"], "--timeout must be > 0"),
+    (["--shards", "2"], "--shards needs a certification backend"),
+    (["-b", "enumerate", "--shards", "0"], "--shards must be an integer >= 1"),
+    (["-b", "enumerate", "--shards", "9", "--config", DATA / "enumerate_max_boxes_4.toml"], "shards=9 is more than"),
 ])
 def test_usage_errors_exit_2(args, needle):
     r = run("verify", SAFE, SPEC, *args)
     assert r.exit_code == 2 and needle in r.stderr and "Traceback" not in r.output
+
+
+def test_shards_spread_one_certification_with_the_same_certificate(tmp_path):
+    docs = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}.json"
+        r = run("verify", UNSAFE, SPEC, "-b", "enumerate", "--shards", "3", "--workers", workers, "--out", out, "-q")
+        assert r.exit_code == 1, r.output  # violated
+        docs.append(json.loads(out.read_text()))
+    assert docs[0]["config"]["shards"] == docs[1]["config"]["shards"] == 3
+    strip = [[{k: v for k, v in p.items() if k != "seconds"} for p in d["properties"]] for d in docs]
+    assert strip[0] == strip[1]
 
 
 def test_bad_inputs_exit_2_without_traceback(tmp_path):
