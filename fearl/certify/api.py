@@ -57,7 +57,8 @@ def certify(
             of its fields (unknown keys are a ConfigError).
         seed: seed of all randomness (same seed, same certificate bytes
             except timings).
-        timeout: wall-clock seconds for the whole run, shared fairly: each
+        timeout: wall-clock seconds for the whole run (boxes stop
+            :data:`WRAP_UP_SHARE` before it, to assemble the certificate), shared fairly: each
             property (each shard of it, with ``shards > 1`` in ``config``) gets
             the time left divided by those left (time one does not use passes
             on).  Open boxes then stay undecided and their properties report
@@ -114,6 +115,9 @@ def certify(
     def start_bar() -> None:
         bars.append(ProgressBar(progress, certified=True))
 
+    # the boxes stop WRAP_UP_SHARE before the limit: what follows (the last chunk, the records built,
+    # sent back by the workers and merged) must fit in the limit too
+    work_s = None if timeout is None else timeout * (1.0 - WRAP_UP_SHARE)
     try:
         from fearl.parallel import Failed, executor
 
@@ -123,7 +127,7 @@ def certify(
             if ex.workers == 1 and ray is None or len(items) <= 1:
                 # one process, in spec order: each shard of each property gets the time left divided by those left
                 start_bar()
-                clock = FairDeadline(timeout, len(items), start=t_start)
+                clock = FairDeadline(work_s, len(items), start=t_start)
                 props = []
                 for i, prop in enumerate(spec.properties):
                     cb = bars[0].task(prop.name, 1.0)
@@ -152,7 +156,7 @@ def certify(
                         c, d = _done_share(spec.properties[i], got_parts[i])
                         cbs[i](c, d)
 
-                got = ex.map(certify_property_item, items, shared=job, seed=seed, timeout=timeout, start=t_start,
+                got = ex.map(certify_property_item, items, shared=job, seed=seed, timeout=work_s, start=t_start,
                              on_start=started, on_done=done)
                 lost = sorted({spec.properties[items[k][0]].name for k, g in enumerate(got) if isinstance(g, Failed)})
                 if lost:
@@ -188,6 +192,13 @@ def certify(
         status=status,
         guarantee_statement=statement,
     )
+
+
+#: Share of ``timeout`` kept for wrapping up: the records of the last boxes are built, sent back by the
+#: workers and merged after the boxes stop (measured on the shipped Indoor model, 2 workers on a loaded
+#: 2-core machine: 1.1-1.2 s past a 30 s limit without it, 4.3 s past 76 s before the results were pickled
+#: as stacked arrays).
+WRAP_UP_SHARE = 0.03
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

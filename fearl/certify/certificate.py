@@ -61,6 +61,17 @@ def measure(box: Box) -> float:
     return float(np.prod(w)) if w.size else 1.0
 
 
+def _unpickle_property(rest: dict, counts, lo: np.ndarray, hi: np.ndarray, extras) -> "PropertyCertificate":
+    """:meth:`PropertyCertificate.__reduce__`'s inverse (every record rebuilt and validated)."""
+    recs = [BoxRecord(Box(a, b), v, g, w, d)
+            for a, b, v, (g, w, d) in zip(lo, hi, [v for v, n in zip(VERDICTS, counts) for _ in range(n)], extras)]
+    by, at = {}, 0
+    for v, n in zip(VERDICTS, counts):
+        by[v] = tuple(recs[at:at + n])
+        at += n
+    return PropertyCertificate(**rest, **by)
+
+
 # --------------------------------------------------------------------------- records
 @dataclass(frozen=True, eq=False)
 class BoxRecord:
@@ -177,11 +188,11 @@ class PropertyCertificate:
             measure_dim: dimension of the measure (default: the most
                 positive-width sides of any record).
         """
-        from fearl.certify.measure import measure_dim as _mdim, measure_in
+        from fearl.certify.measure import measure_dim as _mdim, measures_in
 
         k = _mdim([r.box for r in records]) if measure_dim is None else int(measure_dim)
         by = {v: tuple(r for r in records if r.verdict == v) for v in VERDICTS}
-        vols = {v: math.fsum(measure_in(r.box, k) for r in by[v]) for v in VERDICTS}
+        vols = {v: math.fsum(measures_in([r.box for r in by[v]], k)) for v in VERDICTS}
         total = math.fsum(vols.values())
         denom = total if total > 0 else 1.0
         shares = {v: vols[v] / denom for v in VERDICTS}
@@ -213,6 +224,18 @@ class PropertyCertificate:
     @property
     def records(self) -> tuple[BoxRecord, ...]:
         return self.certified + self.refuted + self.undecided
+
+    def __reduce__(self):
+        # Sent back by every worker of a parallel certification (fearl.parallel): tens of thousands of
+        # records, each a Box of two small arrays, pickled ~3x slower one by one than as two stacked
+        # arrays, and on the clock (measured: 1.8-2.4 s per Indoor property on a loaded 2-core machine).
+        recs = self.records
+        lo = np.stack([r.box.lo for r in recs]) if recs else np.zeros((0, 0))
+        hi = np.stack([r.box.hi for r in recs]) if recs else np.zeros((0, 0))
+        rest = {f: getattr(self, f) for f in self.__dataclass_fields__ if f not in VERDICTS}
+        counts = tuple(len(getattr(self, v)) for v in VERDICTS)
+        extras = [(r.guarantee, r.witness, r.depth) for r in recs]
+        return _unpickle_property, (rest, counts, lo, hi, extras)
 
     @property
     def counterexample(self) -> Counterexample | None:

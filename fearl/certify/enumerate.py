@@ -111,12 +111,13 @@ def enumerate_property(
 
     def emit(rec: BoxRecord) -> None:
         records.append(rec)
+        if progress is None:  # the shares are the certificate's; this running sum only feeds the bar
+            return
         v = measure_in(rec.box, k_dim)
         acc["done"] += v
         if rec.verdict == "certified":
             acc["cert"] += v
-        if progress is not None:
-            progress(acc["cert"] / total_vol, acc["done"] / total_vol)
+        progress(acc["cert"] / total_vol, acc["done"] / total_vol)
 
     def witness(nd: Node, x: np.ndarray):
         q = Query(nd.box.concat(Z), unsafe, name=prop.name, d_s=d_s)

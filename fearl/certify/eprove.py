@@ -201,12 +201,13 @@ def eprove_property(
     def emit(rec: BoxRecord) -> None:
         nonlocal cert_vol, done_vol
         records.append(rec)
+        if progress is None:  # the shares are the certificate's; this running sum only feeds the bar
+            return
         v = measure_in(rec.box, k_dim)
         done_vol += v
         if rec.verdict == "certified":
             cert_vol += v
-        if progress is not None:
-            progress(cert_vol / total_vol, done_vol / total_vol)
+        progress(cert_vol / total_vol, done_vol / total_vol)
 
     run = _Run(net, prop, cfg, rng, g_prob, emit, deadline, seed, tm, exact_boxes=cfg.exact_boxes_for(prop.z_box))
     from fearl.solvers.bounds import single_blas
@@ -245,6 +246,17 @@ class _Run:
     sampled: int = 0
     interrupted: Status | None = None
     exact_boxes: bool = False
+
+    node_s: float | None = None  # seconds per open box in the last refinement chunk
+
+    def chunk_size(self) -> int:
+        """Open boxes of the next refinement chunk: :data:`NODES_PER_CHUNK`, fewer when that many would not
+        finish before the deadline at the last chunk's cost per box (a chunk is not interrupted, so a full
+        one started late overran ``--timeout`` by seconds).  Without a deadline it is always the same."""
+        if self.deadline is None or self.node_s is None or self.node_s <= 0:
+            return NODES_PER_CHUNK
+        fit = int((self.deadline - time.perf_counter()) / self.node_s)
+        return max(MIN_NODES_PER_CHUNK, min(NODES_PER_CHUNK, fit))
 
     def late(self) -> bool:
         """True (and the run marked TIMEOUT) once the deadline has passed."""
@@ -288,6 +300,8 @@ def _sampling_loop(run: _Run, level: list[Node]) -> None:
 
 #: Open boxes handled per refinement chunk (one trial-split bounds call per chunk; deadline checked between chunks).
 NODES_PER_CHUNK = 512
+#: The smallest chunk near the deadline.
+MIN_NODES_PER_CHUNK = 16
 
 
 def _refine_loop(run: _Run, level: list[Node]) -> None:
@@ -328,11 +342,16 @@ def _refine_loop(run: _Run, level: list[Node]) -> None:
             else:
                 open_.append(nd)
         nxt: list[Node] = []
-        for c0 in range(0, len(open_), NODES_PER_CHUNK):
+        c0 = 0
+        while c0 < len(open_):
             if run.late():
                 run.undecided(open_[c0:])
                 break
-            nxt.extend(_refine_chunk(run, open_[c0 : c0 + NODES_PER_CHUNK]))
+            size = run.chunk_size()
+            ts = time.perf_counter()
+            nxt.extend(_refine_chunk(run, open_[c0 : c0 + size]))
+            run.node_s = (time.perf_counter() - ts) / len(open_[c0 : c0 + size])
+            c0 += size
         level = nxt
 
 

@@ -38,6 +38,7 @@ __all__ = [
     "PartitionCheck",
     "measure_dim",
     "measure_in",
+    "measures_in",
     "union_measure",
     "disjoint_pieces",
     "subtract",
@@ -70,6 +71,25 @@ def measure_in(box: Box, k: int) -> float:
         return math.inf
     w = box.widths
     return float(np.prod(w[w > 0])) if f else 1.0
+
+
+def measures_in(boxes: Sequence[Box], k: int) -> list[float]:
+    """``[measure_in(b, k) for b in boxes]``, the same floats, batched.
+
+    Boxes with ``k`` sides, all of positive width (every box of a
+    certification of a full-dimensional precondition), are measured in one
+    row-wise product -- the same product, in the same order, as
+    :func:`measure_in`'s; any other box goes through :func:`measure_in`.
+    """
+    if not boxes:
+        return []
+    dims = {b.dim for b in boxes}
+    if len(dims) != 1 or k != next(iter(dims)):
+        return [measure_in(b, k) for b in boxes]
+    w = np.stack([b.hi for b in boxes]) - np.stack([b.lo for b in boxes])
+    full = np.all(w > 0, axis=1)
+    prods = np.prod(w, axis=1) if k else np.ones(len(boxes))
+    return [float(p) if f else measure_in(b, k) for p, f, b in zip(prods, full, boxes)]
 
 
 def union_measure(boxes: Sequence[Box], k: int | None = None, max_steps: int = 1_000_000) -> float:

@@ -74,6 +74,27 @@ def test_round_trip_exact_bytes(tmp_path):
     assert c2.content_digest() == c.content_digest()
 
 
+def test_pickle_round_trip_is_the_same_certificate():
+    # what a worker of a parallel certification sends back (PropertyCertificate.__reduce__, stacked arrays)
+    import pickle
+
+    recs = [
+        BoxRecord(Box([0, 0], [0.1 + 0.2, 1]), "certified", PROB, depth=1),
+        BoxRecord(Box([0.1 + 0.2, 0], [1, 0.5]), "refuted", witness=_wit([0.9, 0.25], [-0.5]), depth=2),
+        BoxRecord(Box([0.1 + 0.2, 0.5], [1, 0.75]), "undecided", depth=3),
+        BoxRecord(Box([0.1 + 0.2, 0.75], [1, 1]), "certified", SOUND, depth=3),
+    ]
+    c = _cert(recs, backend="eprove")
+    pc = c.properties[0]
+    back = pickle.loads(pickle.dumps(pc))
+    assert back.to_json() == pc.to_json() and back.status is pc.status and back.measure_dim == pc.measure_dim
+    assert [r.verdict for r in back.records] == [r.verdict for r in pc.records]
+    assert [r.depth for r in back.records] == [1, 3, 2, 3]
+    assert pickle.loads(pickle.dumps(c)).content_digest() == c.content_digest()
+    empty = PropertyCertificate.build("e", 1.0, [], 0.0)
+    assert pickle.loads(pickle.dumps(empty)).to_json() == empty.to_json()
+
+
 def test_gzip_round_trip_same_bytes_and_a_truncated_file_is_a_located_error(tmp_path):
     import gzip
 

@@ -259,3 +259,22 @@ def test_exact_box_stage_proves_boxes_that_bounds_leave_open(seed):
     assert on.properties[0].certified_share >= off.properties[0].certified_share - 1e-9
     rep = recheck(on, net, spec, engine="milp", box_timeout=10.0)
     assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
+
+
+def test_refinement_chunks_shrink_to_what_fits_before_the_deadline():
+    # a chunk is never interrupted: near the deadline only as many boxes as fit at the last chunk's cost
+    import time as _time
+
+    from fearl.certify import eprove as ep
+
+    run = ep._Run(None, None, None, None, None, None, None, 0, {})
+    assert run.chunk_size() == ep.NODES_PER_CHUNK  # no deadline: always the same chunks (same boxes, same seed)
+    run.deadline = _time.perf_counter() + 1.0
+    assert run.chunk_size() == ep.NODES_PER_CHUNK  # no cost measured yet
+    run.node_s = 0.01
+    assert 90 <= run.chunk_size() <= 100  # ~1 s / 10 ms
+    run.node_s = 1e-6
+    assert run.chunk_size() == ep.NODES_PER_CHUNK
+    run.deadline = _time.perf_counter() - 1.0
+    run.node_s = 0.01
+    assert run.chunk_size() == ep.MIN_NODES_PER_CHUNK

@@ -112,3 +112,19 @@ def test_check_partition_retraces_a_large_split_tree_quickly():
     H2[i, 0] += 1e-12  # grown into its neighbour
     r = check_partition(T, L, H2)
     assert r.gap is None and any(i in pair for pair in r.overlaps)
+
+
+def test_batched_measures_are_the_same_floats_as_one_by_one():
+    from fearl.certify.measure import measure_in, measures_in
+
+    rng = np.random.default_rng(0)
+    lo = rng.random((300, 11))
+    hi = lo + rng.random((300, 11)) * 1e-3
+    hi[::7, 3] = lo[::7, 3]  # pinned sides: a lower-dimensional box, measure 0 in 11-D
+    hi[::11, 0] = lo[::11, 0] - 1.0  # empty boxes
+    boxes = [Box(a, b) for a, b in zip(lo, hi)]
+    for k in (11, 10, 0):
+        assert measures_in(boxes, k) == [measure_in(b, k) for b in boxes]
+    assert measures_in([], 3) == []
+    mixed = [Box([0.0], [0.5]), Box([0.0, 0.0], [0.5, 0.5])]
+    assert measures_in(mixed, 1) == [measure_in(b, 1) for b in mixed]
