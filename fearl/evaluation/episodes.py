@@ -26,12 +26,20 @@ from fearl.train.common import EVAL_SEED0
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """What ``fearl eval`` runs."""
+    """What ``fearl eval`` runs.
+
+    Attributes:
+        episodes, seeds: episode ``i`` of seed ``k`` resets the env with ``seed0 + 10000 k + i``.
+        max_steps: steps before an episode counts as a time-out.
+        batch: envs stepped together (one batched Module C call).
+        seed0: the first env seed (default: the evaluation seeds; probes use others, never these to tune).
+    """
 
     episodes: int = 100
     seeds: int = 3
     max_steps: int = 500
     batch: int = 25
+    seed0: int = EVAL_SEED0
 
 
 def read_instructions(path) -> list[tuple[int, str]]:
@@ -64,13 +72,15 @@ def _se(p: float, n: int) -> float:
     return math.sqrt(max(p * (1 - p), 0.0) / n) if n else float("nan")
 
 
-def run_episodes(make_env: Callable, score_fn: Callable[[list[dict]], np.ndarray], cfg: EvalConfig, *,
+def run_episodes(make_env: Callable, score_fn: Callable[[list[dict], list], np.ndarray], cfg: EvalConfig, *,
                  shield=None, instructions: Sequence[tuple[int, str]] | None = None) -> dict:
     """Run ``cfg.episodes x cfg.seeds`` episodes; returns rates, per-seed rates and per-episode records.
 
     Args:
         make_env: ``() -> env`` (raw FEARL env with ``info["spec_violations"]``).
-        score_fn: batch of observations -> Module S scores ``(B, n_actions)``.
+        score_fn: ``(observations, keys) -> (B, n_actions)`` Module S scores; ``keys`` name each
+            observation's episode (unique within this call; for a Module C with memory,
+            :meth:`fearl.policy.deployed.DeployedPolicy.scores`).
         shield: a :class:`fearl.shield.shield.Shield` or ``None`` (unshielded).
         instructions: ``(goal, instruction)`` pairs; episode ``i`` uses entry ``i mod len``.
     """
@@ -82,6 +92,7 @@ def run_episodes(make_env: Callable, score_fn: Callable[[list[dict]], np.ndarray
     visited: list[np.ndarray] = []
     if shield is not None:
         shield.reset_stats()
+    run_key = object()  # episode keys of this call never match another call's
 
     def start(j: int, env) -> dict:
         k, i = jobs[j]
@@ -89,7 +100,7 @@ def run_episodes(make_env: Callable, score_fn: Callable[[list[dict]], np.ndarray
         if instructions:
             goal, text = instructions[i % len(instructions)]
             opts = {"goal": goal, "instruction": text}
-        obs, _ = env.reset(seed=EVAL_SEED0 + 10_000 * k + i, options=opts)
+        obs, _ = env.reset(seed=cfg.seed0 + 10_000 * k + i, options=opts)
         return {"job": j, "obs": obs, "steps": 0, "success": False, "violation": False, "collision": False,
                 "out_of_bounds": False, "overrides": 0, "violated": set(), "return": 0.0,
                 "instruction": str(obs.get("instruction", "")), "goal": int(env.unwrapped.goal)}
@@ -100,7 +111,7 @@ def run_episodes(make_env: Callable, score_fn: Callable[[list[dict]], np.ndarray
             next_job += 1
     while any(s is not None for s in slots):
         live = [b for b, s in enumerate(slots) if s is not None]
-        sc = score_fn([slots[b]["obs"] for b in live])
+        sc = score_fn([slots[b]["obs"] for b in live], [(run_key, slots[b]["job"]) for b in live])
         for row, b in enumerate(live):
             st, env = slots[b], envs[b]
             s = np.asarray(st["obs"]["safety"], dtype=np.float64)
@@ -121,7 +132,7 @@ def run_episodes(make_env: Callable, score_fn: Callable[[list[dict]], np.ndarray
             st["violation"] |= bool(viol)
             if term or trunc or st["steps"] >= cfg.max_steps:
                 k, i = jobs[st["job"]]
-                records[st["job"]] = {"seed_index": k, "episode": i, "env_seed": EVAL_SEED0 + 10_000 * k + i,
+                records[st["job"]] = {"seed_index": k, "episode": i, "env_seed": cfg.seed0 + 10_000 * k + i,
                                       "goal": st["goal"], "instruction": st["instruction"], "steps": st["steps"],
                                       "return": round(st["return"], 4), "success": st["success"],
                                       "violation": st["violation"], "violated_properties": sorted(st["violated"]),

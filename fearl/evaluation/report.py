@@ -27,7 +27,6 @@ def summarise(unshielded: dict, shielded: dict | None, *, cfg, policy: str, env_
               spec=None, instructions: str | None = None) -> dict[str, Any]:
     """The JSON written by ``fearl eval --json`` (per-episode records included)."""
     from fearl.evaluation.episodes import occupancy_sup
-    from fearl.train.common import EVAL_SEED0
 
     def strip(r: dict) -> dict:
         return {k: v for k, v in r.items() if k != "visited_s"}
@@ -38,7 +37,7 @@ def summarise(unshielded: dict, shielded: dict | None, *, cfg, policy: str, env_
         "policy": policy,
         "episodes": cfg.episodes,
         "seeds": cfg.seeds,
-        "seed_range": f"{EVAL_SEED0} + 10000 k + i, k < {cfg.seeds}, i < {cfg.episodes}",
+        "seed_range": f"{cfg.seed0} + 10000 k + i, k < {cfg.seeds}, i < {cfg.episodes}",
         "instructions": instructions,
         "unshielded": strip(unshielded),
     }

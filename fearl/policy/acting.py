@@ -25,8 +25,25 @@ def context(module_c: ModuleC, obs_list: list[dict]) -> np.ndarray:
 
 
 @torch.no_grad()
-def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict]) -> np.ndarray:
-    """Module S scores ``(B, n_actions)`` of the torch policy."""
+def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict], memory=None, keys=None) -> np.ndarray:
+    """Module S scores ``(B, n_actions)`` of the torch policy.
+
+    Args:
+        memory: an :class:`~fearl.policy.memory.EpisodeMemory` of ``module_c`` (one per group of
+            episodes acted together; :func:`episode_memory`), with ``keys`` naming each
+            observation's episode (default: ``range(B)``).  ``None``: memoryless.
+    """
     img, texts, s = batch_obs(obs_list)
-    z = module_c(img, texts, s)
+    if memory is not None:
+        z = torch.from_numpy(memory.context(obs_list, list(range(len(obs_list))) if keys is None else keys))
+    else:
+        z = module_c(img, texts, s)
+    z = z.to(next(head.parameters()).dtype)
     return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()
+
+
+def episode_memory(module_c):
+    """A fresh :class:`~fearl.policy.memory.EpisodeMemory` when ``module_c`` has memory, else ``None``."""
+    from fearl.policy.memory import EpisodeMemory, has_memory
+
+    return EpisodeMemory(module_c) if has_memory(module_c) else None

@@ -116,6 +116,14 @@ class ModuleCConfig:
             ``"z"`` (the context itself, so ``z`` is trained to carry the labels linearly:
             otherwise ``W`` is shaped only by the action loss, and where that signal is weak
             ``z`` can miss what ``h`` knows).
+        memory: when acting (validation, ``fearl eval``, deployment; :mod:`fearl.policy.memory`),
+            the whole-image view's features are a running average over the episode,
+            ``h <- memory * h_t + (1 - memory) * h``: ``1`` (default) = none, ``0`` = the
+            first frame's for the whole episode (the scene is read once; the agent-centred
+            view, ``VisionConfig.ego``, still reads every frame).  Why: on Playground the
+            whole-image ViT's goal estimate moved with the agent by 40-80 px, and the
+            memoryless head went Left, Right, Left... between two lattice points; read once,
+            the estimate cannot move.  Training losses see single frames either way.
     """
 
     d_c: int = 64
@@ -123,9 +131,12 @@ class ModuleCConfig:
     vision: VisionConfig = field(default_factory=VisionConfig)
     aux_dim: int = 0
     aux_input: str = "h"
+    memory: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.aux_input not in ("h", "z"):
-            from fearl.errors import ConfigError
+        from fearl.errors import ConfigError
 
+        if self.aux_input not in ("h", "z"):
             raise ConfigError(f"ModuleCConfig.aux_input must be 'h' or 'z', got {self.aux_input!r}")
+        if isinstance(self.memory, bool) or not isinstance(self.memory, (int, float)) or not 0.0 <= self.memory <= 1.0:
+            raise ConfigError(f"ModuleCConfig.memory must be a number in [0, 1], got {self.memory!r}")

@@ -7,6 +7,7 @@ Scores are computed with the ONNX Module S as read by :func:`fearl.nn.onnx_io.lo
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Hashable, Sequence
 
 import numpy as np
 
@@ -35,15 +36,28 @@ class DeployedPolicy:
             raise ConfigError(f"{folder}: Module S has {self.module_s.input_dim} inputs, Module C gives "
                               f"d_c = {self.module_c.d_c}")
         self.d_s = d_s
+        from fearl.policy.memory import EpisodeMemory, has_memory
 
-    def context(self, observations: list[dict]) -> np.ndarray:
-        """``z`` per observation (``(B, d_c)``)."""
+        self.memory = EpisodeMemory(self.module_c) if has_memory(self.module_c) else None
+
+    def context(self, observations: list[dict], keys: Sequence[Hashable] | None = None) -> np.ndarray:
+        """``z`` per observation (``(B, d_c)``).
+
+        Args:
+            observations: raw env observations.
+            keys: one per observation, naming its episode, for a Module C with memory
+                (``ModuleCConfig.memory < 1``, :mod:`fearl.policy.memory`): a new key starts an
+                episode, and every call must carry every running episode.  ``None``: each
+                observation is the first of its episode (no memory).
+        """
+        if keys is not None and self.memory is not None:
+            return self.memory.context(observations, keys)
         from fearl.policy.acting import context
 
         return context(self.module_c, observations)
 
-    def scores(self, observations: list[dict]) -> np.ndarray:
-        """Module S scores ``(B, n_actions)`` on ``x = [s; z]``."""
-        z = self.context(observations)
+    def scores(self, observations: list[dict], keys: Sequence[Hashable] | None = None) -> np.ndarray:
+        """Module S scores ``(B, n_actions)`` on ``x = [s; z]`` (``keys``: see :meth:`context`)."""
+        z = self.context(observations, keys)
         s = np.stack([np.asarray(o["safety"], dtype=np.float64) for o in observations])
         return self.module_s.forward(np.concatenate([s, z], axis=1))

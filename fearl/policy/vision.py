@@ -64,6 +64,7 @@ class VisionEncoder(nn.Module):
         self.image_size = int(self.vit.config.image_size)
         self.patches = (self.image_size // int(self.vit.config.patch_size)) ** 2
         self.dim = width * self.patches if cfg.readout == "tokens" else width
+        self.whole_dim = self.dim  # the first whole_dim features come from the whole-image view
         self.cond = nn.Linear(cond_dim, width)
         self.ego_vit = None
         if cfg.ego:

@@ -149,14 +149,15 @@ class DAggerConfig:
 def collect(env, teacher_act: Callable, buf, *, seed: int, beta: float, rng: np.random.Generator, module_c=None,
             head=None, max_steps: int = 40) -> dict:
     """One episode under the beta-mixture; the teacher labels every visited state into ``buf``."""
-    from fearl.policy.acting import scores
+    from fearl.policy.acting import episode_memory, scores
 
     obs, _ = env.reset(seed=seed)
     steps, success, violation = 0, False, False
+    memory = episode_memory(module_c) if head is not None else None  # the student acts as deployed
     for _ in range(max_steps):
         a_t = int(teacher_act(env))
         buf.add(obs, a_t, outdoor_labels(env))
-        a = a_t if (head is None or rng.random() < beta) else int(np.argmax(scores(module_c, head, [obs])[0]))
+        a = a_t if (head is None or rng.random() < beta) else int(np.argmax(scores(module_c, head, [obs], memory)[0]))
         obs, _, term, trunc, info = env.step(a)
         steps += 1
         success |= bool(info.get("success"))

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from fearl.policy.acting import scores
+from fearl.policy.acting import episode_memory, scores
 from fearl.policy.module_c import ModuleC
 from fearl.policy.module_s import linears_of
 from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, VAL_SEED0
@@ -195,6 +195,7 @@ def run_episode(env, *, seed: int, expert: Callable, module_c: ModuleC | None = 
     (with the expert's action set when ``expert_set`` is given)."""
     obs, info = env.reset(seed=seed)
     steps, success, violated, ret = 0, False, False, 0.0
+    memory = episode_memory(module_c) if head is not None else None  # the student acts as deployed
     for _ in range(max_steps):
         a_exp = int(expert(env))
         if buffer is not None:
@@ -202,7 +203,7 @@ def run_episode(env, *, seed: int, expert: Callable, module_c: ModuleC | None = 
         if head is None or (rng is not None and rng.random() < beta):
             a = a_exp
         else:
-            a = int(np.argmax(scores(module_c, head, [obs])[0]))
+            a = int(np.argmax(scores(module_c, head, [obs], memory)[0]))
         obs, r, term, trunc, info = env.step(a)
         steps += 1
         ret += r

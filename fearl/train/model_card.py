@@ -57,6 +57,17 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def memory_note(meta: dict) -> str:
+    """What the card says about a Module C with memory (``ModuleCConfig.memory < 1``), else ``""``."""
+    m = float((meta.get("config") or {}).get("memory", 1.0))
+    if m >= 1.0:
+        return ""
+    if m == 0.0:
+        return ("; memory 0: when acting, the whole-image view's features are the episode's first frame's "
+                "(the agent-centred view reads every frame)")
+    return f"; memory {m:g}: when acting, the whole-image view's features are a running average over the episode"
+
+
 def build(*, env_id: str, spec_path: str, module_c, onnx_path: Path, cfg: dict, training: dict) -> dict:
     """The card dictionary of a freshly trained policy."""
     from fearl.nn.onnx_io import load_onnx
@@ -71,7 +82,7 @@ def build(*, env_id: str, spec_path: str, module_c, onnx_path: Path, cfg: dict, 
                      "sha256": _sha256(onnx_path)},
         "module_c": {"folder": "module_c", "text_backbone": meta["text_source"],
                      "vision_backbone": meta["vision_source"], "lora": meta["lora"], "d_c": module_c.d_c,
-                     "z": meta.get("z_layout", "adapter z = tanh(W h + b)"),
+                     "z": meta.get("z_layout", "adapter z = tanh(W h + b)") + memory_note(meta),
                      "parameters": meta["parameters"], "weights_sha256": meta["weights_sha256"]},
         "config": cfg,
         "training": training,

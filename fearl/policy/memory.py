@@ -1,0 +1,80 @@
+"""Module C with memory over an episode (``ModuleCConfig.memory < 1``): the scene read once, or averaged.
+
+A memoryless head on a context that moves with the agent can cycle: on
+Playground the whole-image ViT's estimate of the instructed goal was off by
+40-80 px *and moved with the agent* (the agent is drawn in the image), so
+between two neighbouring lattice points the head went Left, Right, Left...
+until the episode timed out (docs/reproduction.md).  The goals do not move;
+with ``memory = 0`` the whole-image view's features are those of the
+episode's first frame, and only the agent-centred view (``VisionConfig.ego``)
+and ``s`` change from step to step.  ``0 < memory < 1`` is a running
+average, ``h <- memory * h_t + (1 - memory) * h``.
+
+Where it applies: acting (training validation, ``fearl eval``, a deployed
+policy).  The losses of imitation and PPO see single frames.  The
+certificate is unchanged: it holds for every ``z`` in ``[-1, 1]^d_c``,
+however Module C computed it.
+"""
+
+from __future__ import annotations
+
+from typing import Hashable, Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["EpisodeMemory", "has_memory"]
+
+
+def has_memory(module_c) -> bool:
+    """Whether ``module_c`` keeps state over an episode (a :class:`~fearl.policy.module_c.ModuleC` with
+    ``cfg.memory < 1``; structured and VLA Module C are memoryless)."""
+    return float(getattr(getattr(module_c, "cfg", None), "memory", 1.0)) < 1.0
+
+
+class EpisodeMemory:
+    """The per-episode state of a Module C with memory, for a batch of episodes running at once.
+
+    Args:
+        module_c: a :class:`~fearl.policy.module_c.ModuleC` (with ``cfg.memory < 1`` it remembers;
+            with ``1`` this is the plain ``module_c(...)``).
+
+    Example::
+
+        mem = EpisodeMemory(module_c)
+        z = mem.context(obs_list, keys)   # keys: one per episode, new key = new episode
+
+    Every call must carry every running episode (as batched acting does): the state of an episode
+    whose key is missing from a call is dropped.
+    """
+
+    def __init__(self, module_c) -> None:
+        self.module_c = module_c
+        self.alpha = float(getattr(module_c.cfg, "memory", 1.0))
+        self._h: dict[Hashable, torch.Tensor] = {}
+
+    @torch.no_grad()
+    def context(self, obs_list: list[dict], keys: Sequence[Hashable]) -> np.ndarray:
+        """``z`` ``(B, d_c)`` float64 for the observations of episodes ``keys`` (a key seen for the first time
+        starts an episode)."""
+        from fearl.policy.acting import batch_obs
+
+        if len(keys) != len(obs_list):
+            raise ValueError(f"{len(obs_list)} observations but {len(keys)} episode keys")
+        img, texts, s = batch_obs(obs_list)
+        mc = self.module_c
+        h = mc.encode(img, texts, s)
+        if self.alpha < 1.0:
+            n = mc.vision.whole_dim
+            rows = []
+            for r, k in enumerate(keys):
+                prev = self._h.get(k)
+                cur = h[r, :n] if prev is None else self.alpha * h[r, :n] + (1.0 - self.alpha) * prev
+                rows.append(cur)
+            self._h = dict(zip(keys, rows))  # finished episodes are the ones not in this call
+            h = torch.cat([torch.stack(rows), h[:, n:]], dim=1)
+        return torch.tanh(mc.adapter(h)).double().numpy()
+
+    def forget(self) -> None:
+        """Drop every episode's state."""
+        self._h.clear()
