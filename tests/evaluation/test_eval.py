@@ -106,3 +106,25 @@ def test_cli_json_schema(tmp_path, policy_dir):
         assert k in u
     assert 0.0 <= u["success_rate"] <= 1.0 and 0.0 <= u["violation_rate"] <= 1.0
     assert set(u["records"][0]) >= {"env_seed", "goal", "instruction", "success", "violation", "steps"}
+
+
+def test_episodes_are_named_for_a_module_c_with_memory():
+    # each observation's key names its episode: constant over the episode, new for the next, never shared
+    # between two runs (a Module C with memory must not carry one run's scene into the next)
+    from fearl.evaluation.episodes import EvalConfig, run_episodes
+
+    seen: list[list] = []
+
+    def score_fn(obs, keys):
+        assert len(keys) == len(obs)
+        seen.append(list(keys))
+        return np.zeros((len(obs), 4))
+
+    cfg = EvalConfig(episodes=3, seeds=1, max_steps=4, batch=2, seed0=123)
+    a = run_episodes(_make, score_fn, cfg)
+    first = {k for ks in seen for k in ks}
+    seen.clear()
+    run_episodes(_make, score_fn, cfg)
+    second = {k for ks in seen for k in ks}
+    assert len(first) == len(second) == 3 and not first & second
+    assert [r["env_seed"] for r in a["records"]] == [123, 124, 125]  # EvalConfig.seed0
