@@ -97,13 +97,16 @@ def sweep_instances(n: int, kit: Path) -> list:
 def run_sweep(todo, workers: int, seed: int, config=None) -> dict:
     from fearl.vnncomp import solve_instances
 
+    from fearl.parallel import start_method
+
     load0 = load_avg()
+    how = start_method()  # fork (ms) or spawn (1-2 s per worker: fresh interpreters)
     c0, t0 = _cpu(), time.perf_counter()
     rows = solve_instances(todo, backend="exact", config=config, seed=seed, workers=workers)
     wall = time.perf_counter() - t0
     cores = (_cpu() - c0) / wall
     words = [r.word for _, r in rows]
-    return {"workers": workers, "wall_s": round(wall, 3), "instances": len(rows),
+    return {"workers": workers, "start_method": how, "wall_s": round(wall, 3), "instances": len(rows),
             "throughput_per_s": round(len(rows) / wall, 4), "answers": words,
             "sum_instance_s": round(sum(r.seconds for _, r in rows), 3), "cores_used": round(cores, 3),
             "load_avg_start": load0,
