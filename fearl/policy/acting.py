@@ -30,7 +30,7 @@ def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict], memory=None
 
     Args:
         memory: an :class:`~fearl.policy.memory.EpisodeMemory` of ``module_c`` (one per group of
-            episodes acted together; :func:`episode_memory`), with ``keys`` naming each
+            episodes acted together; :func:`fearl.policy.memory.episode_memory`), with ``keys`` naming each
             observation's episode (default: ``range(B)``).  ``None``: memoryless.
     """
     img, texts, s = batch_obs(obs_list)
@@ -41,9 +41,3 @@ def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict], memory=None
     z = z.to(next(head.parameters()).dtype)
     return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()
 
-
-def episode_memory(module_c):
-    """A fresh :class:`~fearl.policy.memory.EpisodeMemory` when ``module_c`` has memory, else ``None``."""
-    from fearl.policy.memory import EpisodeMemory, has_memory
-
-    return EpisodeMemory(module_c) if has_memory(module_c) else None

@@ -23,13 +23,20 @@ from typing import Hashable, Sequence
 import numpy as np
 import torch
 
-__all__ = ["EpisodeMemory", "has_memory"]
+from fearl.policy.acting import batch_obs
+
+__all__ = ["EpisodeMemory", "episode_memory", "has_memory"]
 
 
 def has_memory(module_c) -> bool:
     """Whether ``module_c`` keeps state over an episode (a :class:`~fearl.policy.module_c.ModuleC` with
     ``cfg.memory < 1``; structured and VLA Module C are memoryless)."""
     return float(getattr(getattr(module_c, "cfg", None), "memory", 1.0)) < 1.0
+
+
+def episode_memory(module_c) -> "EpisodeMemory | None":
+    """A fresh :class:`EpisodeMemory` when ``module_c`` has memory, else ``None`` (memoryless acting)."""
+    return EpisodeMemory(module_c) if has_memory(module_c) else None
 
 
 class EpisodeMemory:
@@ -57,8 +64,6 @@ class EpisodeMemory:
     def context(self, obs_list: list[dict], keys: Sequence[Hashable]) -> np.ndarray:
         """``z`` ``(B, d_c)`` float64 for the observations of episodes ``keys`` (a key seen for the first time
         starts an episode)."""
-        from fearl.policy.acting import batch_obs
-
         if len(keys) != len(obs_list):
             raise ValueError(f"{len(obs_list)} observations but {len(keys)} episode keys")
         img, texts, s = batch_obs(obs_list)

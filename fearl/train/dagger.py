@@ -149,7 +149,8 @@ class DAggerConfig:
 def collect(env, teacher_act: Callable, buf, *, seed: int, beta: float, rng: np.random.Generator, module_c=None,
             head=None, max_steps: int = 40) -> dict:
     """One episode under the beta-mixture; the teacher labels every visited state into ``buf``."""
-    from fearl.policy.acting import episode_memory, scores
+    from fearl.policy.acting import scores
+    from fearl.policy.memory import episode_memory
 
     obs, _ = env.reset(seed=seed)
     steps, success, violation = 0, False, False

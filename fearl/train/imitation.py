@@ -29,7 +29,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from fearl.policy.acting import episode_memory, scores
+from fearl.policy.acting import scores
+from fearl.policy.memory import episode_memory
 from fearl.policy.module_c import ModuleC
 from fearl.policy.module_s import linears_of
 from fearl.train.common import DAGGER_SEED0, EXPERT_SEED0, STATE_SEED0, VAL_SEED0

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from fearl.errors import ConfigError
-from fearl.policy.acting import context, episode_memory, scores
+from fearl.policy.acting import context, scores
 from fearl.policy.config import ModuleCConfig, TextConfig, VisionConfig
-from fearl.policy.memory import EpisodeMemory, has_memory
+from fearl.policy.memory import EpisodeMemory, episode_memory, has_memory
 from fearl.policy.module_c import ModuleC
 
 
