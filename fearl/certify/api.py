@@ -133,8 +133,7 @@ def certify(
                     cb = bars[0].task(prop.name, 1.0)
                     parts = []
                     for j in range(n_shards):
-                        base = _done_share(prop, parts)
-                        scb = None if cb is None else (lambda c, d, b=base: cb(b[0] + c, b[1] + d))
+                        scb = None if cb is None else (lambda c, d, b=_done_share(prop, parts): cb(b[0] + c, b[1] + d))
                         parts.append(certify_part(job, i, j, seed, clock.slot(), scb, timings))
                         clock.done()
                     props.append(finish_property(job, i, parts, seed, clock.deadline, timings))
@@ -262,14 +261,14 @@ def certify_property_item(job: CertifyJob, item: tuple[int, int], seed: int, slo
 
 def _done_share(prop, parts) -> tuple[float, float]:
     """``(certified, decided)`` measure of ``parts`` as fractions of ``prop``'s precondition (progress bars)."""
-    from fearl.certify.measure import measure_dim, measure_in
+    from fearl.certify.measure import measure_dim, measures_in
 
     if not parts:
         return 0.0, 0.0
     k = measure_dim(prop.sensor_boxes)
     total = region_volume(prop) or 1.0
-    cert = sum(measure_in(r.box, k) for p in parts for r in p.certified)
-    done = sum(measure_in(r.box, k) for p in parts for r in p.records)
+    cert = sum(sum(measures_in([r.box for r in p.certified], k)) for p in parts)
+    done = sum(sum(measures_in([r.box for r in p.records], k)) for p in parts)
     return cert / total, done / total
 
 

@@ -35,9 +35,8 @@ def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict], memory=None
     """
     img, texts, s = batch_obs(obs_list)
     if memory is not None:
-        z = torch.from_numpy(memory.context(obs_list, list(range(len(obs_list))) if keys is None else keys))
+        z = memory.z(img, texts, s, list(range(len(texts))) if keys is None else keys)
     else:
         z = module_c(img, texts, s)
-    z = z.to(next(head.parameters()).dtype)
     return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()
 

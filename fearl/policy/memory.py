@@ -60,13 +60,16 @@ class EpisodeMemory:
         self.alpha = float(getattr(module_c.cfg, "memory", 1.0))
         self._h: dict[Hashable, torch.Tensor] = {}
 
-    @torch.no_grad()
     def context(self, obs_list: list[dict], keys: Sequence[Hashable]) -> np.ndarray:
         """``z`` ``(B, d_c)`` float64 for the observations of episodes ``keys`` (a key seen for the first time
         starts an episode)."""
-        if len(keys) != len(obs_list):
-            raise ValueError(f"{len(obs_list)} observations but {len(keys)} episode keys")
-        img, texts, s = batch_obs(obs_list)
+        return self.z(*batch_obs(obs_list), keys).double().numpy()
+
+    @torch.no_grad()
+    def z(self, img: torch.Tensor, texts: list[str], s: torch.Tensor, keys: Sequence[Hashable]) -> torch.Tensor:
+        """:meth:`context` on an already batched observation (:func:`fearl.policy.acting.batch_obs`); a tensor."""
+        if len(keys) != len(texts):
+            raise ValueError(f"{len(texts)} observations but {len(keys)} episode keys")
         mc = self.module_c
         h = mc.encode(img, texts, s)
         if self.alpha < 1.0:
@@ -78,7 +81,7 @@ class EpisodeMemory:
                 rows.append(cur)
             self._h = dict(zip(keys, rows))  # finished episodes are the ones not in this call
             h = torch.cat([torch.stack(rows), h[:, n:]], dim=1)
-        return torch.tanh(mc.adapter(h)).double().numpy()
+        return torch.tanh(mc.adapter(h))
 
     def forget(self) -> None:
         """Drop every episode's state."""
