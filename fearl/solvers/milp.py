@@ -24,7 +24,10 @@ misses the closed polytope, an LP over the activation pattern of ``x`` looks
 for the point deepest inside the polytope, which is then replayed.  No
 replay, no VIOLATED.  A point that replays to neither answer lies within the
 margin: the box is then re-decided exactly in rational arithmetic by z3
-(``MilpConfig.recheck``) or reported ``UNKNOWN``.  See docs/soundness.md.
+(``MilpConfig.recheck``) or reported ``UNKNOWN``.  Parameters smaller than
+``MilpConfig.trust_small`` are zeroed before encoding and their effect on the
+outputs is bounded and added to the margin (:func:`without_tiny`), so one tiny
+weight does not make every answer untrusted.  See docs/soundness.md.
 """
 
 from __future__ import annotations
@@ -298,13 +301,47 @@ def confirm(net: Network, query: Query, x: np.ndarray, k: int, *, time_limit: fl
     return None, why
 
 
+def without_tiny(net: Network, small: float, layer_bounds, lo: np.ndarray, hi: np.ndarray):
+    """``net`` with its parameters below ``small`` in magnitude set to zero, and what that costs.
+
+    HiGHS's answers are not trusted on a model with a nonzero value below its
+    tolerances (``MilpConfig.trust_small``); a single tiny weight would make every
+    MILP on the net ``UNKNOWN``.  Instead the MILP is asked about ``net'`` (tiny
+    parameters zeroed) and the unsafe set is enlarged by ``|A| E``, where ``E``
+    bounds ``|net(x) - net'(x)|`` on the box: with ``D_k, d_k`` the zeroed parts
+    of ``W_k, b_k`` and ``e_k`` the bound on the layer-``k`` pre-activation gap,
+    ``e_k <= |W'_k| e_{k-1} + |D_k| |h_{k-1}| + |d_k|`` (ReLU is 1-Lipschitz,
+    ``e_0 = 0``, ``|h_{k-1}|`` from ``net``'s own bounds).  Then "``net'`` keeps
+    ``A y' <= b + |A| E`` infeasible" implies "``net`` keeps ``A y <= b``
+    infeasible", since ``A y <= A y' + |A| E``.  Witnesses are still replayed on
+    ``net`` itself.
+
+    Returns:
+        ``(net', E)`` with ``E`` of shape ``(n_out,)``; ``(net, None)`` when no
+        parameter is tiny.
+    """
+    tiny = [((np.abs(w) < small) & (w != 0), (np.abs(b) < small) & (b != 0)) for w, b in zip(net.weights, net.biases)]
+    if not any(tw.any() or tb.any() for tw, tb in tiny):
+        return net, None
+    ws = tuple(np.where(tw, 0.0, w) for (tw, _), w in zip(tiny, net.weights))
+    bs = tuple(np.where(tb, 0.0, b) for (_, tb), b in zip(tiny, net.biases))
+    h = np.maximum(np.abs(lo), np.abs(hi))  # |h_0|
+    e = np.zeros(net.input_dim)
+    for k, (w, b, w2) in enumerate(zip(net.weights, net.biases, ws)):
+        e = np.abs(w2) @ e + np.abs(w - w2) @ h + np.abs(b - bs[k])
+        if k < net.n_layers - 1:
+            h = np.maximum(layer_bounds[k][1], 0.0)  # |relu(z_k)| <= max(u_k, 0)
+    # float64 round-off of the few products above is far below this allowance
+    return Network(ws, bs, name=net.name), e * (1.0 + 1e-6) + 1e-300
+
+
 def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bounds=None, disjuncts=None) -> tuple[Status, object, str, dict]:
     """Core MILP decision on ``query.box``; ``(status, cex, reason, stats)`` (no Result wrapping)."""
     from fearl.solvers import bounds as bd
 
     lo, hi = query.box.lo, query.box.hi
+    lb_fn = bd.crown_layer_bounds if cfg.bounds == "crown" else bd.interval_bounds
     if layer_bounds is None:
-        lb_fn = bd.crown_layer_bounds if cfg.bounds == "crown" else bd.interval_bounds
         layer_bounds = [(p[0], q[0]) for p, q in lb_fn(net, lo[None], hi[None])]
     if disjuncts is None:
         A, b, sl = bd.unsafe_rows(query.unsafe)
@@ -312,9 +349,16 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         yl, yu = layer_bounds[-1]
         row = bd._interval_row_lb(A, yl[None], yu[None])[0] - b if A.shape[0] else np.zeros(0)
         disjuncts = [k for k, s in enumerate(sl) if not (s.stop > s.start and row[s].max() > 0)]
+    true_net = net
+    net, gap = without_tiny(net, cfg.trust_small, layer_bounds, lo, hi)
+    if gap is not None:  # the encoding is of net' (tiny parameters zeroed): its own bounds
+        layer_bounds = [(p[0], q[0]) for p, q in lb_fn(net, lo[None], hi[None])]
     bld, xc, last_cols, st = encode_network(net, lo, hi, layer_bounds)
     args = bld.arrays()
     stats = {"unstable": st["unstable"], "milps": 0, "milp_nodes": 0}
+    if gap is not None:
+        stats["tiny_parameters_zeroed"] = int(sum(int(np.sum(w != w2)) + int(np.sum(b != b2)) for w, w2, b, b2
+                                                  in zip(true_net.weights, net.weights, true_net.biases, net.biases)))
     reasons = []
     near: list[str] = []
     # magnitudes of the outputs on the box: the margin is relative to them
@@ -326,6 +370,8 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
             return Status.TIMEOUT, None, "deadline reached in the MILP", stats
         P = query.polytopes[k]
         tau = cfg.margin_rel * (1.0 + np.abs(P.A) @ ymag + np.abs(P.b)) if P.A.shape[0] else np.zeros(0)
+        if gap is not None and P.A.shape[0]:
+            tau = tau + np.abs(P.A) @ gap
         res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl)
         stats["milps"] += 1
         stats["milp_nodes"] += nodes
@@ -336,26 +382,26 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         if res != "feasible":
             reasons.append(f"disjunct {k}: {res}")
             continue
-        cex, why = confirm(net, query, x, k)
+        cex, why = confirm(true_net, query, x, k)
         if cex is not None:
             return Status.VIOLATED, cex, "", stats
         near.append(f"disjunct {k}: a MILP point within the margin failed replay ({why})")
     if reasons:
         return Status.UNKNOWN, None, "; ".join(reasons + near), stats
     if near:
-        return _recheck(net, query, cfg, deadline, stats, "; ".join(near))
+        return _recheck(true_net, query, cfg, deadline, stats, "; ".join(near))
     scale = max([float(np.max(np.abs(lo), initial=0.0)), float(np.max(np.abs(hi), initial=0.0)),
                  float(np.max(ymag, initial=0.0))]
                 + [float(max(np.max(np.abs(l), initial=0.0), np.max(np.abs(u), initial=0.0))) for l, u in layer_bounds[:-1]])
     if disjuncts and stats["milps"] and scale > cfg.trust_scale:
-        return _recheck(net, query, cfg, deadline, stats,
+        return _recheck(true_net, query, cfg, deadline, stats,
                         f"values up to {scale:.3g} exceed trust_scale={cfg.trust_scale:g}: HiGHS's infeasibility "
                         "is not trusted at this scale")
     small = _smallest_nonzero([args[6], args[0], args[1], args[2], args[3]]
                               + [query.polytopes[k].A.reshape(-1) for k in disjuncts]
                               + [(query.polytopes[k].A @ net.weights[-1]).reshape(-1) for k in disjuncts])
     if disjuncts and stats["milps"] and small < cfg.trust_small:
-        return _recheck(net, query, cfg, deadline, stats,
+        return _recheck(true_net, query, cfg, deadline, stats,
                         f"a model value of {small:.3g} is below trust_small={cfg.trust_small:g}: HiGHS's "
                         "infeasibility is not trusted near its tolerances")
     return Status.HOLDS, None, "", stats

@@ -4,6 +4,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fearl.box import Box
 from fearl.errors import ConfigError
@@ -108,3 +110,68 @@ def test_pattern_lp_repairs_boundary_witness():
     assert x is not None and x[0] == pytest.approx(1.0)
     cex, why = milp.confirm(net, q, np.array([-1e-12]), 0)
     assert cex is not None and why == "", why
+
+
+def _with_one_tiny_weight(y1: float):
+    """y0 = relu(x1 + x2) + relu(x1 - x2) (max 2 on [-1, 1]^2; CROWN bounds it by 3), y1 constant.
+
+    A third input enters through one weight of 2.26e-8, as in models/indoor_sft's Module S.
+    """
+    W0 = np.array([[1.0, 1.0, 2.26e-8], [1.0, -1.0, 0.0]])
+    return Network.from_layers([(W0, np.zeros(2)), (np.array([[1.0, 1.0], [0.0, 0.0]]), np.array([0.0, y1]))])
+
+
+def test_one_tiny_weight_does_not_make_the_answer_untrusted():
+    """A single weight below ``trust_small`` used to make every MILP answer on the net UNKNOWN.
+
+    The tiny weight is zeroed in the encoding and its effect bounded into the margin instead.
+    """
+    box = Box([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0])
+    r = milp.decide(_with_one_tiny_weight(2.5), Query(box, FORB0), config={"recheck": "none"})
+    assert r.status is Status.HOLDS, r.reason
+    assert r.stats["milps"] == 1 and r.stats["tiny_parameters_zeroed"] == 1
+    net = _with_one_tiny_weight(1.9)
+    r = milp.decide(net, Query(box, FORB0), config={"recheck": "none"})
+    assert r.status is Status.VIOLATED
+    assert replay(net, Query(box, FORB0), r.counterexample.x)[0] is not None
+
+
+def test_zeroed_tiny_weights_are_paid_for_in_the_margin():
+    """The net without its tiny weight holds with margin 2e-5 (> the MILP's own margin), the net is violated.
+
+    y0 - y1 = 2e-5 - 5e-8 x on x in [0, 1000]: unsafe (action 1 wins) for x >= 400.  Zeroing the
+    weight without paying for it would be a false proof.
+    """
+    net = Network.from_layers([(np.array([[-5e-8]]), np.array([1.0])),
+                               (np.array([[1.0], [0.0]]), np.array([0.0, 1.0 - 2e-5]))])
+    q = Query(Box([0.0], [1000.0]), UnsafeSet.from_forbidden_actions([1], 2))
+    for recheck in ("none", "z3"):
+        r = milp.decide(net, q, config={"recheck": recheck})
+        assert r.status is Status.VIOLATED, r.reason
+        assert replay(net, q, r.counterexample.x)[0] is not None
+    q_safe = Query(Box([0.0], [300.0]), UnsafeSet.from_forbidden_actions([1], 2))  # margin >= 5e-6 > 0 everywhere
+    assert milp.decide(net, q_safe, config={"recheck": "none"}).status is not Status.VIOLATED
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.floats(1.0, 1e4), thin=st.floats(-1e-4, 1e-4))
+def test_nets_with_many_tiny_parameters_are_decided_soundly(seed, scale, thin):
+    """Weights over 10 orders of magnitude (many below trust_small), wide boxes, thin margins: a HOLDS
+    never meets a violating sample, a VIOLATED always replays."""
+    rng = np.random.default_rng(seed)
+    sizes = [2, 5, 5, 2]
+    layers = [(rng.normal(size=(b, a)) * 10.0 ** rng.uniform(-10, 0, size=(b, a)),
+               rng.normal(size=b) * 10.0 ** rng.uniform(-10, 0, size=b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    net = Network.from_layers(layers)
+    box = Box([-scale, -scale], [scale, scale])
+    X = np.vstack([rng.uniform(box.lo, box.hi, (4000, 2)), np.array(np.meshgrid(*[[-scale, scale]] * 2)).reshape(2, -1).T])
+    d = net.forward(X) @ np.array([1.0, -1.0])
+    # unsafe: y0 - y1 <= t, with t near the sampled minimum so the margin is thin
+    t = float(d.min()) + thin * max(1e-12, float(np.ptp(d)))
+    unsafe = UnsafeSet((Polytope(np.array([[1.0, -1.0]]), np.array([t])),), 2)
+    q = Query(box, unsafe)
+    r = milp.decide(net, q, config={"recheck": "none"})
+    if r.status is Status.HOLDS:
+        assert not np.any(d <= t)
+    if r.status is Status.VIOLATED:
+        assert replay(net, q, r.counterexample.x)[0] is not None
