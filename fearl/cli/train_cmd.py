@@ -131,6 +131,24 @@ def dagger(
     train_dagger(env, cfg, out, log=typer.echo, config_text=text)
 
 
+@app.command("head")
+@handle_errors
+def head(
+    env: str = typer.Argument(..., help="playground (any env whose expert labels states)"),
+    config: Path = typer.Option(..., "--config", help="TOML with HeadConfig fields (policy = the folder to refine)"),
+    out: Path = typer.Option(..., "--out", help="output policy folder (module_c/, module_s.onnx, model_card.md)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),
+) -> None:
+    """DAgger of Module S alone on a trained policy's frozen Module C, on the z it computes when deployed
+    (memory included); certify the new Module S again."""
+    from fearl.train.common import load_config
+    from fearl.train.head import HeadConfig, train_head
+
+    cfg = load_config(HeadConfig, config, {"seed": seed} if seed is not None else None)
+    text = config.read_text() if seed is None else None
+    train_head(env, cfg, out, log=typer.echo, config_text=text)
+
+
 @app.command("sft")
 @handle_errors
 def sft(

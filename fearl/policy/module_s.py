@@ -42,6 +42,17 @@ class ModuleS(nn.Module):
         return linears_of(self.net)
 
 
+def from_network(net) -> ModuleS:
+    """A torch :class:`ModuleS` with the weights of a :class:`fearl.nn.network.Network` (e.g. a shipped
+    ``module_s.onnx`` read by :func:`fearl.nn.onnx_io.load_onnx`); float32, as trained."""
+    head = ModuleS(net.input_dim, net.hidden_sizes, net.output_dim)
+    with torch.no_grad():
+        for m, w, b in zip(head.linears, net.weights, net.biases):
+            m.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
+            m.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
+    return head
+
+
 def to_network(head: nn.Module, name: str = "module_s"):
     """The :class:`fearl.nn.network.Network` (float64) of a Linear/ReLU stack."""
     from fearl.nn.network import Network

@@ -286,10 +286,18 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
     """The certified head stage: Module C frozen, Module S on cached ``[s; z]`` with CE + CROWN-IBP."""
     img, text, s, a, _ = buf.arrays()
     x = torch.cat([torch.from_numpy(s), _contexts(module_c, img, text, s)], 1)
-    y = torch.from_numpy(a)
     sets = torch.from_numpy(buf.action_sets(linears_of(head)[-1].out_features)) if cfg.labels == "set" else None
+    fit_head_cached(head, x, torch.from_numpy(a), sets, cfg=cfg, cert=cert, g=g, log=log, stage=stage,
+                    history=history, t0=t0)
+
+
+def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: torch.Tensor | None, *,
+                    cfg: ImitationConfig, cert: CertifiedTerm | None, g: torch.Generator,
+                    log: Callable[[str], None], stage: str, history: list, t0: float) -> None:
+    """:func:`fit_head` on given inputs: ``x = [s; z]`` ``(N, d_s + d_c)``, expert actions ``y`` ``(N,)``,
+    their action sets ``(N, A)`` bool (``None``: ``cfg.labels == "action"``); uses ``cfg.head_*``."""
     opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
-    n = len(y)
+    n, ramp = len(y), 0.0
     for ep in range(cfg.head_epochs):
         ramp = min(1.0, max(0.0, (ep - cfg.head_spec_warmup + 1) / max(1, cfg.head_spec_ramp)))
         perm = torch.randperm(n, generator=g)

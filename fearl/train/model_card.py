@@ -230,7 +230,7 @@ def plot_history(history: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    imit = [h for h in history if h.get("stage", "").startswith(("bc", "dagger"))]
+    imit = [h for h in history if "ce" in h]  # imitation / certified-head epochs
     ppo = [h for h in history if h.get("stage") == "ppo"]
     ax = axes[0]
     xs = [h["wall_s"] / 60 for h in history if "val_success" in h]
@@ -249,7 +249,7 @@ def plot_history(history: list[dict], path: Path) -> None:
     ax = axes[1]
     if imit:
         ax.plot([h["wall_s"] / 60 for h in imit], [h["ce"] for h in imit], ".-", label="imitation CE")
-        ax.plot([h["wall_s"] / 60 for h in imit], [h["aux"] for h in imit], ".-", label="aux MSE")
+        ax.plot([h["wall_s"] / 60 for h in imit], [h.get("aux", 0.0) for h in imit], ".-", label="aux MSE")
         ax.plot([h["wall_s"] / 60 for h in imit], [h["spec"] for h in imit], ".-", label="certified term")
     if ppo and any(h.get("train_return") is not None for h in ppo):
         ax.plot([h["wall_s"] / 60 for h in ppo if h.get("train_return") is not None],

@@ -1,0 +1,107 @@
+"""``fearl train head``: DAgger of Module S alone on a shipped, frozen Module C (fearl.train.head)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from fearl.errors import ConfigError  # noqa: E402
+
+PLAYGROUND = Path(__file__).resolve().parents[2] / "models" / "playground"
+
+TINY = f"""
+policy = "{PLAYGROUND}"
+episodes = 2
+rounds = 1
+round_episodes = 2
+val_episodes = 2
+max_steps = 15
+val_max_steps = 20
+head_epochs = 2
+[certified]
+samples = 8
+final_steps = 5
+"""
+
+
+def test_head_dagger_smoke_and_determinism(train_tiny):
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.train.head import HeadConfig, train_head
+
+    card, out = train_tiny(train_head, HeadConfig, "playground", TINY, "a")
+    assert card["training"]["procedure"] == "head"
+    assert 0 < card["training"]["dagger"]["samples"] <= 2 * 15 + 2 * 15
+    src, new = load_onnx(PLAYGROUND / "module_s.onnx"), load_onnx(out / "module_s.onnx")
+    assert (new.input_dim, new.hidden_sizes, new.output_dim) == (src.input_dim, src.hidden_sizes, src.output_dim)
+    # Module C is kept as it was: same weights
+    shipped = json.loads((PLAYGROUND / "model_card.json").read_text())
+    assert card["module_c"]["weights_sha256"] == shipped["module_c"]["weights_sha256"]
+    pol = DeployedPolicy(out)
+    assert pol.memory is not None  # memory = 0 travels with Module C
+    assert (out / "training_curve.png").is_file() and (out / "train_config.toml").read_text() == TINY
+    _, out_b = train_tiny(train_head, HeadConfig, "playground", TINY, "b")
+    assert (out / "module_s.onnx").read_bytes() == (out_b / "module_s.onnx").read_bytes()
+
+
+def test_the_buffer_holds_z_as_deployed_with_memory():
+    """States are recorded with the z of the deployed Module C, i.e. with its episode memory."""
+    from fearl.envs.experts import expert_for
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.policy.module_s import from_network
+    from fearl.train.common import make_env
+    from fearl.train.head import DeployedBuffer, rollout
+
+    pol = DeployedPolicy(PLAYGROUND)
+    env = make_env("fearl/Playground-v0", max_steps=50)
+    ex = expert_for(env, clearance=20)
+    buf = DeployedBuffer()
+    rollout(env, seed=7, module_c=pol.module_c, head=from_network(pol.module_s), expert=lambda e: ex.act(e.unwrapped),
+            expert_set=lambda e: ex.action_set(e.unwrapped), beta=1.0, rng=np.random.default_rng(0),
+            max_steps=6, buffer=buf)
+    # replay the same (expert) episode through the deployed policy with one episode key
+    obs, _ = env.reset(seed=7)
+    for t in range(len(buf)):
+        z = pol.context([obs], ["ep"])[0]
+        assert np.allclose(buf.x[t][pol.d_s:], z, atol=1e-6)
+        assert np.allclose(buf.x[t][: pol.d_s], obs["safety"], atol=1e-6)
+        obs, *_ = env.step(buf.a[t])
+    memoryless = pol.context([obs], None)[0]  # a later frame read alone differs from the remembered one
+    assert not np.allclose(memoryless, pol.context([obs], ["ep"])[0], atol=1e-6)
+
+
+def test_from_network_reproduces_the_onnx_head():
+    import torch
+
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.module_s import from_network
+
+    net = load_onnx(PLAYGROUND / "module_s.onnx")
+    x = np.random.default_rng(0).uniform(-1, 1, (64, net.input_dim))
+    with torch.no_grad():
+        y = from_network(net)(torch.from_numpy(x).float()).double().numpy()
+    assert np.allclose(y, net.forward(x), atol=1e-5)
+
+
+def test_head_config_errors_are_listed_together():
+    from fearl.train.head import HeadConfig
+
+    with pytest.raises(ConfigError) as e:
+        HeadConfig(init="warm", beta=2.0, labels="sets")
+    msg = str(e.value)
+    assert "policy" in msg and "init" in msg and "beta" in msg and "labels" in msg
+
+
+def test_head_refuses_to_overwrite_its_source(tmp_path):
+    import shutil
+
+    from fearl.train.head import HeadConfig, train_head
+
+    src = tmp_path / "pol"
+    shutil.copytree(PLAYGROUND / "module_c", src / "module_c")
+    shutil.copy(PLAYGROUND / "module_s.onnx", src / "module_s.onnx")
+    with pytest.raises(ConfigError, match="policy folder being refined"):
+        train_head("playground", HeadConfig(policy=str(src)), src, log=lambda m: None)
