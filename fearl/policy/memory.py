@@ -68,6 +68,11 @@ class EpisodeMemory:
     @torch.no_grad()
     def z(self, img: torch.Tensor, texts: list[str], s: torch.Tensor, keys: Sequence[Hashable]) -> torch.Tensor:
         """:meth:`context` on an already batched observation (:func:`fearl.policy.acting.batch_obs`); a tensor."""
+        return torch.tanh(self.module_c.adapter(self.features(img, texts, s, keys)))
+
+    @torch.no_grad()
+    def features(self, img: torch.Tensor, texts: list[str], s: torch.Tensor, keys: Sequence[Hashable]) -> torch.Tensor:
+        """The backbone features ``h`` ``(B, vision.dim)`` as remembered (``z = tanh(adapter(h))``)."""
         if len(keys) != len(texts):
             raise ValueError(f"{len(texts)} observations but {len(keys)} episode keys")
         mc = self.module_c
@@ -81,7 +86,7 @@ class EpisodeMemory:
                 rows.append(cur)
             self._h = dict(zip(keys, rows))  # finished episodes are the ones not in this call
             h = torch.cat([torch.stack(rows), h[:, n:]], dim=1)
-        return torch.tanh(mc.adapter(h))
+        return h
 
     def forget(self) -> None:
         """Drop every episode's state."""

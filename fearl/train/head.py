@@ -64,6 +64,9 @@ class HeadConfig:
         head_epochs, head_batch, head_lr: the certified head stage (Adam on cached ``[s; z]``).
         head_spec_weight, head_spec_warmup, head_spec_ramp: the CROWN-IBP term's weight and ramp
             (epochs) in that stage; ``certified`` its sub-box settings and the final repair.
+        adapter: also train Module C's adapter ``z = tanh(W h + b)`` (with ``adapter_lr``) on the
+            cached backbone features ``h``; the backbones stay frozen.  Module C then changes
+            (its adapter only) and is saved with the new weights.
         time_budget_s: no new round starts once the run's wall time passes this (0 = none).
     """
 
@@ -90,6 +93,8 @@ class HeadConfig:
     head_spec_warmup: int = 0
     head_spec_ramp: int = 1
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
+    adapter: bool = False
+    adapter_lr: float = 1e-4
     time_budget_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -116,15 +121,18 @@ class HeadConfig:
 
 
 class DeployedBuffer:
-    """Visited states as Module S sees them when deployed: ``x = [s; z]``, expert action, action set."""
+    """Visited states as the deployed Module C reads them: ``s``, the backbone features ``h`` (memory
+    included; ``z = tanh(adapter(h))``), the expert action and its action set."""
 
     def __init__(self) -> None:
-        self.x: list[np.ndarray] = []
+        self.s: list[np.ndarray] = []
+        self.h: list[np.ndarray] = []
         self.a: list[int] = []
         self.sets: list[np.ndarray] = []
 
-    def add(self, x: np.ndarray, action: int, action_set: np.ndarray) -> None:
-        self.x.append(np.asarray(x, dtype=np.float32))
+    def add(self, s: np.ndarray, h: np.ndarray, action: int, action_set: np.ndarray) -> None:
+        self.s.append(np.asarray(s, dtype=np.float32))
+        self.h.append(np.asarray(h, dtype=np.float32))
         self.a.append(int(action))
         self.sets.append(np.asarray(action_set, dtype=bool))
 
@@ -132,10 +140,19 @@ class DeployedBuffer:
         return len(self.a)
 
     def tensors(self):
+        """``(s, h, actions, sets)`` as tensors."""
         import torch
 
-        return (torch.from_numpy(np.stack(self.x)), torch.from_numpy(np.array(self.a, dtype=np.int64)),
-                torch.from_numpy(np.stack(self.sets)))
+        return (torch.from_numpy(np.stack(self.s)), torch.from_numpy(np.stack(self.h)),
+                torch.from_numpy(np.array(self.a, dtype=np.int64)), torch.from_numpy(np.stack(self.sets)))
+
+    def x(self, adapter):
+        """``[s; z]`` ``(N, d_s + d_c)`` with ``z = tanh(adapter(h))``."""
+        import torch
+
+        s, h, _, _ = self.tensors()
+        with torch.no_grad():
+            return torch.cat([s, torch.tanh(adapter(h))], 1)
 
 
 def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Callable, beta: float,
@@ -152,10 +169,11 @@ def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Cal
     steps, success, violated = 0, False, False
     for _ in range(max_steps):
         img, texts, s = batch_obs([obs])
-        z = memory.z(img, texts, s, [0])
-        x = torch.cat([s.to(z.dtype), z], 1)
+        h = memory.features(img, texts, s, [0])
+        with torch.no_grad():
+            x = torch.cat([s.to(h.dtype), torch.tanh(module_c.adapter(h))], 1)
         if buffer is not None:
-            buffer.add(x[0].numpy(), expert(env), expert_set(env))
+            buffer.add(s[0].numpy(), h[0].numpy(), expert(env), expert_set(env))
         if beta > 0 and rng.random() < beta:
             a = int(expert(env))
         else:
@@ -168,6 +186,50 @@ def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Cal
         if term or trunc:
             break
     return {"seed": seed, "steps": steps, "success": success, "violation": violated}
+
+
+def fit_adapter_and_head(adapter, head, s, h, y, sets, *, lr: float, cfg: ImitationConfig, cert, g, log: Callable,
+                         stage: str, history: list, t0: float) -> None:
+    """Adam on Module C's adapter (learning rate ``lr``) and Module S (``cfg.head_lr``) on cached ``(s, h)``:
+    cross-entropy to the expert's action (set) + the CROWN-IBP term on Module S (``cfg.head_*``).
+
+    The term quantifies over every ``z`` in ``[-1, 1]^d_c``, so it does not depend on the adapter.
+    """
+    import torch
+
+    from fearl.train.imitation import correct, label_loss
+
+    opt = torch.optim.Adam([{"params": adapter.parameters(), "lr": lr}, {"params": head.parameters(), "lr": cfg.head_lr}])
+    n, ramp = len(y), 0.0
+    tot_ce = tot_spec = 0.0
+    nb = 0
+    for ep in range(cfg.head_epochs):
+        ramp = min(1.0, max(0.0, (ep - cfg.head_spec_warmup + 1) / max(1, cfg.head_spec_ramp)))
+        perm = torch.randperm(n, generator=g)
+        tot_ce = tot_spec = 0.0
+        nb = 0
+        for i in range(0, n, cfg.head_batch):
+            idx = perm[i : i + cfg.head_batch]
+            logits = head(torch.cat([s[idx], torch.tanh(adapter(h[idx]))], 1))
+            ce = label_loss(logits, y[idx], None if sets is None else sets[idx])
+            use = cert is not None and cfg.head_spec_weight > 0 and ramp > 0
+            spec = cert(head, ramp) if use else torch.zeros((), dtype=torch.float64)
+            loss = ce + cfg.head_spec_weight * ramp * spec.float()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot_ce += float(ce.detach())
+            tot_spec += float(spec.detach())
+            nb += 1
+    with torch.no_grad():
+        acc = float(correct(head(torch.cat([s, torch.tanh(adapter(h))], 1)), y, sets).float().mean())
+    share = cert.share(head) if cert is not None else None
+    row = {"stage": stage, "epoch": cfg.head_epochs, "ramp": ramp, "samples": n,
+           "wall_s": round(time.perf_counter() - t0, 1), "ce": tot_ce / max(nb, 1), "aux": 0.0,
+           "spec": tot_spec / max(nb, 1), "acc": acc, "certified_share_sampled": share}
+    history.append(row)
+    log(f"[{stage}] ce {row['ce']:.3f} spec {row['spec']:.4f} acc {acc:.3f} certified share (sampled) {share} "
+        f"({row['wall_s']:.0f} s)")
 
 
 def validate(env, module_c, head, episodes: int, max_steps: int) -> dict:
@@ -206,6 +268,7 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     module_c = load_module_c(src / "module_c")
     module_c.eval()
     module_c.requires_grad_(False)
+    module_c.adapter.requires_grad_(cfg.adapter)
     run = start_run(env, cfg.spec, out, d_c=module_c.d_c, d_c_source=f"{src}/module_c has d_c =")
     t0, out, spec = run.t0, run.out, run.spec
     if Path(out).resolve() == src.resolve():
@@ -244,7 +307,8 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
 
     def keep_if_best(name: str, val: dict) -> None:
         if val["val_success"] > best["val_success"]:
-            best.update(stage=name, val_success=val["val_success"], state=copy.deepcopy(head.state_dict()))
+            best.update(stage=name, val_success=val["val_success"],
+                        state=(copy.deepcopy(head.state_dict()), copy.deepcopy(module_c.adapter.state_dict())))
 
     if cfg.init == "policy":
         keep_if_best("start", stage("start", {}))
@@ -265,9 +329,14 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
             mixed = float(np.mean([e["success"] for e in eps])) if eps else float("nan")
             rounds_run = r
         if len(buf) and cfg.head_epochs:
-            x, y, sets = buf.tensors()
-            fit_head_cached(head, x, y, sets if cfg.labels == "set" else None, cfg=icfg, cert=cert, g=g, log=log,
-                            stage=f"round{r}-head", history=history, t0=t0)
+            s_, h_, y, sets = buf.tensors()
+            sets = sets if cfg.labels == "set" else None
+            if cfg.adapter:
+                fit_adapter_and_head(module_c.adapter, head, s_, h_, y, sets, lr=cfg.adapter_lr, cfg=icfg, cert=cert,
+                                     g=g, log=log, stage=f"round{r}-adapter+head", history=history, t0=t0)
+            else:
+                fit_head_cached(head, buf.x(module_c.adapter), y, sets, cfg=icfg, cert=cert, g=g, log=log,
+                                stage=f"round{r}-head", history=history, t0=t0)
         name = "bc" if r == 0 else f"dagger{r}"
         val = stage(name, {} if r == 0 else {"beta": beta, "mixed_policy_success": mixed})
         if r > 0:
@@ -275,7 +344,8 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
                                       **val})
         keep_if_best(name, val)
     if best["state"] is not None:
-        head.load_state_dict(best["state"])
+        head.load_state_dict(best["state"][0])
+        module_c.adapter.load_state_dict(best["state"][1])
     log(f"[dagger] keeping {best['stage']} (validation success {best['val_success']:.2f})")
     final_cert = None
     if cert is not None:
@@ -294,6 +364,7 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
         env_id=run.env_id, spec_path=run.spec_path, module_c=module_c, onnx_path=out / "module_s.onnx",
         cfg=to_dict(cfg),
         training={"procedure": "head", "source_policy": str(src), "dagger": summary,
+                  "module_c_changed": "adapter retrained (backbones frozen)" if cfg.adapter else "no (same weights)",
                   "final_certified_repair": final_cert, "final_validation": final_val,
                   "seconds": {"total": round(wall, 1)}, "threads": cfg.threads},
     )

@@ -92,12 +92,13 @@ def test_every_benchmark_config_loads_into_the_procedure_its_first_line_names(pa
 
     from fearl.train.common import load_config
     from fearl.train.dagger import DAggerConfig
+    from fearl.train.head import HeadConfig
     from fearl.train.ppo import PPOConfig
     from fearl.train.sft import SFTConfig
 
     m = re.match(r"# fearl train (\w+) (\w+) --config", path.read_text().splitlines()[0])
     assert m, f"{path.name}: the first line must be '# fearl train PROC ENV --config ...'"
-    cls = {"ppo": PPOConfig, "sft": SFTConfig, "dagger": DAggerConfig}[m.group(1)]
+    cls = {"ppo": PPOConfig, "sft": SFTConfig, "dagger": DAggerConfig, "head": HeadConfig}[m.group(1)]
     load_config(cls, path)
 
 

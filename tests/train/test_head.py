@@ -64,13 +64,30 @@ def test_the_buffer_holds_z_as_deployed_with_memory():
             max_steps=6, buffer=buf)
     # replay the same (expert) episode through the deployed policy with one episode key
     obs, _ = env.reset(seed=7)
+    x = buf.x(pol.module_c.adapter).numpy()
     for t in range(len(buf)):
         z = pol.context([obs], ["ep"])[0]
-        assert np.allclose(buf.x[t][pol.d_s:], z, atol=1e-6)
-        assert np.allclose(buf.x[t][: pol.d_s], obs["safety"], atol=1e-6)
+        assert np.allclose(x[t, pol.d_s:], z, atol=1e-6)
+        assert np.allclose(x[t, : pol.d_s], obs["safety"], atol=1e-6)
         obs, *_ = env.step(buf.a[t])
     memoryless = pol.context([obs], None)[0]  # a later frame read alone differs from the remembered one
     assert not np.allclose(memoryless, pol.context([obs], ["ep"])[0], atol=1e-6)
+
+
+def test_adapter_training_changes_module_c_only_in_its_adapter(train_tiny):
+    import torch
+
+    from fearl.policy.registry import load_module_c
+    from fearl.train.head import HeadConfig, train_head
+
+    # init = "fresh": the starting head is no candidate, so a trained adapter is kept
+    toml = TINY.replace("[certified]", 'init = "fresh"\nadapter = true\nadapter_lr = 1e-2\n[certified]')
+    card, out = train_tiny(train_head, HeadConfig, "playground", toml, "c")
+    assert card["training"]["module_c_changed"].startswith("adapter")
+    old, new = load_module_c(PLAYGROUND / "module_c"), load_module_c(out / "module_c")
+    so, sn = old.state_dict(), new.state_dict()
+    changed = {k for k in so if not torch.equal(so[k], sn[k])}
+    assert changed and all(k.startswith("adapter.") for k in changed), changed
 
 
 def test_from_network_reproduces_the_onnx_head():
