@@ -122,3 +122,4 @@ def test_head_refuses_to_overwrite_its_source(tmp_path):
     shutil.copy(PLAYGROUND / "module_s.onnx", src / "module_s.onnx")
     with pytest.raises(ConfigError, match="policy folder being refined"):
         train_head("playground", HeadConfig(policy=str(src)), src, log=lambda m: None)
+
