@@ -1,4 +1,4 @@
-"""``fearl train head``: DAgger of Module S alone on a trained policy's frozen Module C, with z as deployed.
+"""``fearl train head``: DAgger of Module S on a trained policy's frozen Module C, with z as deployed.
 
 The losses of PPO and of the whole-policy imitation see single frames, but a
 Module C with memory (``ModuleCConfig.memory < 1``, :mod:`fearl.policy.memory`)
@@ -21,9 +21,13 @@ on the cached ``[s; z]``, with cross-entropy plus the CROWN-IBP term:
 4. the final certified repair (:func:`fearl.train.ppo.certified_repair`), then
    export.
 
-The output folder is a policy folder. Module C is unchanged (saved again, with
-the same weights), and ``module_s.onnx`` is the new head.  Certify it again: a
-new Module S needs a new certificate.
+With ``adapter = true`` Module C's adapter ``z = tanh(W h + b)`` trains too, on the
+cached backbone features ``h`` (the backbones stay frozen).
+
+The output folder is a policy folder: ``module_s.onnx`` is the new head and
+``module_c/`` the same Module C (with the new adapter, if it trained).  Certify
+it again: a new Module S needs a new certificate.  Measured on Playground: no
+significant gain (docs/reproduction.md).
 """
 
 from __future__ import annotations
