@@ -118,10 +118,12 @@ def test_global_deadline_is_kept_and_late_items_run_here_expired():
 
 
 def test_a_dead_worker_fails_its_item_only():
-    out = executor(2).map(die_on_two, range(5))
+    out = executor(2).map(die_on_two, range(6))
     assert isinstance(out[2], Failed) and "died" in out[2].reason
-    # the items in flight with it may be lost too, the rest are answered by a fresh pool
-    assert out[4] == 4 and all(r == i or isinstance(r, Failed) for i, r in enumerate(out))
+    # the one other item in flight with it (2 workers) may be lost too -- which one depends on
+    # timing -- and the rest are answered, by a fresh pool after the break
+    lost = [i for i, r in enumerate(out) if isinstance(r, Failed)]
+    assert len(lost) <= 2 and all(out[i] == i for i in range(6) if i not in lost)
 
 
 def test_an_exception_of_fn_is_raised_as_in_one_process():
