@@ -152,11 +152,16 @@ class DeployedBuffer:
 
     def x(self, adapter):
         """``[s; z]`` ``(N, d_s + d_c)`` with ``z = tanh(adapter(h))``."""
-        import torch
-
         s, h, _, _ = self.tensors()
-        with torch.no_grad():
-            return torch.cat([s, torch.tanh(adapter(h))], 1)
+        return deployed_x(s, h, adapter)
+
+
+def deployed_x(s, h, adapter):
+    """``[s; tanh(adapter(h))]``: Module S's input from ``s`` and the backbone features ``h``."""
+    import torch
+
+    with torch.no_grad():
+        return torch.cat([s.to(h.dtype), torch.tanh(adapter(h))], 1)
 
 
 def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Callable, beta: float,
@@ -174,8 +179,7 @@ def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Cal
     for _ in range(max_steps):
         img, texts, s = batch_obs([obs])
         h = memory.features(img, texts, s, [0])
-        with torch.no_grad():
-            x = torch.cat([s.to(h.dtype), torch.tanh(module_c.adapter(h))], 1)
+        x = deployed_x(s, h, module_c.adapter)
         if buffer is not None:
             buffer.add(s[0].numpy(), h[0].numpy(), expert(env), expert_set(env))
         if beta > 0 and rng.random() < beta:
@@ -190,61 +194,6 @@ def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Cal
         if term or trunc:
             break
     return {"seed": seed, "steps": steps, "success": success, "violation": violated}
-
-
-def fit_adapter_and_head(adapter, head, s, h, y, sets, *, lr: float, cfg: ImitationConfig, cert, g, log: Callable,
-                         stage: str, history: list, t0: float) -> None:
-    """Adam on Module C's adapter (learning rate ``lr``) and Module S (``cfg.head_lr``) on cached ``(s, h)``:
-    cross-entropy to the expert's action (set) + the CROWN-IBP term on Module S (``cfg.head_*``).
-
-    The term quantifies over every ``z`` in ``[-1, 1]^d_c``, so it does not depend on the adapter.
-    """
-    import torch
-
-    from fearl.train.imitation import correct, label_loss
-
-    opt = torch.optim.Adam([{"params": adapter.parameters(), "lr": lr}, {"params": head.parameters(), "lr": cfg.head_lr}])
-    n, ramp = len(y), 0.0
-    tot_ce = tot_spec = 0.0
-    nb = 0
-    for ep in range(cfg.head_epochs):
-        ramp = min(1.0, max(0.0, (ep - cfg.head_spec_warmup + 1) / max(1, cfg.head_spec_ramp)))
-        perm = torch.randperm(n, generator=g)
-        tot_ce = tot_spec = 0.0
-        nb = 0
-        for i in range(0, n, cfg.head_batch):
-            idx = perm[i : i + cfg.head_batch]
-            logits = head(torch.cat([s[idx], torch.tanh(adapter(h[idx]))], 1))
-            ce = label_loss(logits, y[idx], None if sets is None else sets[idx])
-            use = cert is not None and cfg.head_spec_weight > 0 and ramp > 0
-            spec = cert(head, ramp) if use else torch.zeros((), dtype=torch.float64)
-            loss = ce + cfg.head_spec_weight * ramp * spec.float()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            tot_ce += float(ce.detach())
-            tot_spec += float(spec.detach())
-            nb += 1
-    with torch.no_grad():
-        acc = float(correct(head(torch.cat([s, torch.tanh(adapter(h))], 1)), y, sets).float().mean())
-    share = cert.share(head) if cert is not None else None
-    row = {"stage": stage, "epoch": cfg.head_epochs, "ramp": ramp, "samples": n,
-           "wall_s": round(time.perf_counter() - t0, 1), "ce": tot_ce / max(nb, 1), "aux": 0.0,
-           "spec": tot_spec / max(nb, 1), "acc": acc, "certified_share_sampled": share}
-    history.append(row)
-    log(f"[{stage}] ce {row['ce']:.3f} spec {row['spec']:.4f} acc {acc:.3f} certified share (sampled) {share} "
-        f"({row['wall_s']:.0f} s)")
-
-
-def validate(env, module_c, head, episodes: int, max_steps: int) -> dict:
-    """Greedy success and violation rates on the validation seeds (``900_000 + i``)."""
-    from fearl.train.common import VAL_SEED0
-
-    eps = [rollout(env, seed=VAL_SEED0 + i, module_c=module_c, head=head, expert=lambda e: 0,
-                   expert_set=lambda e: None, beta=0.0, rng=np.random.default_rng(0), max_steps=max_steps)
-           for i in range(episodes)]
-    return {"val_success": float(np.mean([e["success"] for e in eps])) if eps else float("nan"),
-            "val_violation": float(np.mean([e["violation"] for e in eps])) if eps else float("nan")}
 
 
 def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str], None] = print,
@@ -264,7 +213,7 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     from fearl.policy.module_s import ModuleS, export_onnx, from_network
     from fearl.policy.registry import load_module_c
     from fearl.train import model_card
-    from fearl.train.imitation import fit_head_cached
+    from fearl.train.imitation import fit_head_cached, validate
 
     src = Path(cfg.policy)
     if not (src / "module_c").is_dir() or not (src / "module_s.onnx").is_file():
@@ -300,7 +249,7 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     buf = DeployedBuffer()
 
     def stage(name: str, extra: dict) -> dict:
-        val = validate(env_, module_c, head, cfg.val_episodes, cfg.val_max_steps)
+        val = validate(env_, module_c, head, cfg.val_episodes, max_steps=cfg.val_max_steps)
         row = {"stage": name, "wall_s": round(time.perf_counter() - t0, 1), "samples": len(buf), **extra, **val}
         history.append(row)
         log(f"[{name}] {len(buf)} labelled steps, validation success {val['val_success']:.2f} "
@@ -336,11 +285,11 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
             s_, h_, y, sets = buf.tensors()
             sets = sets if cfg.labels == "set" else None
             if cfg.adapter:
-                fit_adapter_and_head(module_c.adapter, head, s_, h_, y, sets, lr=cfg.adapter_lr, cfg=icfg, cert=cert,
-                                     g=g, log=log, stage=f"round{r}-adapter+head", history=history, t0=t0)
+                fit_head_cached(head, s_, y, sets, cfg=icfg, cert=cert, g=g, log=log, stage=f"round{r}-adapter+head",
+                                history=history, t0=t0, adapter=module_c.adapter, h=h_, adapter_lr=cfg.adapter_lr)
             else:
-                fit_head_cached(head, buf.x(module_c.adapter), y, sets, cfg=icfg, cert=cert, g=g, log=log,
-                                stage=f"round{r}-head", history=history, t0=t0)
+                fit_head_cached(head, deployed_x(s_, h_, module_c.adapter), y, sets, cfg=icfg, cert=cert, g=g,
+                                log=log, stage=f"round{r}-head", history=history, t0=t0)
         name = "bc" if r == 0 else f"dagger{r}"
         val = stage(name, {} if r == 0 else {"beta": beta, "mixed_policy_success": mixed})
         if r > 0:
@@ -355,7 +304,7 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     if cert is not None:
         final_cert = certified_repair(
             head, cert, steps=cfg.certified.final_steps, lr=cfg.certified.lr,
-            success=lambda: validate(env_, module_c, head, cfg.val_episodes, cfg.val_max_steps)["val_success"])
+            success=lambda: validate(env_, module_c, head, cfg.val_episodes, max_steps=cfg.val_max_steps)["val_success"])
         log(f"[repair] {final_cert}")
     final_val = stage("final", {**({"certified_share_sampled": final_cert["certified_share_sampled"]}
                                    if final_cert else {})})

@@ -293,10 +293,22 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
 
 def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: torch.Tensor | None, *,
                     cfg: ImitationConfig, cert: CertifiedTerm | None, g: torch.Generator,
-                    log: Callable[[str], None], stage: str, history: list, t0: float) -> None:
+                    log: Callable[[str], None], stage: str, history: list, t0: float,
+                    adapter: nn.Module | None = None, h: torch.Tensor | None = None, adapter_lr: float = 0.0) -> None:
     """:func:`fit_head` on given inputs: ``x = [s; z]`` ``(N, d_s + d_c)``, expert actions ``y`` ``(N,)``,
-    their action sets ``(N, A)`` bool (``None``: ``cfg.labels == "action"``); uses ``cfg.head_*``."""
-    opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
+    their action sets ``(N, A)`` bool (``None``: ``cfg.labels == "action"``); uses ``cfg.head_*``.
+
+    With ``adapter`` (Module C's ``z = tanh(W h + b)``), ``x`` is ``s`` alone and ``z`` is computed from the
+    backbone features ``h`` ``(N, dim)``; the adapter trains too, at ``adapter_lr``.  The CROWN-IBP term
+    quantifies over every ``z``, so it does not depend on the adapter.
+    """
+    def inputs(idx=slice(None)) -> torch.Tensor:
+        return x[idx] if adapter is None else torch.cat([x[idx], torch.tanh(adapter(h[idx]))], 1)
+
+    groups = [{"params": head.parameters(), "lr": cfg.head_lr}]
+    if adapter is not None:
+        groups.insert(0, {"params": adapter.parameters(), "lr": adapter_lr})
+    opt = torch.optim.Adam(groups)
     n, ramp = len(y), 0.0
     for ep in range(cfg.head_epochs):
         ramp = min(1.0, max(0.0, (ep - cfg.head_spec_warmup + 1) / max(1, cfg.head_spec_ramp)))
@@ -305,7 +317,7 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
         nb = 0
         for i in range(0, n, cfg.head_batch):
             idx = perm[i : i + cfg.head_batch]
-            ce = label_loss(head(x[idx]), y[idx], None if sets is None else sets[idx])
+            ce = label_loss(head(inputs(idx)), y[idx], None if sets is None else sets[idx])
             use = cert is not None and cfg.head_spec_weight > 0 and ramp > 0
             spec = cert(head, ramp) if use else torch.zeros((), dtype=torch.float64)
             loss = ce + cfg.head_spec_weight * ramp * spec.float()
@@ -316,7 +328,7 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
             tot_spec += float(spec.detach())
             nb += 1
     with torch.no_grad():
-        acc = float(correct(head(x), y, sets).float().mean())
+        acc = float(correct(head(inputs()), y, sets).float().mean())
     share = cert.share(head) if cert is not None else None
     row = {"stage": stage, "epoch": cfg.head_epochs, "ramp": ramp, "samples": n,
            "wall_s": round(time.perf_counter() - t0, 1), "ce": tot_ce / max(nb, 1), "aux": 0.0,
