@@ -81,31 +81,54 @@ OUTDOOR_TEMPLATES: tuple[str, ...] = (
     "Your task is to reach the {color} marker.",
 )
 
+# Colour words for the language SFT's ``vocabulary = "synonyms"`` (FEARL's own list, fixed before any
+# evaluation with it): the goal's base colour first, then shades a user may name it by.  Paraphrase
+# sets used to judge grounding must use words outside this list (``models/indoor_sft/
+# held_out_instructions_v2.tsv`` does).
+COLOR_SYNONYMS: tuple[tuple[str, ...], ...] = (
+    ("red", "scarlet", "ruby", "cherry", "maroon", "brick red"),
+    ("green", "lime", "olive", "jade", "forest green", "grass green"),
+    ("blue", "azure", "cobalt", "sapphire", "sky blue", "royal blue"),
+)
+
 _ENV_TEMPLATES = {"indoor": INDOOR_TEMPLATES, "outdoor": OUTDOOR_TEMPLATES}
 ENV_NAMES: tuple[str, ...] = ("playground", "indoor", "outdoor")
 
 
-def instructions(env: str, goal: int) -> tuple[str, ...]:
+def instructions(env: str, goal: int, *, colors: str = "base", template: int | None = None) -> tuple[str, ...]:
     """All instructions naming ``goal`` in environment ``env``.
 
     Args:
         env: ``"playground"``, ``"indoor"`` or ``"outdoor"``.
         goal: target index 0 (red), 1 (green) or 2 (blue).
+        colors: ``"base"`` (the goal's colour word) or ``"synonyms"`` (each word of
+            :data:`COLOR_SYNONYMS` in turn; Indoor / Outdoor templates only).
+        template: only this template index (Indoor / Outdoor).
 
     Returns:
-        The instruction strings, in a fixed order.
+        The instruction strings, in a fixed order (template-major).
     """
     goal = int(goal)
     if goal not in (0, 1, 2):
         raise ValueError(f"goal index must be 0, 1 or 2, got {goal}")
+    if colors not in ("base", "synonyms"):
+        raise ValueError(f"colors must be 'base' or 'synonyms', got {colors!r}")
     if env == "playground":
+        if colors != "base" or template is not None:
+            raise ValueError("playground's prompts are the paper's 30, verbatim: no templates, no synonyms")
         return PLAYGROUND_PROMPTS[goal]
     try:
         templates = _ENV_TEMPLATES[env]
     except KeyError:
         raise ValueError(f"unknown env {env!r}; expected one of {ENV_NAMES}") from None
-    fill = {"color": GOAL_COLORS[goal], "digit": str(goal), "word": GOAL_DIGIT_WORDS[goal]}
-    return tuple(t.format(**fill) for t in templates)
+    if template is not None:
+        templates = (templates[template],)
+    words = COLOR_SYNONYMS[goal] if colors == "synonyms" else (GOAL_COLORS[goal],)
+    out: list[str] = []
+    for t in templates:
+        fills = words if "{color}" in t else words[:1]
+        out += [t.format(color=w, digit=str(goal), word=GOAL_DIGIT_WORDS[goal]) for w in fills]
+    return tuple(out)
 
 
 def sample_instruction(env: str, goal: int, rng: np.random.Generator) -> str:

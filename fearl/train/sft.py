@@ -46,17 +46,31 @@ from fearl.train.teacher import TeacherConfig
 
 SFT_ENVS = ("indoor", "outdoor")  # envs with a structured Module C layout (fearl.policy.structured.LAYOUTS)
 LABELLERS = ("expert", "teacher")
+TEXT_VOCABULARIES = ("base", "synonyms")
 
 
 @dataclass(frozen=True)
 class TextSFT:
-    """Language SFT. ``held_out_templates``: indices into the env's templates
-    (:data:`fearl.envs.prompts.INDOOR_TEMPLATES` / ``OUTDOOR_TEMPLATES``)."""
+    """Language SFT.
+
+    Attributes:
+        held_out_templates: indices into the env's templates (:data:`fearl.envs.prompts.INDOOR_TEMPLATES` /
+            ``OUTDOOR_TEMPLATES``) never trained on; they give the held-out accuracy.
+        vocabulary: ``"base"`` fills each template with the goal's colour word only; ``"synonyms"``
+            with every word of :data:`fearl.envs.prompts.COLOR_SYNONYMS` (6x the sentences), so the
+            LM learns a colour concept rather than three tokens (a base-vocabulary head read "emerald"
+            and "navy" as red).
+    """
 
     epochs: int = 40
     lr: float = 1e-3
     batch_size: int = 8
     held_out_templates: tuple[int, ...] = (6, 7)
+    vocabulary: str = "base"
+
+    def __post_init__(self) -> None:
+        if self.vocabulary not in TEXT_VOCABULARIES:
+            raise ConfigError(f"TextSFT: vocabulary must be one of {TEXT_VOCABULARIES}, got {self.vocabulary!r}")
 
 
 @dataclass(frozen=True)
@@ -192,14 +206,23 @@ class FrozenContext(gym.ObservationWrapper):
 
 
 # ---------------------------------------------------------------- SFT stages
-def text_split(held_out: tuple[int, ...], env: str = "indoor") -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
-    """``(train, held_out)`` instruction -> goal pairs over ``env``'s templates (template order)."""
+def text_split(held_out: tuple[int, ...], env: str = "indoor",
+               vocabulary: str = "base") -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
+    """``(train, held_out)`` instruction -> goal pairs over ``env``'s templates (template order).
+
+    With ``vocabulary = "synonyms"`` every template is filled with each colour word of
+    :data:`~fearl.envs.prompts.COLOR_SYNONYMS` (templates that name no colour once); held-out
+    templates stay held out whatever word fills them.
+    """
     from fearl.envs.prompts import GOAL_COLORS, instructions
 
+    if vocabulary not in TEXT_VOCABULARIES:
+        raise ConfigError(f"vocabulary must be one of {TEXT_VOCABULARIES}, got {vocabulary!r}")
     train, test = [], []
     for k in range(len(instructions(env, 0))):
         for g in range(len(GOAL_COLORS)):
-            (test if k in held_out else train).append((instructions(env, g)[k], g))
+            texts = instructions(env, g, colors="synonyms" if vocabulary == "synonyms" else "base", template=k)
+            (test if k in held_out else train).extend((t, g) for t in texts)
     return train, test
 
 
@@ -207,7 +230,7 @@ def sft_text(module_c, cfg: TextSFT, *, env: str, g, log: Callable[[str], None])
     """Cross-entropy SFT of LoRA + the goal head; returns train / held-out accuracy."""
     import torch
 
-    train, test = text_split(cfg.held_out_templates, env)
+    train, test = text_split(cfg.held_out_templates, env, cfg.vocabulary)
     if not train:
         raise ConfigError("text SFT: every template is held out")
     params = [p for p in list(module_c.text.parameters()) + list(module_c.text_head.parameters()) if p.requires_grad]
@@ -233,7 +256,8 @@ def sft_text(module_c, cfg: TextSFT, *, env: str, g, log: Callable[[str], None])
         return float((pred == torch.tensor([g_ for _, g_ in pairs])).float().mean())
 
     out = {"train_instructions": len(train), "held_out_instructions": len(test), "train_accuracy": acc(train),
-           "held_out_accuracy": acc(test), "held_out_templates": list(cfg.held_out_templates)}
+           "held_out_accuracy": acc(test), "held_out_templates": list(cfg.held_out_templates),
+           "vocabulary": cfg.vocabulary}
     log(f"[sft text] train acc {out['train_accuracy']:.3f}, held-out acc {out['held_out_accuracy']} "
         f"({len(test)} unseen instructions)")
     return out

@@ -83,6 +83,24 @@ def test_instruction_templates_name_the_goal():
         prompts.instructions("indoor", 3)
 
 
+def test_colour_synonyms_fill_the_templates():
+    for env in ("indoor", "outdoor"):
+        for g, words in enumerate(prompts.COLOR_SYNONYMS):
+            assert words[0] == prompts.GOAL_COLORS[g]
+            base, syn = prompts.instructions(env, g), prompts.instructions(env, g, colors="synonyms")
+            assert set(base) <= set(syn)
+            for k, t in enumerate(base):  # template k with the base word, then its shades (once if no {color})
+                assert prompts.instructions(env, g, template=k) == (t,)
+                many = prompts.instructions(env, g, colors="synonyms", template=k)
+                assert many[0] == t and len(many) in (1, len(words))
+            others = {w for h, ws in enumerate(prompts.COLOR_SYNONYMS) if h != g for w in ws}
+            assert not any(w in s for s in syn for w in others if w not in words)
+    with pytest.raises(ValueError, match="colors"):
+        prompts.instructions("indoor", 0, colors="all")
+    with pytest.raises(ValueError, match="playground"):
+        prompts.instructions("playground", 0, colors="synonyms")
+
+
 def test_sample_instruction_is_seeded():
     a = [prompts.sample_instruction("playground", 1, np.random.default_rng(7)) for _ in range(3)]
     assert len(set(a)) == 1 and a[0] in prompts.PLAYGROUND_PROMPTS[1]

@@ -185,11 +185,21 @@ def test_label_errors_units():
 
 
 def test_text_split_holds_templates_out():
-    from fearl.train.sft import text_split
+    from fearl.errors import ConfigError
+    from fearl.train.sft import TextSFT, text_split
 
     train, test = text_split((6, 7))
     assert not {t for t, _ in train} & {t for t, _ in test}
     assert sorted({g for _, g in test}) == [0, 1, 2]
+    # vocabulary = "synonyms": six colour words per goal in every template; held-out templates stay out
+    train6, test6 = text_split((6, 7), vocabulary="synonyms")
+    assert len(train6) == 6 * len(train) and len(test6) == 6 * len(test)
+    assert set(train) <= set(train6) and not {t for t, _ in train6} & {t for t, _ in test6}
+    assert {("Go to the cobalt region.", 2), ("Go to the scarlet region.", 0)} <= set(train6)
+    with pytest.raises(ConfigError, match="vocabulary"):
+        text_split((6, 7), vocabulary="thesaurus")
+    with pytest.raises(ConfigError, match="vocabulary"):
+        TextSFT(vocabulary="thesaurus")
 
 
 SPEC_11 = Path(__file__).resolve().parents[2] / "specs" / "outdoor_nav_structured.spec"
