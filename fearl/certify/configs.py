@@ -21,6 +21,7 @@ T = TypeVar("T")
 
 SPLITS = ("distr", "widest")
 REFINES = ("try", "widest")
+EXACT_BOX_MODES = ("on", "stalled", "off")  # EproveConfig.exact_boxes, after "auto" is resolved
 
 
 def _check_shards(shards, errs: list) -> None:
@@ -76,6 +77,18 @@ class EproveConfig:
             Indoor p2 (15 s, loaded machine): all sides 92.8 %, 4 -> 93.7 %,
             3 -> 95.5 %, 2 -> 96.2 %, 1 -> 89.7 % certified.
         try_full_every: see ``try_sides``.
+        split_witness: how a box with a witness (a falsifier's or the exact
+            stage's violating input) is split: ``"smart"`` halves the side
+            along which the unsafe margin changes most at the witness
+            (:func:`fearl.certify.eprove.split_smart`, ``enumerate``'s cut);
+            ``"trial"`` uses ``refine``'s cut like any other box.  Measured
+            (2026-12-22, 15 s per property, in-process, 2-core machine):
+            ``"smart"`` certified as much or more on all 8 properties tried
+            (``models/indoor_sft`` p1 / p2 / p4 / p5: 95.5 -> 96.7, 95.5 ->
+            95.6, 84.4 -> 90.7, 98.6 -> 99.3 %; ``models/indoor``: 97.3 ->
+            98.1, 96.5 -> 96.7, 99.3 -> 99.4, 98.5 -> 99.1 %) with 15-50 %
+            fewer boxes: near a witness the bounds straddle zero, so the
+            trial's margins do not say where the unsafe part is.
         box_falsify: random points of ``box x Z`` (plus sign-gradient
             steps) searched for a witness in every open box before it is
             sampled or split (0: none); a box with a witness is not sampled.
@@ -104,16 +117,30 @@ class EproveConfig:
             is sampled or split: certified EXACT (a proof), or it gets a
             replayed witness and is split.  This is
             :mod:`fearl.certify.enumerate`'s step inside eprove's sound
-            refinement.  ``"off"``: never.  ``"auto"`` (default): on when ``Z``
-            has at most ``exact_auto_max_dc`` dimensions of nonzero width.
-            Measured (2-core machine, other jobs on it, docs/eprove.md "Exact
-            boxes"): Outdoor (``d_c = 2``) 62.0 -> 87.0 % certified in 163 s
-            (``enumerate``: 90.7 % beside it); the shipped Indoor model
-            (``d_c = 12``) 97.98 -> 95.47 % in 76 s: there each exact call costs
-            ~55 ms and decides one small box, while the batched trial splits
-            decide many.
+            refinement.  ``"stalled"``: only boxes on which the trial split
+            stalls -- no tried half is proved and the best half's worst margin
+            is still at least ``stall_ratio`` times the box's own (negative)
+            margin, i.e. cutting ``s`` removes little of the bounds' slack
+            (with ``refine = "widest"`` there is no trial: every such box, as
+            ``"on"``).  ``"off"``: never.  ``"auto"`` (default): ``"on"`` when
+            ``Z`` has at most ``exact_auto_max_dc`` dimensions of nonzero width,
+            else ``"stalled"``.
+            Measured (2-core machine, docs/eprove.md "Exact boxes"): Outdoor
+            (``d_c = 2``) 62.0 -> 87.0 % certified in 163 s with ``"on"``
+            (``enumerate``: 90.7 % beside it).  Indoor (``d_c = 12``, 76 s,
+            2026-12-22, with ``split_witness = "smart"``): ``models/indoor_sft``
+            off 94.07 %, on 96.88 %, stalled 96.81 % (``enumerate`` 95.86 %);
+            ``models/indoor`` stalled 98.10 % (off 97.98 % before the smart
+            split; on was worse per property: 94.7 against 98.1 % on p1 in
+            15 s, where each exact call costs ~55 ms and decides one small box
+            that a few more batched trial splits would have proved).
         exact_from_depth: see ``exact_boxes``.
         exact_auto_max_dc: see ``exact_boxes``.
+        stall_ratio: see ``exact_boxes`` (``"stalled"``).  Measured per
+            property (15 s, 2026-12-22): 0.8 left ``models/indoor_sft`` p4 at
+            89.8 % (0.5: 96.5 %), and calling exact on every box whose trial
+            proved no half (no ratio test) cost ``models/indoor`` 1-2 points
+            on p1 / p2 / p5.
         box_timeout: seconds of the exact backend per box (``exact_boxes``).
         shards: cut each property's precondition into this many pieces,
             certified independently (:mod:`fearl.certify.shards`), so that
@@ -134,6 +161,7 @@ class EproveConfig:
     refine: str = "try"
     try_sides: int = 2
     try_full_every: int = 4
+    split_witness: str = "smart"
     box_falsify: int = 32
     screen_points: int = 256
     sample_from_depth: int = 20
@@ -149,14 +177,17 @@ class EproveConfig:
     exact_boxes: str = "auto"
     exact_from_depth: int = 6
     exact_auto_max_dc: int = 4
+    stall_ratio: float = 0.5
     box_timeout: float = 0.5
     shards: int = 1
 
     def __post_init__(self) -> None:
         errs = []
         _check_shards(self.shards, errs)
-        if self.exact_boxes not in ("auto", "on", "off"):
-            errs.append(f"exact_boxes must be 'auto', 'on' or 'off', got {self.exact_boxes!r}")
+        if self.exact_boxes not in EXACT_BOX_MODES + ("auto",):
+            errs.append(f"exact_boxes must be 'auto', 'on', 'stalled' or 'off', got {self.exact_boxes!r}")
+        if not 0 < self.stall_ratio <= 1:
+            errs.append(f"stall_ratio must be in (0, 1], got {self.stall_ratio!r}")
         if self.exact_from_depth < 0 or self.exact_auto_max_dc < 0:
             errs.append("exact_from_depth >= 0 and exact_auto_max_dc >= 0 are required")
         if self.box_timeout <= 0:
@@ -175,6 +206,8 @@ class EproveConfig:
             errs.append("drop_share must be in [0, 1)")
         if self.split not in SPLITS:
             errs.append(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        if self.split_witness not in ("smart", "trial"):
+            errs.append(f"split_witness must be 'smart' or 'trial', got {self.split_witness!r}")
         if self.refine not in REFINES:
             errs.append(f"refine must be one of {', '.join(REFINES)}, got {self.refine!r}")
         if self.box_falsify < 0 or self.screen_points < 1 or self.try_sides < 0 or self.try_full_every < 1:
@@ -205,12 +238,13 @@ class EproveConfig:
         if errs:
             raise ValueError("; ".join(errs))
 
-    def exact_boxes_for(self, z_box) -> bool:
-        """Whether the exact box stage runs for a property whose context box is ``z_box``."""
+    def exact_boxes_for(self, z_box) -> str:
+        """The exact box stage's mode (``"on"``, ``"stalled"`` or ``"off"``) for a property whose context
+        box is ``z_box``."""
         if self.exact_boxes != "auto":
-            return self.exact_boxes == "on"
+            return self.exact_boxes
         wide = int(np.count_nonzero(np.asarray(z_box.hi) > np.asarray(z_box.lo)))
-        return wide <= self.exact_auto_max_dc
+        return "on" if wide <= self.exact_auto_max_dc else "stalled"
 
     @property
     def points(self) -> int:

@@ -28,7 +28,7 @@ import numpy as np
 from fearl.certify.certificate import BoxRecord, PropertyCertificate
 from fearl.certify.configs import EnumerateConfig
 from fearl.certify.exact_box import decide_box
-from fearl.certify.eprove import Node, Progress, _add, _cut, _name_key, region_volume, root_nodes, split_widest
+from fearl.certify.eprove import Node, Progress, _add, _name_key, region_volume, root_nodes, split_smart
 from fearl.certify.forall_z import falsify_boxes, prove_all_unsafe  # noqa: F401 (defined there since issue 12, shared with eprove)
 from fearl.certify.measure import measure_dim, measure_in
 from fearl.nn.network import Network
@@ -36,34 +36,6 @@ from fearl.result import EXACT, SOUND, Status
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 from fearl.spec.property import Property
-
-
-def split_smart(net: Network, nd: Node, x_best: np.ndarray, wit, Z, unsafe) -> tuple[Node, Node]:
-    """Halve the sensor side along which the unsafe margin changes most.
-
-    Score of side ``j``: ``|d margin / d s_j| * width_j`` at the witness (or
-    the falsifier's best point), normalised, plus a 0.1-weighted relative
-    width so that no side is starved; midpoint cut.
-    """
-    from fearl.solvers.bounds import unsafe_rows
-    from fearl.solvers.falsify import gradients, scores
-
-    w = nd.hi - nd.lo
-    act = (w > 0) & (nd.root_w > 0)
-    if not np.any(act):
-        return split_widest(nd)
-    A, b, sl = unsafe_rows(unsafe)
-    x = (wit.x if wit is not None else x_best)[None, :]
-    if A.shape[0] == 0:
-        return split_widest(nd)
-    _, row = scores(net, x, A, b, sl)
-    g = gradients(net, x, A[np.maximum(row, 0)])[0, : nd.lo.size]
-    sens = np.where(act, np.abs(g) * w, 0.0)
-    rel = np.where(act, w / np.where(nd.root_w > 0, nd.root_w, 1.0), 0.0)
-    score = (sens / sens.max() if sens.max() > 0 else 0.0) + 0.1 * rel / rel.max()
-    score = np.where(act, score, -1.0)
-    j = int(np.argmax(score))
-    return _cut(nd, j, nd.lo[j] + 0.5 * w[j])
 
 
 def enumerate_property(

@@ -18,9 +18,11 @@ Breadth-first refinement of the property's precondition (sensor boxes only;
    all ``n`` safe -> certified, PROBABILISTIC(rho, delta, n); a violating
    point -> a replayed witness (refuted if fewer than ``drop_share`` of the
    decided points are safe or at ``max_depth``, else split);
-4. every other box is split: ``refine="try"`` bounds both halves of the
-   candidate sides (one batched call per chunk) and cuts the side whose halves
-   have the largest summed worst margin; ``"widest"`` halves the widest side.
+4. every other box is split: a box with a witness along the side where the
+   unsafe margin changes most at the witness (``split_witness="smart"``);
+   otherwise ``refine="try"`` bounds both halves of the candidate sides (one
+   batched call per chunk) and cuts the side whose halves have the largest
+   summed worst margin; ``"widest"`` halves the widest side.
 
 With ``prove_boxes=False`` or ``joint_z`` the reference loop
 (:func:`_sampling_loop`) samples every open box and splits with ``split``
@@ -75,6 +77,7 @@ class Node:
     proved: bool | None = None  # box x Z already bounded when it was made (a "try" split): proved or not
     cand: np.ndarray | None = None  # a falsifier's violating input in box x Z, replayed only when a record needs it
     rank: np.ndarray | None = None  # sensor sides by the parent's trial score, best first ("try" split)
+    margin: float | None = None  # worst sound margin of box x Z when it was bounded (> 0: proved)
 
 
     @property
@@ -89,6 +92,41 @@ def split_widest(node: Node) -> tuple[Node, Node]:
     rel = np.where(node.root_w > 0, w / np.where(node.root_w > 0, node.root_w, 1.0), -1.0)
     j = int(np.argmax(rel))
     return _cut(node, j, node.lo[j] + 0.5 * w[j])
+
+
+def split_smart(net: Network, nd: Node, x_best: np.ndarray, wit, Z, unsafe, *,
+                fallback: Callable[[Node], tuple[Node, Node]] | None = None) -> tuple[Node, Node]:
+    """Halve the sensor side along which the unsafe margin changes most.
+
+    Score of side ``j``: ``|d margin / d s_j| * width_j`` at the witness (or
+    the falsifier's best point), normalised, plus a 0.1-weighted relative
+    width so that no side is starved; midpoint cut.  Used by ``enumerate`` for
+    every box and by eprove (``split_witness = "smart"``) for boxes with a
+    witness, where bounds that straddle zero say little about where to cut.
+
+    Where the margin is flat in ``s`` at that point (a saturated region: no
+    gradient tells a side apart) the cut is ``fallback(nd)`` if given, else
+    the relatively widest side.
+    """
+    from fearl.solvers.bounds import unsafe_rows
+    from fearl.solvers.falsify import gradients, scores
+
+    w = nd.hi - nd.lo
+    act = (w > 0) & (nd.root_w > 0)
+    A, b, sl = unsafe_rows(unsafe)
+    if not np.any(act) or A.shape[0] == 0:
+        return split_widest(nd)
+    x = (wit.x if wit is not None else x_best)[None, :]
+    _, row = scores(net, x, A, b, sl)
+    g = gradients(net, x, A[np.maximum(row, 0)])[0, : nd.lo.size]
+    sens = np.where(act, np.abs(g) * w, 0.0)
+    if not sens.max() > 0 and fallback is not None:
+        return fallback(nd)
+    rel = np.where(act, w / np.where(nd.root_w > 0, nd.root_w, 1.0), 0.0)
+    score = (sens / sens.max() if sens.max() > 0 else 0.0) + 0.1 * rel / rel.max()
+    score = np.where(act, score, -1.0)
+    j = int(np.argmax(score))
+    return _cut(nd, j, nd.lo[j] + 0.5 * w[j])
 
 
 def split_distr(node: Node, safe_pts: np.ndarray) -> tuple[Node, Node]:
@@ -245,7 +283,7 @@ class _Run:
     tm: dict
     sampled: int = 0
     interrupted: Status | None = None
-    exact_boxes: bool = False
+    exact_boxes: str = "off"  # EproveConfig.exact_boxes_for(Z): "on", "stalled" or "off"
 
     node_s: float | None = None  # seconds per open box in the last refinement chunk
 
@@ -321,7 +359,6 @@ def _refine_loop(run: _Run, level: list[Node]) -> None:
     next level needs no bounds call for them.
     """
     Z, unsafe = run.prop.z_box, run.prop.unsafe
-    from fearl.solvers.bounds import prove_safe
 
     while level:
         if run.late():
@@ -330,10 +367,9 @@ def _refine_loop(run: _Run, level: list[Node]) -> None:
         todo = [nd for nd in level if nd.proved is None]
         if todo:
             ts = time.perf_counter()
-            proved = np.asarray(prove_safe(run.net, _with_z(todo, Z, "lo"), _with_z(todo, Z, "hi"), unsafe,
-                                           method="crown"), dtype=bool)
-            for nd, p in zip(todo, proved):
-                nd.proved = bool(p)
+            worst = _worst_margins(run.net, _with_z(todo, Z, "lo"), _with_z(todo, Z, "hi"), unsafe)
+            for nd, m in zip(todo, worst):
+                nd.proved, nd.margin = bool(m > 0), float(m)
             _add(run.tm, "prove_boxes", time.perf_counter() - ts)
         open_: list[Node] = []
         for nd in level:
@@ -353,6 +389,15 @@ def _refine_loop(run: _Run, level: list[Node]) -> None:
             run.node_s = (time.perf_counter() - ts) / len(open_[c0 : c0 + size])
             c0 += size
         level = nxt
+
+
+def _worst_margins(net: Network, lo: np.ndarray, hi: np.ndarray, unsafe) -> np.ndarray:
+    """``(B,)`` worst sound (CROWN) margin over the unsafe polytopes per box; ``> 0`` is
+    :func:`fearl.solvers.bounds.prove_safe`'s "proved"."""
+    from fearl.solvers.bounds import margins
+
+    mg = margins(net, lo, hi, unsafe, method="crown")
+    return mg.min(axis=1) if mg.shape[1] else np.full(mg.shape[0], np.inf)
 
 
 def _with_z(nodes: list[Node], Z: Box, side: str) -> np.ndarray:
@@ -396,7 +441,7 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
         _add(tm, "wholly_unsafe", time.perf_counter() - ts)
     rest = [nd for nd in chunk if id(nd) not in final]
     # 2b. from exact_from_depth on: decide whole boxes exactly (proof, or a replayed witness to split on)
-    if run.exact_boxes:
+    if run.exact_boxes == "on" or (run.exact_boxes == "stalled" and cfg.refine != "try"):
         rest = [nd for nd in rest if not _exact_box(run, nd)]
     if not rest:
         return []
@@ -405,12 +450,19 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
     trial = (_trial_halves(net, rest, Z, unsafe, top=cfg.try_sides, full_every=cfg.try_full_every)
              if cfg.refine == "try" else None)
     _add(tm, "trial_split", time.perf_counter() - ts)
+    # 3b. exact_boxes = "stalled": decide exactly the boxes on which cutting s stopped paying
+    decided: dict[int, str] = {}
+    if run.exact_boxes == "stalled" and trial is not None:
+        for i, nd in enumerate(rest):
+            if _stalled(nd, trial, i, cfg.stall_ratio) and _exact_box(run, nd):
+                decided[i] = "certified"
     # 4. sample the boxes without a witness that are deep enough (budget permitting)
     to_sample = [i for i, nd in enumerate(rest) if nd.witness is None and nd.cand is None
                  and (nd.depth >= cfg.sample_from_depth or nd.depth >= cfg.max_depth)]
-    outcome: dict[int, str] = {}
+    to_sample = [i for i in to_sample if i not in decided]
+    outcome: dict[int, str] = dict(decided)
     if to_sample:
-        outcome = _sample_nodes(run, rest, to_sample, trial)
+        outcome.update(_sample_nodes(run, rest, to_sample, trial))
     # 5. split the rest (or leave it undecided at the limits)
     kids: list[Node] = []
     for i, nd in enumerate(rest):
@@ -423,13 +475,33 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
             else:
                 run.emit(BoxRecord(nd.box, "undecided", depth=nd.depth))
             continue
-        a, b = _split_chosen(nd, trial, i) if trial is not None else split_widest(nd)
         x = _x_of(nd)
+        chosen = (lambda nd_, i_=i: _split_chosen(nd_, trial, i_)) if trial is not None else split_widest
+        if x is not None and cfg.split_witness == "smart":
+            a, b = split_smart(net, nd, x, nd.witness, Z, unsafe, fallback=chosen)
+        else:
+            a, b = chosen(nd)
         for kid in (a, b):
             if x is not None and np.all(kid.lo <= x[: prop.d_s]) and np.all(x[: prop.d_s] <= kid.hi):
                 kid.witness, kid.cand = nd.witness, nd.cand  # the same input, inside the child: still its witness
             kids.append(kid)
     return kids
+
+
+def _stalled(nd: Node, trial: "_Trial", i: int, ratio: float) -> bool:
+    """Whether the trial split of box ``i`` stalls: no tried half is proved, and the best half's worst
+    margin is still at least ``ratio`` times the box's own (negative) margin -- the slack of the bounds
+    comes from ``Z`` (or the unstable ReLUs), not from the width of ``s``, so cutting ``s`` further
+    mostly buys more boxes.  A box whose own margin is unknown counts as stalled when no half is proved."""
+    if trial.lo_ok[i].any() or trial.hi_ok[i].any():
+        return False
+    if nd.margin is None or not nd.margin < 0:
+        return True
+    tried = np.isfinite(trial.s1[i]) & np.isfinite(trial.s2[i])
+    if not tried.any():
+        return True
+    best = float(np.max(np.maximum(trial.s1[i], trial.s2[i])[tried]))
+    return best <= ratio * nd.margin
 
 
 def _exact_box(run: _Run, nd: Node) -> bool:
@@ -481,6 +553,8 @@ class _Trial:
     hi_ok: np.ndarray
     key: np.ndarray
     best: np.ndarray
+    s1: np.ndarray  # (N, d_s) worst margin of the lower half (-inf: side not tried)
+    s2: np.ndarray  # (N, d_s) worst margin of the upper half
 
 
 #: Trial half-boxes per bounds call (memory: ~ rows * n_in * 8 bytes per array).
@@ -541,7 +615,7 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str =
     best = np.argmax(np.where(tie, rel, -np.inf), axis=1)
     none = ~act.any(axis=1)
     best[none] = -1
-    return _Trial(mid, lo_ok, hi_ok, key, best)
+    return _Trial(mid, lo_ok, hi_ok, key, best, s1, s2)
 
 
 def _split_chosen(nd: Node, trial: _Trial, i: int) -> tuple[Node, Node]:
@@ -551,6 +625,7 @@ def _split_chosen(nd: Node, trial: _Trial, i: int) -> tuple[Node, Node]:
         return split_widest(nd)
     a, b = _cut(nd, j, float(trial.mid[i, j]))
     a.proved, b.proved = bool(trial.lo_ok[i, j]), bool(trial.hi_ok[i, j])
+    a.margin, b.margin = float(trial.s1[i, j]), float(trial.s2[i, j])
     a.rank = b.rank = np.argsort(-trial.key[i], kind="stable")
     return a, b
 

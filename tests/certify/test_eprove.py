@@ -131,8 +131,12 @@ def test_refinement_cuts_the_side_that_matters():
 
 def test_widest_refinement_still_available():
     net, prop = _halfplane_last_side(threshold=0.55)
-    pc = eprove_property(net, prop, _cfg(max_depth=3, refine="widest", sample_from_depth=20), seed=0)
+    pc = eprove_property(net, prop, _cfg(max_depth=3, refine="widest", sample_from_depth=20, split_witness="trial"),
+                         seed=0)
     assert pc.certified_share == 0.0  # s_4 is never cut within 3 levels
+    # a witness box is cut along the margin's gradient (s_4) whatever ``refine`` says
+    smart = eprove_property(net, prop, _cfg(max_depth=3, refine="widest", sample_from_depth=20), seed=0)
+    assert smart.certified_share > 0.0
 
 
 def _dense_violation(net, prop, box, rng, k=4000):
@@ -184,7 +188,8 @@ def test_refined_certificate_passes_the_check(seed):
     from fearl.certify.recheck import recheck
 
     net, prop, spec, cert = _random_case(seed)
-    rep = recheck(cert, net, spec)
+    # the MILP re-decides the proved boxes (the default z3 engine ran out of its time budget on 49 of them)
+    rep = recheck(cert, net, spec, engine="milp", box_timeout=10.0)
     assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
 
 
@@ -225,6 +230,45 @@ def test_deterministic_per_seed_refinement_loop(halfplane):
     assert a.content_json() == b.content_json()
 
 
+@pytest.mark.parametrize("mode", ["smart", "trial"])
+def test_witness_boxes_are_split_as_configured(monkeypatch, mode):
+    # split_witness="smart": a box with a witness is cut along the margin's gradient at the witness
+    # (split_smart; the trial's cut only where the margin is flat in s there); "trial" cuts every box
+    # by the trial.  Both stay sound.
+    import fearl.certify.eprove as ep
+
+    net, prop, spec, _ = _random_case(6)  # partly unsafe: boxes with witnesses get split
+    by = {"trial": [], "smart": []}
+    trial_split, smart_split = ep._split_chosen, ep.split_smart
+    monkeypatch.setattr(ep, "_split_chosen", lambda nd, *a: by["trial"].append(ep._x_of(nd) is not None)
+                        or trial_split(nd, *a))
+    monkeypatch.setattr(ep, "split_smart",
+                        lambda net_, nd, *a, **k: by["smart"].append(True) or smart_split(net_, nd, *a, **k))
+    pc = eprove_property(net, prop, EproveConfig(n_points=300, rho=0.05, delta=0.99, max_depth=8,
+                                                 split_witness=mode), seed=6)
+    if mode == "smart":
+        assert by["smart"] and sum(by["trial"]) < len(by["smart"])  # witness boxes went to split_smart
+    else:
+        assert not by["smart"] and any(by["trial"])
+    rng = np.random.default_rng(0)
+    sound = [r for r in pc.certified if r.guarantee.kind is not GuaranteeKind.PROBABILISTIC]
+    assert sound
+    for r in sound:
+        assert not _dense_violation(net, prop, r.box, rng, k=500)
+    for r in pc.refuted:
+        assert r.box.contains(r.witness.s) and r.witness.margin <= 0
+    with pytest.raises(ValueError, match="split_witness"):
+        EproveConfig(split_witness="gradient")
+
+
+def test_smart_split_falls_back_where_the_margin_is_flat(sliver):
+    # the sliver's margin does not depend on s where s_x >= 0.5 (a ReLU is off): the gradient names no
+    # side, so eprove keeps the trial's cut there and still finds the boundary at s_x = 0.49
+    net, prop = sliver
+    pc = eprove_property(net, prop, _cfg(split_witness="smart"), seed=0)
+    assert pc.certified_share == pytest.approx(0.49, abs=0.002)
+
+
 def test_exact_boxes_auto_follows_the_width_of_z():
     from fearl.box import Box
     from fearl.certify.configs import EproveConfig
@@ -232,9 +276,13 @@ def test_exact_boxes_auto_follows_the_width_of_z():
     narrow, wide = Box(-np.ones(2), np.ones(2)), Box(-np.ones(12), np.ones(12))
     pinned = Box(np.r_[-np.ones(2), np.zeros(10)], np.r_[np.ones(2), np.zeros(10)])  # 10 dims of zero width
     auto = EproveConfig()
-    assert auto.exact_boxes_for(narrow) and not auto.exact_boxes_for(wide) and auto.exact_boxes_for(pinned)
-    assert EproveConfig(exact_boxes="on").exact_boxes_for(wide)
-    assert not EproveConfig(exact_boxes="off").exact_boxes_for(narrow)
+    assert (auto.exact_boxes_for(narrow), auto.exact_boxes_for(wide), auto.exact_boxes_for(pinned)) == (
+        "on", "stalled", "on")
+    assert EproveConfig(exact_boxes="on").exact_boxes_for(wide) == "on"
+    assert EproveConfig(exact_boxes="off").exact_boxes_for(narrow) == "off"
+    assert EproveConfig(exact_boxes="stalled").exact_boxes_for(narrow) == "stalled"
+    with pytest.raises(ValueError, match="stall_ratio"):
+        EproveConfig(stall_ratio=0.0)
     with pytest.raises(ValueError, match="exact_boxes"):
         EproveConfig(exact_boxes="sometimes")
 
@@ -259,6 +307,49 @@ def test_exact_box_stage_proves_boxes_that_bounds_leave_open(seed):
     assert on.properties[0].certified_share >= off.properties[0].certified_share - 1e-9
     rep = recheck(on, net, spec, engine="milp", box_timeout=10.0)
     assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
+
+
+@pytest.mark.parametrize("seed", [9, 10, 12])
+def test_stalled_exact_stage_decides_only_stalled_boxes(monkeypatch, seed):
+    # exact_boxes = "stalled": the exact backend sees only boxes whose trial split proved no half and
+    # left the best half's margin at >= stall_ratio of the box's own; what it certifies is EXACT and
+    # holds no violation under brute force; the independent check accepts the certificate
+    import fearl.certify.eprove as ep
+    from fearl.certify.recheck import recheck
+    from fearl.result import EXACT
+
+    net, prop, spec, _ = _random_case(seed)
+    seen = []
+    stalled, exact_box = ep._stalled, ep._exact_box
+    monkeypatch.setattr(ep, "_stalled", lambda nd, trial, i, r: seen.append(stalled(nd, trial, i, r)) or seen[-1])
+    calls = []
+    monkeypatch.setattr(ep, "_exact_box", lambda run, nd: calls.append(nd.depth) or exact_box(run, nd))
+    cfg = {"n_points": 300, "rho": 0.05, "delta": 0.99, "max_depth": 8, "exact_boxes": "stalled",
+           "exact_from_depth": 2}
+    c = certify(net, spec, "eprove", config=cfg, seed=seed, workers=1)
+    assert calls and len(calls) == sum(seen) < len(seen)  # some boxes stalled, not all
+    exact = [r for r in c.properties[0].certified if r.guarantee.kind is EXACT.kind]
+    rng = np.random.default_rng(seed)
+    for r in exact:
+        assert not _dense_violation(net, prop, r.box, rng, k=500)
+    rep = recheck(c, net, spec, engine="milp", box_timeout=10.0)
+    assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
+
+
+def test_stall_rule():
+    from fearl.certify.eprove import _Trial, _stalled
+
+    def trial(s1, s2):
+        s1, s2 = np.array([s1], float), np.array([s2], float)
+        z = np.zeros_like(s1)
+        return _Trial(z, s1 > 0, s2 > 0, s1 + s2, np.zeros(1, int), s1, s2)
+
+    nd = Node(np.zeros(2), np.ones(2), 3, np.ones(2), margin=-1.0)
+    assert _stalled(nd, trial([-0.9, -0.8], [-0.95, -0.7]), 0, 0.5)  # best half -0.7: 70 % of the slack left
+    assert not _stalled(nd, trial([-0.9, -0.3], [-0.95, -0.7]), 0, 0.5)  # -0.3: cutting s pays
+    assert not _stalled(nd, trial([-0.9, 0.1], [-0.95, -0.7]), 0, 0.5)  # a proved half
+    assert _stalled(nd, trial([-0.9, -np.inf], [-0.95, -np.inf]), 0, 0.5)  # untried side ignored
+    assert _stalled(Node(np.zeros(2), np.ones(2), 3, np.ones(2)), trial([-0.2, -0.1], [-0.2, -0.1]), 0, 0.5)
 
 
 def test_refinement_chunks_shrink_to_what_fits_before_the_deadline():
