@@ -2,6 +2,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from fearl.certify.api import certify
 from fearl.certify.configs import EproveConfig
@@ -369,3 +370,33 @@ def test_refinement_chunks_shrink_to_what_fits_before_the_deadline():
     run.deadline = _time.perf_counter() - 1.0
     run.node_s = 0.01
     assert run.chunk_size() == ep.MIN_NODES_PER_CHUNK
+
+
+@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), mode=st.sampled_from(["on", "stalled", "off"]),
+       split=st.sampled_from(["smart", "trial"]), d_c=st.sampled_from([2, 6]))
+def test_proofs_hold_in_every_exact_box_and_split_mode(seed, mode, split, d_c):
+    # property-based soundness of the refinement for all z: whatever the exact stage's mode and the
+    # split of witness boxes, no box certified by a proof (SOUND / EXACT) holds a violating (s, z)
+    # under brute force, and every refuted box holds its replayed witness
+    from fearl.box import Box
+    from fearl.nn.network import Network
+    from fearl.spec.property import Property, UnsafeSet
+
+    net = Network.random([3 + d_c, 8, 8, 2], seed=seed)
+    worse = int(np.argmin(net.forward(np.r_[0.5, 0.5, 0.5, np.zeros(d_c)])))
+    prop = Property("p", (Box(np.zeros(3), np.ones(3)),), Box(-0.5 * np.ones(d_c), 0.5 * np.ones(d_c)),
+                    UnsafeSet.from_forbidden_actions([worse], 2))
+    cfg = EproveConfig(n_points=300, rho=0.05, delta=0.99, max_depth=6, exact_boxes=mode, exact_from_depth=1,
+                       split_witness=split)
+    pc = eprove_property(net, prop, cfg, seed=seed)
+    rng = np.random.default_rng(seed)
+    for r in pc.certified:
+        if r.guarantee.kind is not GuaranteeKind.PROBABILISTIC:
+            assert not _dense_violation(net, prop, r.box, rng, k=400)
+    for r in pc.refuted:
+        assert r.box.contains(r.witness.s) and r.witness.margin <= 0
+    # the records partition the precondition: no box twice, shares add up
+    keys = [(tuple(r.box.lo), tuple(r.box.hi)) for r in pc.records]
+    assert len(keys) == len(set(keys))
+    assert pc.certified_share + pc.refuted_share + pc.undecided_share == pytest.approx(1.0)
