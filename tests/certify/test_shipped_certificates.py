@@ -17,7 +17,8 @@ MODELS = Path(__file__).resolve().parents[2] / "models"
 
 FAST = [("playground", "certificate.enumerate.json"), ("playground", "certificate.eprove.json"),
         ("playground", "certificate.eprove-joint-z.json"), ("indoor_sft", "certificate.enumerate.json.gz")]
-SLOW = [("outdoor_sft", "certificate.enumerate.json.gz"), ("outdoor_sft", "certificate.eprove.json.gz")]
+SLOW = [("outdoor_sft", "certificate.enumerate.json.gz"), ("outdoor_sft", "certificate.eprove.json.gz"),
+        ("indoor_sft", "certificate.eprove.json.gz")]  # 166 s
 
 
 def _check(folder: str, name: str):
