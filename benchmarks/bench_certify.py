@@ -28,6 +28,9 @@ at equal time):
 
     python benchmarks/bench_certify.py --envs indoor_nav --equal-time 20 40 76 \
         --out benchmarks/results/certify_equal_time.json
+
+``--model-dir indoor_sft --workers 2`` runs the shipped SFT model with the CLI's default of one
+process per core (``benchmarks/results/certify_equal_time_indoor_sft.json``).
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from fearl.spec import load_spec  # noqa: E402
 PAPER_SECONDS = {"playground": 22.7, "indoor_nav": 1521.6, "outdoor_nav": 3271.2}
 PAPER_CERTIFIED = {"playground": 0.994, "indoor_nav": 0.789, "outdoor_nav": 0.827}
 MODEL_DIRS = {"playground": "playground", "indoor_nav": "indoor", "outdoor_nav": "outdoor"}
+WORKERS = 1  # --workers (set in main)
 PAPER_EPROVE = {"n_points": 3500, "max_depth": 20, "rho": 0.005, "delta": 0.9999}
 
 
@@ -110,8 +114,8 @@ def synthetic_net(spec, seed: int = 0, hidden: int = 32, penalty: float = 0.6, s
     return Network.from_layers([(W1, b1), (W2, b2), (W3, b3)], name=f"synthetic-{seed}")
 
 
-def load_model(env: str, spec, seed: int, synthetic: bool = False):
-    path = ROOT / "models" / MODEL_DIRS[env] / "module_s.onnx"
+def load_model(env: str, spec, seed: int, synthetic: bool = False, model_dir: str | None = None):
+    path = ROOT / "models" / (model_dir or MODEL_DIRS[env]) / "module_s.onnx"
     if path.exists() and not synthetic:
         from fearl.nn.onnx_io import load_onnx
 
@@ -133,7 +137,8 @@ def _probabilistic_share(pc) -> float:
 
 def run(env: str, backend: str, net, spec, config, seed: int, timeout: float | None, cross_check):
     t = time.perf_counter()
-    cert = certify(net, spec, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check)
+    cert = certify(net, spec, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check,
+                   workers=WORKERS)
     dt = time.perf_counter() - t
     c, r, u = cert.weighted_shares()
     prob = [_probabilistic_share(p) for p in cert.properties]
@@ -163,11 +168,15 @@ def main(argv=None) -> int:
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic head even where a shipped model exists")
     ap.add_argument("--no-joint", action="store_true", help="skip the eprove-joint-z (paper reading) run")
     ap.add_argument("--timeout", type=float, default=None, help="seconds per run")
+    ap.add_argument("--model-dir", default=None, help="models/DIR instead of the env's default (e.g. indoor_sft)")
+    ap.add_argument("--workers", type=int, default=1, help="processes per certification (the CLI's default: one per core)")
     ap.add_argument("--cross-check", type=int, default=0, help="exactly re-decide this many sampled eprove boxes")
     ap.add_argument("--equal-time", type=float, nargs="+", default=None, metavar="S",
                     help="run eprove and enumerate at each of these budgets (seconds) and compare the shares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"))
     a = ap.parse_args(argv)
+    global WORKERS
+    WORKERS = a.workers
     bench = BenchRun("certify", a)
     if a.equal_time:
         return equal_time(a, bench)
@@ -180,7 +189,7 @@ def main(argv=None) -> int:
                             "quick": a.quick}, "envs": {}}
     for env in a.envs:
         spec = load_spec(ROOT / "specs" / f"{env}.spec")
-        net, model = load_model(env, spec, a.seed, a.synthetic)
+        net, model = load_model(env, spec, a.seed, a.synthetic, a.model_dir)
         print(f"{env}: d_s={spec.d_s} d_c={spec.d_c} actions={spec.n_outputs} properties={len(spec.properties)}  "
               f"model: {model}  (paper: {PAPER_SECONDS[env]} s, {100*PAPER_CERTIFIED[env]:.1f}% certified)", flush=True)
         cc = {"engine": "exact", "max_boxes": a.cross_check, "box_timeout": 2.0, "volume_samples": 200} if a.cross_check else None
@@ -219,7 +228,7 @@ def equal_time(a, bench) -> int:
                                   "budgets_s": a.equal_time}, "envs": {}}
     for env in a.envs:
         spec = load_spec(ROOT / "specs" / f"{env}.spec")
-        net, model = load_model(env, spec, a.seed, a.synthetic)
+        net, model = load_model(env, spec, a.seed, a.synthetic, a.model_dir)
         goal_s = PAPER_SECONDS[env] / 20
         print(f"{env}: model {model}; eprove vs enumerate at equal time (goal: >= 97 % certified in "
               f"<= {goal_s:.1f} s, never below enumerate)", flush=True)
