@@ -129,7 +129,8 @@ class EproveConfig:
             (``d_c = 2``) 62.0 -> 87.0 % certified in 163 s with ``"on"``
             (``enumerate``: 90.7 % beside it).  Indoor (``d_c = 12``, 76 s,
             2026-12-22, with ``split_witness = "smart"``): ``models/indoor_sft``
-            off 94.07 %, on 96.88 %, stalled 96.81 % (``enumerate`` 95.86 %);
+            off 94.07 %, on 96.88 %, stalled 96.65-96.81 % (three runs;
+            ``enumerate`` 96.84-96.88 % back to back);
             ``models/indoor`` stalled 98.10 % (off 97.98 % before the smart
             split; on was worse per property: 94.7 against 98.1 % on p1 in
             15 s, where each exact call costs ~55 ms and decides one small box
