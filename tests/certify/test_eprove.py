@@ -337,6 +337,18 @@ def test_stalled_exact_stage_decides_only_stalled_boxes(monkeypatch, seed):
     assert rep.verdict == "accepted", rep.reasons[:3] + rep.unchecked[:3]
 
 
+def test_stalled_without_a_trial_is_on():
+    # refine = "widest" has no trial split to see a stall in: "stalled" then decides every open box
+    # exactly, as "on" does (same records)
+    net, prop, spec, _ = _random_case(10)
+    cfg = dict(n_points=300, rho=0.05, delta=0.99, max_depth=6, refine="widest", exact_from_depth=2)
+    on = eprove_property(net, prop, EproveConfig(**cfg, exact_boxes="on"), seed=1)
+    stalled = eprove_property(net, prop, EproveConfig(**cfg, exact_boxes="stalled"), seed=1)
+    assert [(r.verdict, tuple(r.box.lo), tuple(r.box.hi)) for r in on.records] == [
+        (r.verdict, tuple(r.box.lo), tuple(r.box.hi)) for r in stalled.records]
+    assert any(r.guarantee is not None and r.guarantee.kind.value == "exact" for r in on.records)
+
+
 def test_stall_rule():
     from fearl.certify.eprove import _Trial, _stalled
 
