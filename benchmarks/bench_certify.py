@@ -53,7 +53,6 @@ from fearl.spec import load_spec  # noqa: E402
 PAPER_SECONDS = {"playground": 22.7, "indoor_nav": 1521.6, "outdoor_nav": 3271.2}
 PAPER_CERTIFIED = {"playground": 0.994, "indoor_nav": 0.789, "outdoor_nav": 0.827}
 MODEL_DIRS = {"playground": "playground", "indoor_nav": "indoor", "outdoor_nav": "outdoor"}
-WORKERS = 1  # --workers (set in main)
 PAPER_EPROVE = {"n_points": 3500, "max_depth": 20, "rho": 0.005, "delta": 0.9999}
 
 
@@ -135,10 +134,11 @@ def _probabilistic_share(pc) -> float:
     return float(v / pc.region_volume)
 
 
-def run(env: str, backend: str, net, spec, config, seed: int, timeout: float | None, cross_check):
+def run(env: str, backend: str, net, spec, config, seed: int, timeout: float | None, cross_check,
+        workers: int = 1):
     t = time.perf_counter()
     cert = certify(net, spec, backend, config=config, seed=seed, timeout=timeout, cross_check=cross_check,
-                   workers=WORKERS)
+                   workers=workers)
     dt = time.perf_counter() - t
     c, r, u = cert.weighted_shares()
     prob = [_probabilistic_share(p) for p in cert.properties]
@@ -169,14 +169,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-joint", action="store_true", help="skip the eprove-joint-z (paper reading) run")
     ap.add_argument("--timeout", type=float, default=None, help="seconds per run")
     ap.add_argument("--model-dir", default=None, help="models/DIR instead of the env's default (e.g. indoor_sft)")
-    ap.add_argument("--workers", type=int, default=1, help="processes per certification (the CLI's default: one per core)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes per certification (the CLI's default: one per core)")
     ap.add_argument("--cross-check", type=int, default=0, help="exactly re-decide this many sampled eprove boxes")
     ap.add_argument("--equal-time", type=float, nargs="+", default=None, metavar="S",
                     help="run eprove and enumerate at each of these budgets (seconds) and compare the shares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"))
     a = ap.parse_args(argv)
-    global WORKERS
-    WORKERS = a.workers
     bench = BenchRun("certify", a)
     if a.equal_time:
         return equal_time(a, bench)
@@ -193,12 +192,13 @@ def main(argv=None) -> int:
         print(f"{env}: d_s={spec.d_s} d_c={spec.d_c} actions={spec.n_outputs} properties={len(spec.properties)}  "
               f"model: {model}  (paper: {PAPER_SECONDS[env]} s, {100*PAPER_CERTIFIED[env]:.1f}% certified)", flush=True)
         cc = {"engine": "exact", "max_boxes": a.cross_check, "box_timeout": 2.0, "volume_samples": 200} if a.cross_check else None
-        ep, _ = run(env, "eprove", net, spec, eprove_cfg, a.seed, a.timeout, cc)
-        en, _ = run(env, "enumerate", net, spec, enum_cfg, a.seed, a.timeout, None)
+        ep, _ = run(env, "eprove", net, spec, eprove_cfg, a.seed, a.timeout, cc, a.workers)
+        en, _ = run(env, "enumerate", net, spec, enum_cfg, a.seed, a.timeout, None, a.workers)
         jz = None
         if not a.no_joint:
             jcc = {"engine": "exact", "max_boxes": 10, "box_timeout": 2.0, "volume_samples": 200, "time_budget": 60.0}
-            jz, _ = run(env, "eprove-joint-z", net, spec, eprove_cfg, a.seed, a.timeout, jcc if a.cross_check else None)
+            jz, _ = run(env, "eprove-joint-z", net, spec, eprove_cfg, a.seed, a.timeout, jcc if a.cross_check else None,
+                        a.workers)
         goal_ep = PAPER_SECONDS[env] / 20
         row = {
             "model": model, "d_s": spec.d_s, "d_c": spec.d_c, "properties": len(spec.properties),
@@ -237,7 +237,7 @@ def equal_time(a, bench) -> int:
             row = {"budget_s": t}
             for backend, cfg in (("eprove", eprove_cfg), ("enumerate", {})):
                 load = load_avg()
-                out, _ = run(env, backend, net, spec, cfg, a.seed, t, None)
+                out, _ = run(env, backend, net, spec, cfg, a.seed, t, None, a.workers)
                 out["load_avg_before"] = load
                 row[backend] = out
             row["eprove_minus_enumerate_points"] = 100 * (row["eprove"]["certified_share"]

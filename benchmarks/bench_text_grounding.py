@@ -38,12 +38,6 @@ SHADES = ("crimson", "scarlet", "rose", "burgundy", "vermilion", "emerald", "lim
           "navy", "azure", "cobalt", "indigo", "cerulean")
 
 
-def read(path: Path) -> list[tuple[int, str]]:
-    from fearl.evaluation.episodes import read_instructions
-
-    return read_instructions(path)
-
-
 def names_base_colour(text: str, goal: int) -> bool:
     from fearl.envs.prompts import GOAL_COLORS
 
@@ -112,7 +106,9 @@ def main() -> None:
     for r in geo:
         s = r["similarity"]
         print(f"{r['word']:10s}  {s['red']:.3f}  {s['green']:.3f}  {s['blue']:.3f}  {r['nearest']}")
-    sets = {f: read(DATA / f) for f in FILES}
+    from fearl.evaluation.episodes import read_instructions
+
+    sets = {f: read_instructions(DATA / f) for f in FILES}
     runs = {v: [sft_accuracy(v, seed, args.epochs, sets) for seed in range(args.seeds)] for v in ("base", "synonyms")}
     summary = {}
     print(f"\nlanguage SFT, {args.seeds} seeds (mean +- s.e. over seeds)")

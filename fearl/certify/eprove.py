@@ -391,12 +391,12 @@ def _refine_loop(run: _Run, level: list[Node]) -> None:
         level = nxt
 
 
-def _worst_margins(net: Network, lo: np.ndarray, hi: np.ndarray, unsafe) -> np.ndarray:
-    """``(B,)`` worst sound (CROWN) margin over the unsafe polytopes per box; ``> 0`` is
+def _worst_margins(net: Network, lo: np.ndarray, hi: np.ndarray, unsafe, method: str = "crown") -> np.ndarray:
+    """``(B,)`` worst sound margin over the unsafe polytopes per box; ``> 0`` is
     :func:`fearl.solvers.bounds.prove_safe`'s "proved"."""
     from fearl.solvers.bounds import margins
 
-    mg = margins(net, lo, hi, unsafe, method="crown")
+    mg = margins(net, lo, hi, unsafe, method=method)
     return mg.min(axis=1) if mg.shape[1] else np.full(mg.shape[0], np.inf)
 
 
@@ -457,9 +457,8 @@ def _refine_chunk(run: _Run, chunk: list[Node]) -> list[Node]:
             if _stalled(nd, trial, i, cfg.stall_ratio) and _exact_box(run, nd):
                 decided[i] = "certified"
     # 4. sample the boxes without a witness that are deep enough (budget permitting)
-    to_sample = [i for i, nd in enumerate(rest) if nd.witness is None and nd.cand is None
+    to_sample = [i for i, nd in enumerate(rest) if nd.witness is None and nd.cand is None and i not in decided
                  and (nd.depth >= cfg.sample_from_depth or nd.depth >= cfg.max_depth)]
-    to_sample = [i for i in to_sample if i not in decided]
     outcome: dict[int, str] = dict(decided)
     if to_sample:
         outcome.update(_sample_nodes(run, rest, to_sample, trial))
@@ -543,18 +542,27 @@ def _witness(net: Network, prop: Property, nd: Node, x: np.ndarray):
 class _Trial:
     """Both halves of every side of a chunk of boxes, bounded over ``half x Z``.
 
-    ``mid (N, d_s)``: the cut; ``lo_ok``/``hi_ok (N, d_s)``: the lower/upper
-    half is proved; ``key (N, d_s)``: the score of the cut (``-inf`` for
-    sides that cannot be cut); ``best (N,)``: the chosen side.
+    ``mid (N, d_s)``: the cut; ``s1``/``s2 (N, d_s)``: the worst sound margin
+    of the lower/upper half (``-inf``: side not tried); ``key (N, d_s)``: the
+    score of the cut (``-inf`` for sides that cannot be cut); ``best (N,)``:
+    the chosen side.
     """
 
     mid: np.ndarray
-    lo_ok: np.ndarray
-    hi_ok: np.ndarray
+    s1: np.ndarray
+    s2: np.ndarray
     key: np.ndarray
     best: np.ndarray
-    s1: np.ndarray  # (N, d_s) worst margin of the lower half (-inf: side not tried)
-    s2: np.ndarray  # (N, d_s) worst margin of the upper half
+
+    @property
+    def lo_ok(self) -> np.ndarray:
+        """``(N, d_s)``: the lower half is proved (prove_safe's rule: every polytope's margin > 0)."""
+        return self.s1 > 0
+
+    @property
+    def hi_ok(self) -> np.ndarray:
+        """``(N, d_s)``: the upper half is proved."""
+        return self.s2 > 0
 
 
 #: Trial half-boxes per bounds call (memory: ~ rows * n_in * 8 bytes per array).
@@ -564,8 +572,6 @@ TRIAL_ROWS = 16_384
 def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str = "crown", top: int = 0,
                   full_every: int = 4) -> _Trial:
     """Bound both midpoint halves of every cuttable sensor side of every node (batched, sound)."""
-    from fearl.solvers.bounds import margins
-
     lo = np.stack([nd.lo for nd in nodes])
     hi = np.stack([nd.hi for nd in nodes])
     root_w = np.stack([nd.root_w for nd in nodes])
@@ -597,15 +603,13 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str =
         l2[r, j] = mid[i, j]
         L = np.concatenate([np.vstack([lo[i], l2]), np.broadcast_to(Z.lo, (2 * len(i), Z.dim))], axis=1)
         H = np.concatenate([np.vstack([h1, hi[i]]), np.broadcast_to(Z.hi, (2 * len(i), Z.dim))], axis=1)
-        mg = margins(net, L, H, unsafe, method=method)
-        wv = mg.min(axis=1) if mg.shape[1] else np.full(mg.shape[0], np.inf)
+        wv = _worst_margins(net, L, H, unsafe, method=method)
         worst[c0 : sl.stop] = wv[: len(i)]
         worst[m + c0 : m + sl.stop] = wv[len(i) :]
     s1 = np.full((N, d), -np.inf)
     s2 = np.full((N, d), -np.inf)
     s1[ii, jj] = worst[:m]
     s2[ii, jj] = worst[m:]
-    lo_ok, hi_ok = s1 > 0, s2 > 0  # prove_safe's rule: every polytope's margin > 0
     big = 1e300
     key = np.where(act_try, np.clip(s1, -big, big) + np.clip(s2, -big, big), -np.inf)
     # the best summed worst margin; ties go to the relatively widest side
@@ -615,7 +619,7 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str =
     best = np.argmax(np.where(tie, rel, -np.inf), axis=1)
     none = ~act.any(axis=1)
     best[none] = -1
-    return _Trial(mid, lo_ok, hi_ok, key, best, s1, s2)
+    return _Trial(mid, s1, s2, key, best)
 
 
 def _split_chosen(nd: Node, trial: _Trial, i: int) -> tuple[Node, Node]:

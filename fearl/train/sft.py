@@ -221,7 +221,7 @@ def text_split(held_out: tuple[int, ...], env: str = "indoor",
     train, test = [], []
     for k in range(len(instructions(env, 0))):
         for g in range(len(GOAL_COLORS)):
-            texts = instructions(env, g, colors="synonyms" if vocabulary == "synonyms" else "base", template=k)
+            texts = instructions(env, g, colors=vocabulary, template=k)  # the vocabularies are its colour modes
             (test if k in held_out else train).extend((t, g) for t in texts)
     return train, test
 

@@ -355,7 +355,7 @@ def test_stall_rule():
     def trial(s1, s2):
         s1, s2 = np.array([s1], float), np.array([s2], float)
         z = np.zeros_like(s1)
-        return _Trial(z, s1 > 0, s2 > 0, s1 + s2, np.zeros(1, int), s1, s2)
+        return _Trial(z, s1, s2, s1 + s2, np.zeros(1, int))
 
     nd = Node(np.zeros(2), np.ones(2), 3, np.ones(2), margin=-1.0)
     assert _stalled(nd, trial([-0.9, -0.8], [-0.95, -0.7]), 0, 0.5)  # best half -0.7: 70 % of the slack left
