@@ -25,7 +25,7 @@ returns a Certificate.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -355,7 +355,11 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                 clock = FairDeadline(timeout, units * n_boxes, start=t_start)
                 reports = [_decide_property(job, i, qs, clock, advance, seed=seed) for i, (_, qs) in enumerate(work)]
             else:
-                # one property per worker; each gets its fair share of the time left (weighted by its boxes)
+                # one property per worker; each gets its fair share of the time left (weighted by its boxes),
+                # and one core: helper processes of the backends (the raced MILP) run on idle cycles only
+                cfg = registry.sharing_cores(backend, cfg)
+                cfg2 = registry.sharing_cores(cross_check, cfg2) if cross_check else None
+                job = replace(job, cfg=cfg, cfg2=cfg2)
                 got = ex.map(verify_property_item, range(len(work)), shared=job, seed=seed, timeout=timeout,
                              start=t_start, weights=[max(len(qs), 1) for _, qs in work], on_start=start_bar,
                              on_done=lambda i, r: advance(len(work[i][1]), name=work[i][0].name))

@@ -17,9 +17,12 @@ in the verdict).  ``shared`` is sent once per worker (a process pool's
 initializer, one Ray object), the items one by one.
 
 Time: ``timeout`` is one wall-clock limit for the whole map.  Each item gets a
-:class:`Slot` when it is dispatched: its share of the time left,
-``left * workers * weight / weight of the unfinished items`` (never more than
-what is left), and the time left overall.  Several workers take the items
+:class:`Slot` when it is dispatched: its share of the workers' free time,
+``(left * workers - what the items in flight still have) * weight / weight of
+the items not yet dispatched`` (never more than what is left), and the time
+left overall.  An item in flight counts for its remaining time only, so the
+time an item leaves unused (it finished early) goes to the items after it, and
+no worker idles at the end while another still runs a short last item.  Several workers take the items
 heaviest first (ties in item order); one worker takes them in item order.  With one worker this is exactly
 :class:`fearl.pipeline.FairDeadline`'s share.  The worker turns the slot into
 its own deadlines (:meth:`Slot.deadlines`) when it starts, so no clock is
@@ -163,19 +166,27 @@ class Executor:
         t0 = time.perf_counter() if start is None else start
         deadline = None if timeout is None else t0 + float(timeout)
         out: list[Any] = [None] * n
-        unfinished = [sum(w)]
         width = max(1, min(self.workers, n))
+
+        pending = [sum(w)]  # the weight not yet dispatched
+        promised: dict[int, float] = {}  # in flight: when its slot ends (perf_counter)
 
         def slot(i: int) -> Slot:
             if deadline is None:
                 return Slot()
-            left = max(deadline - time.perf_counter(), 0.0)
-            share = left * width * w[i] / unfinished[0] if unfinished[0] > 0 else left
+            now = time.perf_counter()
+            left = max(deadline - now, 0.0)
+            # the workers' time left, less what the items in flight were promised, shared by the
+            # items not dispatched yet: an item in flight counts for its remaining time, not a full
+            # share, so no worker idles at the end while another still has items to run
+            free = left * width - sum(max(end - now, 0.0) for end in promised.values())
+            share = max(free, 0.0) * w[i] / pending[0] if pending[0] > 0 else left
+            pending[0] -= w[i]
             return Slot(min(left, share), left)
 
         def finish(i: int, r: Any) -> None:
             out[i] = r
-            unfinished[0] -= w[i]
+            promised.pop(i, None)
             if on_done is not None:
                 on_done(i, r)
 
@@ -196,6 +207,7 @@ class Executor:
                     if s.expired:  # no time left: it only reports its timeout, here
                         finish(i, fn(shared, items[i], seed, s))
                     else:
+                        promised[i] = time.perf_counter() + float(s.item_s or 0.0)
                         run.submit(i, items[i], seed, s)
                 if run.in_flight():
                     for i, r in run.wait():

@@ -117,6 +117,25 @@ def test_global_deadline_is_kept_and_late_items_run_here_expired():
     assert [pid == os.getpid() for _, pid in out] == [False, False, True, True]
 
 
+def nap(shared, item, seed, slot):
+    # sleeps its own length (shared[item]) or its slot, whichever ends first
+    deadline, _ = slot.deadlines()
+    time.sleep(max(0.0, min(shared[item], deadline - time.perf_counter())))
+    return slot.item_s
+
+
+def test_an_item_in_flight_counts_for_its_remaining_time_only():
+    # 4 items, 2 workers, 4 s: items 0 and 1 get 2 s each; item 1 returns after 1 s. Item 2 then
+    # gets the workers' free time (3 s x 2, less item 0's remaining 1 s) over the 2 items left:
+    # 2.5 s. Counting item 0 as a whole unit (3 s x 2 / 3 items = 2 s) left a worker idle at the end.
+    with executor(2) as ex:
+        ex.map(pid_of, range(2))  # the pool is up before the clock starts
+        out = ex.map(nap, range(4), shared=[9.0, 1.0, 9.0, 9.0], timeout=4.0)
+    assert out[0] == pytest.approx(2.0, abs=0.2) and out[1] == pytest.approx(2.0, abs=0.2)
+    assert out[2] == pytest.approx(2.5, abs=0.25)
+    assert out[3] == pytest.approx(2.0, abs=0.25)  # 2 s left, item 2 still has 1.5 s: capped at what is left
+
+
 def test_a_dead_worker_fails_its_item_only():
     out = executor(2).map(die_on_two, range(6))
     assert isinstance(out[2], Failed) and "died" in out[2].reason
@@ -158,6 +177,24 @@ def test_sweep_on_two_workers_equals_one_process(tmp_path):
     assert [strip_timing(r.to_json()) for _, r in two] == [strip_timing(r.to_json()) for _, r in one]
     assert {r.word for _, r in one} >= {"sat", "unsat"}
     assert len(list(tmp_path.glob("*.txt"))) == len(todo)
+
+
+def test_workers_that_fill_the_cores_run_the_raced_milp_on_idle_cycles(monkeypatch):
+    # 45 ACAS Xu instances, 2 cores: 2 workers each racing a full-priority MILP took 317 s against 224 s
+    # for one worker, and 2 instances timed out; with the race at nice 19, 140 s (docs/performance.md)
+    import fearl.vnncomp as vnncomp
+    from fearl.api import verify
+
+    one = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "exact", seed=1, workers=1)
+    two = verify(DATA / "tiny_unsafe.onnx", DATA / "tiny.spec", "exact", seed=1, workers=2)
+    assert one.config["exact"]["portfolio_nice"] == 0 and two.config["exact"]["portfolio_nice"] == 19
+    assert [p.status for p in two.properties] == [p.status for p in one.properties]
+    calls = []
+    real = vnncomp.registry.sharing_cores
+    monkeypatch.setattr(vnncomp.registry, "sharing_cores", lambda b, c: calls.append(b) or real(b, c))
+    todo = vnncomp.read_instances_csv(VNN / "instances.csv")[:2]
+    words = [[r.word for _, r in vnncomp.solve_instances(todo, backend="exact", workers=w)] for w in (1, 2)]
+    assert calls == ["exact"] and words[0] == words[1]  # only the pool's instances yield their race
 
 
 @pytest.mark.parametrize("backend, config", [("milp", None), ("exact", {"portfolio": False})])

@@ -8,7 +8,7 @@ unless stated otherwise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping, TypeVar
 
 from fearl.config import from_mapping, resolve
@@ -178,8 +178,10 @@ class BabConfig:
             it.  A number in (0, 1): time-slice instead: the MILP child is
             held stopped while the search runs and gets this fraction of the
             wall-clock time between search levels.
-        portfolio_nice: niceness added to the raced MILP's process (0-19;
-            0: the search's priority).
+        portfolio_nice: niceness added to the raced MILP's process and its
+            session (0-19; 0: the search's priority; 19: it runs on idle
+            cycles only).  A pool of workers that fills the cores sets 19
+            (:meth:`sharing_cores`).
         milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
@@ -216,3 +218,18 @@ class BabConfig:
             raise ValueError("root_pgd_starts and root_pgd_steps must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
             raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")
+
+    def sharing_cores(self) -> "BabConfig":
+        """This config for one of several workers that together fill the machine's cores.
+
+        Each worker is given one core; a raced MILP at full priority beside
+        every worker's search would put two engines on each core (measured,
+        45 ACAS Xu instances on 2 cores: 2 workers took 317 s against 224 s
+        for one, and two instances timed out).  So the race runs at
+        ``portfolio_nice = 19``: on idle cycles only.  A config that already
+        sets ``portfolio_nice`` or ``portfolio_share``, or has no race, is
+        returned unchanged.
+        """
+        if not self.portfolio or self.portfolio_nice or self.portfolio_share is not None:
+            return self
+        return replace(self, portfolio_nice=19)

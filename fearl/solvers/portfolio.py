@@ -31,7 +31,10 @@ only for the slices the search gives it (:meth:`MilpRace.give`).  Before, the
 search slept after every level while the load average said no core was idle,
 and on a loaded 2-core machine an ACAS Xu sweep took 5x as long as without the
 race (docs/perf-solvers.md has the before/after figures).  The child dies with
-its parent (Linux ``PR_SET_PDEATHSIG``).
+its parent (Linux ``PR_SET_PDEATHSIG``).  With ``BabConfig.portfolio_nice``
+the child and its session yield to everything else (it runs on idle cycles):
+what a pool of workers that already fills the cores uses
+(:meth:`fearl.solvers.configs.BabConfig.sharing_cores`).
 
 Only on POSIX (``os.fork``); elsewhere, or if the fork fails, there is no race.
 """
@@ -83,6 +86,24 @@ def _own_session() -> None:
         pass
 
 
+def _nice_group(nice: int) -> None:
+    """In the child, after :func:`_own_session`: give its scheduler autogroup the same niceness.
+
+    Linux shares the CPU between autogroups by the group's niceness, not its
+    processes': a process at nice 19 alone in its own group still takes a
+    fair share from every other session.  Setting the group's niceness
+    (``/proc/self/autogroup``; raising it needs no privilege) makes the child
+    yield to everything else -- it then runs on idle cycles only.  Best effort:
+    without autogroups there is nothing to set, and the process's own
+    niceness already applies.
+    """
+    try:
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(int(nice)))
+    except OSError:
+        pass
+
+
 class MilpRace:
     """The root-box MILP in a child process.
 
@@ -130,6 +151,7 @@ class MilpRace:
                 _own_session()
                 if nice:
                     os.nice(nice)
+                    _nice_group(nice)
                 if sliced:  # held until the parent gives it a slice (only now: it must die with the parent)
                     os.kill(os.getpid(), signal.SIGSTOP)
                 from fearl.solvers import milp

@@ -42,7 +42,7 @@ from fearl.errors import ConfigError
 
 __all__ = ["BackendInfo", "REGISTRY", "QUERY_BACKENDS", "CERTIFY_BACKENDS", "ALL_BACKENDS", "EXACT_BACKENDS",
            "BACKENDS", "KINDS", "info", "check_backend", "unknown_backend", "get_backend", "config_class",
-           "resolve_config", "help_text"]
+           "resolve_config", "sharing_cores", "help_text"]
 
 #: The kinds of guarantee a backend's positive answer carries.
 KINDS = ("exact", "sound", "probabilistic")
@@ -177,6 +177,19 @@ def resolve_config(name: str, config: Any) -> Any:
 
         return from_mapping(cls, config, where=name)
     raise ConfigError(f"{name}: config must be a {cls.__name__} or a mapping, got {type(config).__name__}")
+
+
+def sharing_cores(name: str, config: Any) -> Any:
+    """Backend ``name``'s resolved config for one of several workers that share the machine's cores.
+
+    The backends that start helper processes of their own yield them to the
+    workers (``exact``: :meth:`fearl.solvers.configs.BabConfig.sharing_cores`,
+    the raced MILP on idle cycles only); the others' configs are as resolved.
+    The verdicts do not depend on it.
+    """
+    cfg = resolve_config(name, config)
+    shared = getattr(cfg, "sharing_cores", None)
+    return shared() if callable(shared) else cfg
 
 
 def _lazy(name: str) -> Callable:

@@ -238,6 +238,35 @@ def test_bad_portfolio_config_is_refused():
             bab.decide(net, q, config=bad)
 
 
+def test_sharing_cores_puts_the_race_on_idle_cycles_only():
+    from fearl.solvers.configs import BabConfig
+    from fearl.solvers.registry import sharing_cores
+
+    assert BabConfig().sharing_cores().portfolio_nice == 19
+    for kept in (BabConfig(portfolio=False), BabConfig(portfolio_nice=5), BabConfig(portfolio_share=0.3)):
+        assert kept.sharing_cores() == kept  # no race, or the user chose how it shares the CPU
+    assert sharing_cores("exact", {"portfolio": True}).portfolio_nice == 19
+    assert sharing_cores("milp", None) == MilpConfig()  # backends without helper processes: as resolved
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/autogroup"), reason="no scheduler autogroups")
+def test_niced_child_yields_with_its_whole_session():
+    """A nice-19 process alone in its own autogroup still takes a fair share; its group must be niced too."""
+    net = Network.random([27, 32, 32, 3], 0)
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    for nice, want in ((19, "nice 19"), (0, "nice 0")):
+        race = MilpRace(net, q, MilpConfig(), None, sliced=True, nice=nice)  # held stopped once set up
+        try:
+            for _ in range(200):
+                group = open(f"/proc/{race.pid}/autogroup").read()
+                if os.getsid(race.pid) == race.pid and want in group:
+                    break
+                time.sleep(0.01)
+            assert os.getsid(race.pid) == race.pid and want in group, group
+        finally:
+            race.cancel()
+
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
