@@ -129,33 +129,34 @@ class FairDeadline:
     """One wall-clock limit shared fairly by ``units`` pieces of work, in order.
 
     :meth:`slot` is the deadline of the next unit: now plus the time left
-    divided by the units left (never past the overall deadline); :meth:`done`
-    marks units finished (started or skipped).
+    times the unit's weight over the weight left (never past the overall
+    deadline); :meth:`done` marks units finished (started or skipped).
 
     Args:
         timeout: seconds from ``start`` (``None``: no limit).
-        units: how many units share it.
+        units: how many units share it (or their total weight).
         start: ``time.perf_counter()`` at the start (default: now).
     """
 
-    def __init__(self, timeout: float | None, units: int, start: float | None = None) -> None:
+    def __init__(self, timeout: float | None, units: float, start: float | None = None) -> None:
         self.start = time.perf_counter() if start is None else start
         self.deadline = None if timeout is None else self.start + float(timeout)
-        self.left = int(units)
+        self.left = float(units)
 
     def expired(self) -> bool:
         """The overall deadline has passed."""
         return self.deadline is not None and time.perf_counter() >= self.deadline
 
-    def slot(self) -> float | None:
-        """The deadline of the next unit (``None``: no limit)."""
+    def slot(self, weight: float = 1.0) -> float | None:
+        """The deadline of the next unit, of ``weight`` (default 1; ``None``: no limit)."""
         if self.deadline is None:
             return None
         now = time.perf_counter()
-        return min(self.deadline, now + max(self.deadline - now, 0.0) / max(self.left, 1))
+        share = min(weight / self.left, 1.0) if self.left > 1e-12 else 1.0
+        return min(self.deadline, now + max(self.deadline - now, 0.0) * share)
 
-    def done(self, n: int = 1) -> None:
-        """``n`` units are finished."""
+    def done(self, n: float = 1) -> None:
+        """Units of total weight ``n`` are finished."""
         self.left -= n
 
     def elapsed(self) -> float:

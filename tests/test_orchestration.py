@@ -67,3 +67,10 @@ def test_progress_off_is_silent():
     bar = ProgressBar(False)
     assert bar.task("x", 1) is None
     bar.close()
+
+
+def test_fair_deadline_shares_by_weight():
+    clock = FairDeadline(10.0, 1.0, start=time.perf_counter())
+    assert 2.4 < clock.slot(0.25) - time.perf_counter() <= 2.5  # a quarter of the weight, a quarter of the time
+    clock.done(0.25)
+    assert 9.0 < clock.slot(0.75) - time.perf_counter() <= 10.0  # the last weight: all that is left

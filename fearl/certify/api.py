@@ -123,19 +123,21 @@ def certify(
 
         n_shards = cfg.shards
         items = [(i, j) for i in range(len(spec.properties)) for j in range(n_shards)]
+        # each shard of property i weighs weights[i] / n_shards in the time limit (time_weights)
+        weights = time_weights(spec.properties)
         with executor(workers, ray) as ex:
             if ex.workers == 1 and ray is None or len(items) <= 1:
-                # one process, in spec order: each shard of each property gets the time left divided by those left
+                # one process, in spec order: each shard gets the time left times its weight over the weight left
                 start_bar()
-                clock = FairDeadline(work_s, len(items), start=t_start)
+                clock = FairDeadline(work_s, 1.0, start=t_start)
                 props = []
                 for i, prop in enumerate(spec.properties):
                     cb = bars[0].task(prop.name, 1.0)
                     parts = []
                     for j in range(n_shards):
                         scb = None if cb is None else (lambda c, d, b=_done_share(prop, parts): cb(b[0] + c, b[1] + d))
-                        parts.append(certify_part(job, i, j, seed, clock.slot(), scb, timings))
-                        clock.done()
+                        parts.append(certify_part(job, i, j, seed, clock.slot(weights[i] / n_shards), scb, timings))
+                        clock.done(weights[i] / n_shards)
                     props.append(finish_property(job, i, parts, seed, clock.deadline, timings))
             else:
                 # one (property, shard) per worker, each with its own seeded stream: the single-process certificate
@@ -156,7 +158,7 @@ def certify(
                         cbs[i](c, d)
 
                 got = ex.map(certify_property_item, items, shared=job, seed=seed, timeout=work_s, start=t_start,
-                             on_start=started, on_done=done)
+                             weights=[weights[i] / n_shards for i, _ in items], on_start=started, on_done=done)
                 lost = sorted({spec.properties[items[k][0]].name for k, g in enumerate(got) if isinstance(g, Failed)})
                 if lost:
                     from fearl.errors import VerificationError
@@ -217,6 +219,21 @@ class CertifyJob:
     backend: str
     cfg: Any
     cross_check: CrossCheckConfig | None = None
+
+
+def time_weights(properties) -> list[float]:
+    """Each property's share of a certification's time limit: half by its weight in the overall share, half equal.
+
+    The certificate's overall shares weigh each property by its region volume
+    (:meth:`Certificate.weighted_shares`), so time spent on a property with a
+    large precondition moves them most; the equal half keeps a property with
+    a small (or zero-measure) precondition from being starved.  Sums to 1.
+    """
+    vols = [float(region_volume(p)) for p in properties]
+    n, total = len(vols), sum(vols)
+    if not n:
+        return []
+    return [0.5 * (v / total if total > 0 else 1.0 / n) + 0.5 / n for v in vols]
 
 
 def certify_part(job: CertifyJob, index: int, shard: int, seed: int, deadline: float | None, progress=None,

@@ -97,7 +97,8 @@ def verify(
     shards: Optional[int] = typer.Option(
         None, "--shards",
         help="eprove/enumerate: cut each property's precondition into N pieces certified independently, so that "
-             "--workers can share one property (the certificate depends on N, not on --workers; docs/parallel.md)"),
+             "--workers can share one property (the certificate depends on N, not on --workers; "
+             "docs/performance.md, Scale-out)"),
     ray: Optional[str] = ray_option("decide the properties on"),
 ) -> None:
     """Verify every property of SPEC on MODEL for every context z.

@@ -55,3 +55,39 @@ def test_guarantee_statement_states_union_bound():
     c = certify(net, spec_of(net, prop), "eprove", config=SMALL_EPROVE, seed=0)
     st = c.guarantee_statement
     assert "NOT proofs" in st and "500 uniform points" in st and "243 sampled boxes" in st and "ANY violating z" in st
+
+
+# --- the time limit, shared by the properties' weights ------------------------------------------
+def test_time_weights_follow_the_overall_share_half_and_half():
+    from pathlib import Path
+
+    from fearl.certify.api import time_weights
+    from fearl.pipeline import load_spec
+
+    spec, _ = load_spec(Path(__file__).resolve().parents[2] / "specs" / "indoor_nav.spec")
+    w = time_weights(spec.properties)  # p2 and p4 (two rays <= 0.2) have 15x the others' volume
+    assert sum(w) == pytest.approx(1.0)
+    assert w[1] == w[3] == pytest.approx(0.5 * 15 / 33 + 0.1) and w[0] == pytest.approx(0.5 / 33 + 0.1)
+    assert time_weights([]) == []
+
+
+def test_each_property_gets_the_time_of_its_weight(monkeypatch):
+    # tiny.spec: p_right (s_x in [0.9, 1]: volume 0.1) and p_edges (volume 0.2). Of the time left p_right
+    # gets 0.5 x 1/3 + 0.25 = 5/12; equal shares gave it half.
+    import time
+    from pathlib import Path
+
+    import fearl.certify.api as api
+
+    got = []
+    real = api.certify_part
+
+    def spy(job, index, shard, seed, deadline, *a, **k):
+        got.append((time.perf_counter(), deadline))
+        return real(job, index, shard, seed, deadline, *a, **k)
+
+    monkeypatch.setattr(api, "certify_part", spy)
+    data = Path(__file__).resolve().parents[1] / "data"
+    api.certify(data / "tiny_unsafe.onnx", data / "tiny.spec", "enumerate", timeout=10.0, workers=1)
+    (t1, d1), (_, end) = got  # the last property gets all that is left: its deadline is the boxes' end
+    assert (d1 - t1) / (end - t1) == pytest.approx(5 / 12, abs=0.02)
