@@ -339,9 +339,11 @@ def test_stalled_exact_stage_decides_only_stalled_boxes(monkeypatch, seed):
 
 def test_stalled_without_a_trial_is_on():
     # refine = "widest" has no trial split to see a stall in: "stalled" then decides every open box
-    # exactly, as "on" does (same records)
+    # exactly, as "on" does (same records; a box_timeout no exact call reaches, so a loaded machine
+    # cannot leave a box undecided in one run and decided in the other)
     net, prop, spec, _ = _random_case(10)
-    cfg = dict(n_points=300, rho=0.05, delta=0.99, max_depth=6, refine="widest", exact_from_depth=2)
+    cfg = dict(n_points=300, rho=0.05, delta=0.99, max_depth=6, refine="widest", exact_from_depth=2,
+               box_timeout=60.0)
     on = eprove_property(net, prop, EproveConfig(**cfg, exact_boxes="on"), seed=1)
     stalled = eprove_property(net, prop, EproveConfig(**cfg, exact_boxes="stalled"), seed=1)
     assert [(r.verdict, tuple(r.box.lo), tuple(r.box.hi)) for r in on.records] == [
