@@ -227,7 +227,7 @@ class BabConfig:
         45 ACAS Xu instances on 2 cores: 2 workers took 317 s against 224 s
         for one, and two instances timed out).  So the race runs at
         ``portfolio_nice = 19``: on idle cycles only.  A config that already
-        sets ``portfolio_nice`` or ``portfolio_share``, or has no race, is
+        sets a nonzero ``portfolio_nice`` or a ``portfolio_share``, or has no race, is
         returned unchanged.
         """
         if not self.portfolio or self.portfolio_nice or self.portfolio_share is not None:
