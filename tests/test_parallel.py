@@ -121,19 +121,25 @@ def nap(shared, item, seed, slot):
     # sleeps its own length (shared[item]) or its slot, whichever ends first
     deadline, _ = slot.deadlines()
     time.sleep(max(0.0, min(shared[item], deadline - time.perf_counter())))
-    return slot.item_s
+    return slot.item_s, slot.total_s
 
 
 def test_an_item_in_flight_counts_for_its_remaining_time_only():
-    # 4 items, 2 workers, 4 s: items 0 and 1 get 2 s each; item 1 returns after 1 s. Item 2 then
-    # gets the workers' free time (3 s x 2, less item 0's remaining 1 s) over the 2 items left:
-    # 2.5 s. Counting item 0 as a whole unit (3 s x 2 / 3 items = 2 s) left a worker idle at the end.
+    # 4 items, 2 workers, 4 s: items 0 and 1 get 2 s each; item 1 returns after 0.5 s. Item 2 then gets
+    # the workers' free time (what is left x 2, less item 0's remaining time) over the 2 items left:
+    # about 2.75 s. Counting item 0 as a whole unit (left x 2 / 3 items) gave it about 2.3 s and left a
+    # worker idle at the end. The expected values are computed from the slots' own clock readings, so
+    # a loaded machine (item 1 returning late) does not change the verdict.
     with executor(2) as ex:
         ex.map(pid_of, range(2))  # the pool is up before the clock starts
-        out = ex.map(nap, range(4), shared=[9.0, 1.0, 9.0, 9.0], timeout=4.0)
-    assert out[0] == pytest.approx(2.0, abs=0.2) and out[1] == pytest.approx(2.0, abs=0.2)
-    assert out[2] == pytest.approx(2.5, abs=0.25)
-    assert out[3] == pytest.approx(2.0, abs=0.25)  # 2 s left, item 2 still has 1.5 s: capped at what is left
+        out = ex.map(nap, range(4), shared=[9.0, 0.5, 9.0, 9.0], timeout=4.0)
+    (s0, left0), (s1, _), (s2, left2), (s3, left3) = out
+    assert s0 == pytest.approx(2.0, abs=0.2) and s1 == pytest.approx(2.0, abs=0.2)
+    assert left0 - left2 < s0  # item 1 came back while item 0 still ran
+    remaining0 = s0 - (left0 - left2)  # item 0's promised time still to run when item 2 started
+    assert s2 == pytest.approx(min(left2, (2 * left2 - remaining0) / 2), abs=0.05)
+    assert s2 > 2 * left2 / 3 + 0.2  # the old share, item 0 counted whole
+    assert s3 == pytest.approx(left3, abs=0.05)  # the last item: all that is left (item 2 ends later)
 
 
 def test_a_dead_worker_fails_its_item_only():
