@@ -22,8 +22,9 @@ Time: ``timeout`` is one wall-clock limit for the whole map.  Each item gets a
 the items not yet dispatched`` (never more than what is left), and the time
 left overall.  An item in flight counts for its remaining time only, so the
 time an item leaves unused (it finished early) goes to the items after it, and
-no worker idles at the end while another still runs a short last item.  Several workers take the items
-heaviest first (ties in item order); one worker takes them in item order.  With one worker this is exactly
+no worker idles at the end while another still runs a short last item.
+Several workers take the items heaviest first (ties in item order); one worker
+takes them in item order.  With one worker this is exactly
 :class:`fearl.pipeline.FairDeadline`'s share.  The worker turns the slot into
 its own deadlines (:meth:`Slot.deadlines`) when it starts, so no clock is
 compared across machines.  An item dispatched after the deadline gets an

@@ -24,7 +24,7 @@ Result file (VNN-COMP 2022+ format)::
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -295,7 +295,7 @@ def solve_instances(instances, *, backend: str = "exact", timeout_scale: float =
     results: list = [None] * len(instances)
     with executor(workers, ray) as ex:
         if ex.workers > 1 or ray is not None:  # one core per instance: helper processes run on idle cycles only
-            job = _SweepJob(backend, float(timeout_scale), registry.sharing_cores(backend, config))
+            job = replace(job, config=registry.sharing_cores(backend, config))
         ex.map(solve_sweep_item, instances, shared=job, seed=seed, on_done=done)
     return list(zip(instances, results))
 

@@ -123,8 +123,8 @@ def certify(
 
         n_shards = cfg.shards
         items = [(i, j) for i in range(len(spec.properties)) for j in range(n_shards)]
-        # each shard of property i weighs weights[i] / n_shards in the time limit (time_weights)
-        weights = time_weights(spec.properties)
+        # each shard of property i weighs shard_w[i] in the time limit (time_weights)
+        shard_w = [w / n_shards for w in time_weights(spec.properties)]
         with executor(workers, ray) as ex:
             if ex.workers == 1 and ray is None or len(items) <= 1:
                 # one process, in spec order: each shard gets the time left times its weight over the weight left
@@ -136,8 +136,8 @@ def certify(
                     parts = []
                     for j in range(n_shards):
                         scb = None if cb is None else (lambda c, d, b=_done_share(prop, parts): cb(b[0] + c, b[1] + d))
-                        parts.append(certify_part(job, i, j, seed, clock.slot(weights[i] / n_shards), scb, timings))
-                        clock.done(weights[i] / n_shards)
+                        parts.append(certify_part(job, i, j, seed, clock.slot(shard_w[i]), scb, timings))
+                        clock.done(shard_w[i])
                     props.append(finish_property(job, i, parts, seed, clock.deadline, timings))
             else:
                 # one (property, shard) per worker, each with its own seeded stream: the single-process certificate
@@ -158,7 +158,7 @@ def certify(
                         cbs[i](c, d)
 
                 got = ex.map(certify_property_item, items, shared=job, seed=seed, timeout=work_s, start=t_start,
-                             weights=[weights[i] / n_shards for i, _ in items], on_start=started, on_done=done)
+                             weights=[shard_w[i] for i, _ in items], on_start=started, on_done=done)
                 lost = sorted({spec.properties[items[k][0]].name for k, g in enumerate(got) if isinstance(g, Failed)})
                 if lost:
                     from fearl.errors import VerificationError
