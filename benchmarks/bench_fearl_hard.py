@@ -181,6 +181,27 @@ def timed(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, flo
     return st, dt
 
 
+def warm_up(engines: list[str]) -> None:
+    """Run every engine once in the parent on a tiny query, so no child pays for first-call costs.
+
+    Each engine runs in a child forked from this process.  What an engine does
+    once per process (imports of highspy, scipy.sparse and z3, threadpoolctl's
+    library scan, the package versions a result records: 30-50 ms for FEARL's
+    engines) would otherwise be timed in every child.  Before 2026-12-22
+    FEARL's engines were timed that way while Marabou was imported here.
+    """
+    import highspy  # noqa: F401
+    import scipy.sparse  # noqa: F401
+
+    from fearl.solvers import bab, falsify, milp, portfolio, smt  # noqa: F401
+
+    rng = np.random.default_rng(0)
+    net = Network.random([3, 8, 8, 2], rng)
+    q = Query(Box(np.zeros(3), np.ones(3)), UnsafeSet.from_forbidden_actions([0], 2), name="warm-up", d_s=1)
+    for e in engines:
+        _run_engine(e, net, q, 5.0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--timeout", type=float, default=20.0)
@@ -199,6 +220,7 @@ def main() -> None:
         except ImportError:
             print("maraboupy not installed: Marabou skipped")
             engines.remove("marabou")
+    warm_up(engines)
     run = BenchRun("fearl_hard", args)
     cells = [("generated", d_s, 8) for d_s in (2, 3, 11)] + [(m, *MODELS[m]) for m in MODELS]
     rows = []
@@ -237,6 +259,17 @@ def main() -> None:
             "median": round(float(np.median(ratios)), 3) if ratios else None,
             "within_1.2x": sum(x <= 1.2 for x in ratios), "within_2x": sum(x <= 2.0 for x in ratios),
             "of": len(ratios)}
+    peers = [e for e in ("marabou",) if e in engines]
+    if "exact" in engines and peers:
+        # the issue's goal: on the instances a peer decides, exact's median <= 1/3 of the faster peer's
+        on = [r for r in rows if any(r[p]["status"] in ("holds", "violated") for p in peers)]
+        ex = [r["exact"]["seconds"] if r["exact"]["status"] in ("holds", "violated") else float("inf") for r in on]
+        pe = [min(r[p]["seconds"] for p in peers if r[p]["status"] in ("holds", "violated")) for r in on]
+        summary["on_peer_decided"] = {
+            "of": len(on), "exact_decided": sum(x < float("inf") for x in ex),
+            "exact_median_s": float(np.median(ex)) if on else None,
+            "peer_median_s": float(np.median(pe)) if on else None,
+            "median_ratio": round(float(np.median([a / b for a, b in zip(ex, pe)])), 3) if on else None}
     print(summary)
     run.write(args.out, rows=rows, summary=summary, engines=engines)
 

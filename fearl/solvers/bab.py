@@ -83,6 +83,14 @@ def _split_dims(lo, hi, lam, row, sl, mode: str, W0=None, l0=None, u0=None, root
     return d
 
 
+def _side_stream(rng: np.random.Generator) -> np.random.Generator:
+    """A generator derived from ``rng`` that leaves ``rng``'s own stream untouched (deterministic)."""
+    try:
+        return rng.spawn(1)[0]
+    except (AttributeError, TypeError, ValueError):  # numpy < 1.25, or a generator without a seed sequence
+        return np.random.default_rng(0)
+
+
 def _unstable_counts(layer_bounds) -> np.ndarray:
     n = 0
     for l, u in layer_bounds[:-1]:
@@ -264,8 +272,15 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             t = time.perf_counter()
             race = race_box[0]
             stop = None if race is None else (lambda: race.poll() is not None)
-            cex = falsify(net, query, rng=rng, n_samples=4 * cfg.root_pgd_starts, pgd_steps=cfg.root_pgd_steps,
-                          max_corners=cfg.root_pgd_starts, pgd_starts=cfg.root_pgd_starts, stop=stop)
+            # an eighth of the starts first, on a stream of its own (the full attack then draws what it
+            # drew without this stage): a violation found there costs 1/8 of the time, one not found 1/8 more
+            few = max(1, cfg.root_pgd_starts // 8)
+            stages = [(_side_stream(rng), few)] if few < cfg.root_pgd_starts else []
+            for g, starts in stages + [(rng, cfg.root_pgd_starts)]:
+                cex = falsify(net, query, rng=g, n_samples=4 * starts, pgd_steps=cfg.root_pgd_steps,
+                              max_corners=starts, pgd_starts=starts, stop=stop)
+                if cex is not None or (stop is not None and stop()):
+                    break
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)
@@ -361,11 +376,11 @@ def decide(net: Network, query: Query, *, config=None, deadline: float | None = 
                           reason=f"query box has {query.box.dim} inputs, network expects {net.input_dim}")
         from fearl.solvers.numerics import check_query
 
-        why = check_query(net, query)
-        if why is not None:
-            return Result(Status.UNKNOWN, backend="exact", name=query.name, seed=seed,
-                          seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
-        with bd.single_blas():
+        with bd.single_blas():  # the range check too: a tiny product on several BLAS threads took 4 ms
+            why = check_query(net, query)
+            if why is not None:
+                return Result(Status.UNKNOWN, backend="exact", name=query.name, seed=seed,
+                              seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
             status, cex, reason, stats = search(net, query, cfg, deadline, np.random.default_rng(seed))
     except FearlError:
         raise

@@ -497,7 +497,8 @@ def decide(net: Network, query, *, config=None, deadline: float | None = None, s
         cfg = resolve(BoundsConfig, config, "bounds")
         if deadline is not None and time.perf_counter() >= deadline:
             return Result(Status.TIMEOUT, backend="bounds", name=query.name, seed=seed, reason="deadline passed before start")
-        why = check_query(net, query)
+        with single_blas():
+            why = check_query(net, query)
         if why is not None:
             return Result(Status.UNKNOWN, backend="bounds", name=query.name, seed=seed,
                           seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")

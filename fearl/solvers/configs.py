@@ -162,7 +162,11 @@ class BabConfig:
             a second, wider root attack: PGD from this many of the best of
             ``4 x`` as many uniform samples and as many corners (0: none).
             Measured: the playground "new user" property's violation is found
-            by 256 starts x 100 steps in ~0.1 s, not by 64 x 50.
+            by 256 starts x 100 steps in ~0.1 s, not by 64 x 50.  The attack
+            runs an eighth of the starts first, on a random stream of its
+            own, then all of them as it would without that stage: on the 96
+            queries of ``bench_fearl_hard.py`` (seeds 0-3) the median decision
+            took 0.84x the time (26 queries below 0.67x, 7 above 1.5x).
         root_pgd_steps: PGD steps of that attack.
         portfolio: race the MILP on the whole box in a child process beside
             the search (:mod:`fearl.solvers.portfolio`) once the root is

@@ -162,13 +162,32 @@ def margin_and_grad(net: Network, X: np.ndarray, A: np.ndarray, b: np.ndarray, s
     return s, gradients(net, X, C)
 
 
+def _search_step(net: Network, X: np.ndarray, A: np.ndarray, b: np.ndarray, sl: list[slice]):
+    """``(score, gradient)`` for PGD from ONE BLAS forward: a search direction, never a decision.
+
+    Unlike :func:`margin_and_grad` the scores are plain BLAS values (no error
+    bound, no canonical re-evaluation near 0) and the activation pattern of
+    the gradient is the same forward's; PGD only uses them to move and to keep
+    each trajectory's best point, and its callers re-score what it returns
+    with :func:`scores` and replay any witness.  About half the work per step.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        pre = fast_pre_activations(net, X)
+        s, row = _score_rows(pre[-1], A, b, sl)
+        g = (A[np.maximum(row, 0)] * (row >= 0)[:, None]) @ net.weights[-1]
+        for j in range(net.n_layers - 2, -1, -1):
+            g = (g * (pre[j] > 0.0)) @ net.weights[j]
+    return s, g
+
+
 def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, steps: int,
         stop=None, until_unsafe: bool = False) -> np.ndarray:
     """Sign-gradient descent on the unsafe score, projected into each point's box.
 
     ``lo``/``hi`` are ``(n_in,)`` or per point ``(P, n_in)``.  Step sizes go
     from 10% to 0.5% of the box width (geometric).  Returns the best point of
-    each trajectory.  ``stop``: optional callable checked before every step;
+    each trajectory, by BLAS scores (:func:`_search_step`: callers re-score
+    the points with :func:`scores` and replay a witness before using it).  ``stop``: optional callable checked before every step;
     when it returns true the search ends early (with the best points so far).
     ``until_unsafe``: also end as soon as some trajectory has an unsafe score
     (``< 0``): a search that needs one witness has it (the caller replays it).
@@ -178,13 +197,13 @@ def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, s
     width = hi - lo
     alphas = np.geomspace(0.1, 0.005, steps)
     best_x = X.copy()
-    s, g = margin_and_grad(net, X, A, b, sl)
+    s, g = _search_step(net, X, A, b, sl)
     best_s = s.copy()
     for a in alphas:
         if (stop is not None and stop()) or (until_unsafe and best_s.min() < 0.0):
             break
         X = np.clip(X - a * width * np.sign(g), lo, hi)
-        s, g = margin_and_grad(net, X, A, b, sl)
+        s, g = _search_step(net, X, A, b, sl)
         imp = s < best_s
         best_x[imp] = X[imp]
         best_s[imp] = s[imp]

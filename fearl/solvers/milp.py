@@ -461,12 +461,11 @@ def decide(net: Network, query: Query, *, config=None, deadline: float | None = 
         from fearl.solvers.bounds import single_blas
         from fearl.solvers.numerics import check_query
 
-        why = check_query(net, query)
-        if why is not None:
-            return Result(Status.UNKNOWN, backend="milp", name=query.name, seed=seed,
-                          seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
-
-        with single_blas():
+        with single_blas():  # the range check too (tiny products on several BLAS threads: ms each)
+            why = check_query(net, query)
+            if why is not None:
+                return Result(Status.UNKNOWN, backend="milp", name=query.name, seed=seed,
+                              seconds=time.perf_counter() - t0, reason=f"numeric range: {why}")
             status, cex, reason, stats = decide_box(net, query, cfg, deadline)
     except FearlError:
         raise

@@ -104,6 +104,31 @@ def _nice_group(nice: int) -> None:
         pass
 
 
+def _reap_soon(pid: int) -> None:
+    """Reap a child that was just killed, or has sent its answer, without waiting for it to end.
+
+    A child takes 5-15 ms to release its memory once killed or done (10-30 %
+    of a fast decision); waiting for it would put that on every decision,
+    whichever engine won.  Reaped at once if it is already gone,
+    else by a daemon thread blocked in ``waitpid`` (no zombie stays behind).
+    """
+    try:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+    except ChildProcessError:
+        return
+    if done:
+        return
+    import threading
+
+    def wait() -> None:
+        try:
+            os.waitpid(pid, 0)
+        except ChildProcessError:
+            pass
+
+    threading.Thread(target=wait, name=f"fearl-reap-{pid}", daemon=True).start()
+
+
 class MilpRace:
     """The root-box MILP in a child process.
 
@@ -254,10 +279,7 @@ class MilpRace:
                     os.kill(self.pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
-            try:
-                os.waitpid(self.pid, 0)
-            except ChildProcessError:
-                pass
+            _reap_soon(self.pid)  # killed, or exiting after its answer: either way, do not wait for it
             self.pid = None
         if self.fd is not None:
             os.close(self.fd)

@@ -173,3 +173,32 @@ def test_one_slow_level_does_not_cap_every_later_batch(monkeypatch):
     r = bab.decide(net, q, config=dict(quiet, batch=512), deadline=time.perf_counter() + 60)
     assert r.status is Status.HOLDS
     assert sizes[3] == 8 and max(sizes[4:]) > 200
+
+
+def test_the_first_root_attack_stage_leaves_the_full_attacks_stream_as_it_was():
+    """The eighth-size root attack draws from a side stream: the full attack's draws do not change."""
+    rng, ref = np.random.default_rng(7), np.random.default_rng(7)
+    side = bab._side_stream(rng)
+    side.random(1000)
+    assert rng.random(8).tobytes() == ref.random(8).tobytes()
+    again = bab._side_stream(np.random.default_rng(7))
+    assert again.random(4).tobytes() == bab._side_stream(np.random.default_rng(7)).random(4).tobytes()
+
+
+def test_the_root_attack_runs_the_small_stage_first(monkeypatch):
+    """A root violation that 32 starts find is answered without the 256-start attack."""
+    from fearl.solvers import falsify as fz
+
+    net = Network.random([6, 16, 16, 3], 0)
+    q = Query(Box(-np.ones(6), np.ones(6)), UnsafeSet.from_forbidden_actions([0], 3))
+    seen = []
+    real = fz.falsify
+
+    def spy(net_, query, **kw):
+        seen.append(kw.get("pgd_starts"))
+        return real(net_, query, **kw)
+
+    monkeypatch.setattr(fz, "falsify", spy)
+    r = bab.decide(net, q, config={"portfolio": False, "pgd_steps": 0, "root_pgd_starts": 256})
+    assert r.status is Status.VIOLATED
+    assert seen == [8, 32]  # the first falsifier, then the small stage, which finds it: no 256-start attack

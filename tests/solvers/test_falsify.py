@@ -96,8 +96,8 @@ def test_pgd_until_unsafe_stops_at_the_first_unsafe_trajectory(monkeypatch):
     lo, hi = np.zeros(4), np.ones(4)
     start = np.full((4, 4), 0.6)
     calls = []
-    real = margin.margin_and_grad
-    monkeypatch.setattr(margin, "margin_and_grad", lambda *a: calls.append(1) or real(*a))
+    real = margin._search_step
+    monkeypatch.setattr(margin, "_search_step", lambda *a: calls.append(1) or real(*a))
     full = margin.pgd(net, start, lo, hi, A, b, sl, 40)
     n_full = len(calls)
     calls.clear()

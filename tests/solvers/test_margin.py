@@ -91,3 +91,34 @@ def test_gradient_matches_finite_differences_of_the_score():
         fd = (margin.scores(net, X + d, A, b, sl)[0] - margin.scores(net, X - d, A, b, sl)[0]) / (2 * h)
         ok = np.abs(fd - g[:, k]) <= 1e-4 * (1 + np.abs(fd))
         assert ok.mean() >= 0.75  # away from kinks
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pgd_search_step_is_margin_and_grad_from_one_forward(seed):
+    """PGD's step (one BLAS forward for score and gradient) moves as the sign-exact pair would."""
+    net = Network.random([5, 16, 16, 4], seed)
+    unsafe = UnsafeSet.from_forbidden_actions([seed % 4], 4)
+    from fearl.solvers.bounds import unsafe_rows
+
+    A, b, sl = unsafe_rows(unsafe)
+    X = np.random.default_rng(seed).uniform(-1, 1, (64, 5))
+    s_fast, g_fast = margin._search_step(net, X, A, b, sl)
+    s, g = margin.margin_and_grad(net, X, A, b, sl)
+    assert np.allclose(s_fast, s, rtol=0, atol=1e-12)
+    assert np.array_equal(g_fast, g)  # same activation pattern, same rows: the same products
+
+
+def test_pgd_returns_points_whose_exact_scores_the_caller_rechecks():
+    """The best point PGD keeps is chosen by BLAS scores; re-scored sign-exactly it is still unsafe."""
+    net = Network.random([3, 12, 12, 3], 5)
+    unsafe = UnsafeSet.from_forbidden_actions([1], 3)
+    from fearl.solvers.bounds import unsafe_rows
+
+    A, b, sl = unsafe_rows(unsafe)
+    rng = np.random.default_rng(0)
+    lo, hi = -np.ones(3), np.ones(3)
+    X = rng.uniform(lo, hi, (32, 3))
+    Xp = margin.pgd(net, X, lo, hi, A, b, sl, 40)
+    s0, s1 = margin.scores(net, X, A, b, sl)[0], margin.scores(net, Xp, A, b, sl)[0]
+    assert np.all(s1 <= s0 + 1e-12) and np.all((Xp >= lo) & (Xp <= hi))
+    assert s1.min() < 0.0  # the attack reaches the unsafe side on this net

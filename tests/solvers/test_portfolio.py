@@ -46,10 +46,18 @@ def test_cancel_kills_and_reaps_the_child():
     race = MilpRace(net, q, MilpConfig(), None)
     pid = race.pid
     assert pid is not None and race.poll() is None
+    t0 = time.perf_counter()
     race.cancel()
-    with pytest.raises(ChildProcessError):
-        os.waitpid(pid, os.WNOHANG)  # already reaped: no zombie left behind
+    assert time.perf_counter() - t0 < 0.5  # killed, not waited for (it is reaped in the background)
     assert race.pid is None and race.fd is None
+    for _ in range(300):  # reaped (by the race, not by this test) within seconds: no zombie left behind
+        try:
+            os.kill(pid, 0)  # succeeds while the pid exists, a zombie's included
+        except ProcessLookupError:
+            break
+        time.sleep(0.01)
+    else:
+        pytest.fail("the killed child was never reaped")
 
 
 @pytest.mark.parametrize("seed, forbid", [(0, [0]), (10, [1]), (14, [1])])  # searches of 15-22 levels
