@@ -17,13 +17,14 @@ solvers decide).  ``eps = 0.01``.
 Ground truth: the answers of the engines that decided (exact, milp, and Marabou
 when ``maraboupy`` is installed) must agree; any disagreement is printed and
 recorded as ``"disagree"``.  Every engine runs in its own forked process with
-a hard wall-clock limit (``--timeout``, default 20 s).
+a hard wall-clock limit (``--timeout``, default 20 s), after one run of every
+engine in the parent (:func:`warm_up`); ``--in-process`` runs them here instead.
 
 Engines: ``exact`` (the portfolio), ``milp``, ``bab`` (``exact`` without the
 raced MILP: the input-splitting search alone), ``marabou``.
 
-Usage: nice python benchmarks/bench_fearl_hard.py [--timeout 20] [--seed 0] [--engines exact,milp,bab,marabou]
-Writes benchmarks/results/fearl_hard.json.
+Usage: nice python benchmarks/bench_fearl_hard.py [--timeout 20] [--seed 0] [--engines exact,milp,bab,marabou] [--in-process]
+Writes benchmarks/results/fearl_hard.json (``--in-process``: fearl_hard_in_process.json).
 """
 
 from __future__ import annotations
@@ -153,24 +154,31 @@ def _run_engine(engine: str, net: Network, q: Query, timeout: float) -> str:
     return mod.decide(net, q, deadline=time.perf_counter() + timeout, config=cfg).status.value
 
 
-def timed(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float]:
-    """``(status, seconds)`` of one engine in a forked child, killed at ``timeout + 5`` s."""
+def timed(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float, float | None]:
+    """``(status, seconds, solve_s)`` of one engine in a forked child, killed at ``timeout + 5`` s.
+
+    ``seconds``: wall-clock time from the fork to the child's end (process
+    start-up and exit included, the same for every engine: ~10 ms here);
+    ``solve_s``: the time the engine's call took inside the child (``None``
+    if the child was killed).
+    """
     r, w = os.pipe()
     t0 = time.perf_counter()
     pid = os.fork()
     if pid == 0:
         try:
             os.close(r)
+            t = time.perf_counter()
             st = _run_engine(engine, net, q, timeout)
-            os.write(w, pickle.dumps(st))
+            os.write(w, pickle.dumps((st, time.perf_counter() - t)))
         finally:
             os._exit(0)
     os.close(w)
     ready, _, _ = select.select([r], [], [], timeout + 5)
-    st = "timeout"
+    st, solve = "timeout", None
     if ready:
         data = os.read(r, 1 << 16)
-        st = pickle.loads(data) if data else "error"
+        st, solve = pickle.loads(data) if data else ("error", None)
     else:
         os.kill(pid, signal.SIGKILL)
     os.waitpid(pid, 0)
@@ -178,7 +186,22 @@ def timed(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, flo
     dt = time.perf_counter() - t0
     if st not in ("holds", "violated"):
         st = "timeout" if dt >= timeout else st
-    return st, dt
+    return st, dt, solve
+
+
+def in_process(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float, float]:
+    """``(status, seconds, seconds)`` of one engine run here, the median of 3 runs if it answers in < 0.5 s."""
+    ts = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        st = _run_engine(engine, net, q, timeout)
+        ts.append(time.perf_counter() - t0)
+        if ts[-1] >= 0.5:
+            break
+    dt = float(np.median(ts))
+    if st not in ("holds", "violated"):
+        st = "timeout" if dt >= timeout else st
+    return st, dt, dt
 
 
 def warm_up(engines: list[str]) -> None:
@@ -207,8 +230,14 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--engines", default="exact,milp,marabou")
-    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "fearl_hard.json")
+    ap.add_argument("--in-process", action="store_true",
+                    help="run each engine in this process (no fork; median of 3 runs for answers under 0.5 s): "
+                         "the time a library user sees on a warm process; writes fearl_hard_in_process.json")
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
+    if args.out is None:
+        name = "fearl_hard_in_process.json" if args.in_process else "fearl_hard.json"
+        args.out = Path(__file__).parent / "results" / name
     engines = [e for e in args.engines.split(",") if e]
     if "marabou" in engines:
         try:
@@ -230,8 +259,9 @@ def main() -> None:
                 net, q = instance(source, d_s, d_c, kind, args.seed, z_part=z_part)
                 row = {"source": source, "d_s": d_s, "d_c": d_c, "z": "part" if z_part else "full", "kind": kind}
                 for e in engines:
-                    st, dt = timed(e, net, q, args.timeout)
-                    row[e] = {"status": st, "seconds": round(dt, 3)}
+                    st, dt, solve = (in_process if args.in_process else timed)(e, net, q, args.timeout)
+                    row[e] = {"status": st, "seconds": round(dt, 3),
+                              "solve_s": None if solve is None else round(solve, 4)}
                 decided = {row[e]["status"] for e in engines} & {"holds", "violated"}
                 row["truth"] = decided.pop() if len(decided) == 1 else ("disagree" if decided else "undecided")
                 rows.append(row)
@@ -240,7 +270,9 @@ def main() -> None:
     summary = {}
     for e in engines:
         ts = [r[e]["seconds"] for r in rows if r[e]["status"] in ("holds", "violated")]
-        summary[e] = {"decided": len(ts), "of": len(rows), "median_s": float(np.median(ts)) if ts else None}
+        ss = [r[e]["solve_s"] for r in rows if r[e]["status"] in ("holds", "violated")]
+        summary[e] = {"decided": len(ts), "of": len(rows), "median_s": float(np.median(ts)) if ts else None,
+                      "median_solve_s": float(np.median(ss)) if ss else None}
     if "exact" in engines and "milp" in engines:
         both = [(r["exact"]["seconds"], r["milp"]["seconds"]) for r in rows
                 if r["milp"]["status"] in ("holds", "violated")]
@@ -263,13 +295,14 @@ def main() -> None:
     if "exact" in engines and peers:
         # the issue's goal: on the instances a peer decides, exact's median <= 1/3 of the faster peer's
         on = [r for r in rows if any(r[p]["status"] in ("holds", "violated") for p in peers)]
-        ex = [r["exact"]["seconds"] if r["exact"]["status"] in ("holds", "violated") else float("inf") for r in on]
-        pe = [min(r[p]["seconds"] for p in peers if r[p]["status"] in ("holds", "violated")) for r in on]
-        summary["on_peer_decided"] = {
-            "of": len(on), "exact_decided": sum(x < float("inf") for x in ex),
-            "exact_median_s": float(np.median(ex)) if on else None,
-            "peer_median_s": float(np.median(pe)) if on else None,
-            "median_ratio": round(float(np.median([a / b for a, b in zip(ex, pe)])), 3) if on else None}
+        for key in ("seconds", "solve_s"):
+            ex = [r["exact"][key] if r["exact"]["status"] in ("holds", "violated") else float("inf") for r in on]
+            pe = [min(r[p][key] for p in peers if r[p]["status"] in ("holds", "violated")) for r in on]
+            summary["on_peer_decided" if key == "seconds" else "on_peer_decided_solve_s"] = {
+                "of": len(on), "exact_decided": sum(x < float("inf") for x in ex),
+                "exact_median_s": float(np.median(ex)) if on else None,
+                "peer_median_s": float(np.median(pe)) if on else None,
+                "median_ratio": round(float(np.median([a / b for a, b in zip(ex, pe)])), 3) if on else None}
     print(summary)
     run.write(args.out, rows=rows, summary=summary, engines=engines)
 
