@@ -25,7 +25,11 @@ return (the pool's start-up included):
 A **control** runs first: four equal pure-Python CPU-bound items through the
 same executor, 1 vs 2 workers -- the parallelism the machine gives at that
 moment (on an idle 2-core machine ~1.9x; a busy neighbour in another
-scheduling group halves it).  Each run also records ``cores_used`` (CPU
+scheduling group halves it).  A second control does the same with numpy
+work shaped like the solvers' (batched 2x32 forward and backward passes),
+whose two processes compete for more than the cores (caches, memory): on
+2026-12-22 it gave 1.35-1.92x in three runs on a busy host, the Python
+control 1.18-1.98x in the same runs.  Each run also records ``cores_used`` (CPU
 seconds of the process and its children per wall second).
 
 Both runs of a workload must give the same answers (verdicts per instance;
@@ -72,12 +76,28 @@ def busy(shared, item, seed, slot) -> float:
     return time.process_time() - t
 
 
-def run_control(workers: int, n_loop: int) -> dict:
+def busy_numpy(shared, item, seed, slot) -> float:
+    """Numpy work shaped like the solvers' (the second control): batched 2x32 forward/backward passes."""
+    import numpy as np
+
+    from fearl.solvers.bounds import single_blas
+
+    t = time.process_time()
+    rng = np.random.default_rng(item)
+    a, w1, w2 = rng.random((2048, 66)), rng.random((32, 66)), rng.random((32, 32))
+    with single_blas():
+        for _ in range(shared):
+            h = np.maximum(np.maximum(a @ w1.T, 0.0) @ w2.T, 0.0)
+            h @ w2
+    return time.process_time() - t
+
+
+def run_control(workers: int, n_loop: int, item=busy) -> dict:
     """4 equal CPU-bound items through the same executor: how many cores this machine gives now."""
     from fearl.parallel import executor
 
     c0, t0 = _cpu(), time.perf_counter()
-    cpu = executor(workers).map(busy, range(4), shared=n_loop)
+    cpu = executor(workers).map(item, range(4), shared=n_loop)
     wall = time.perf_counter() - t0
     return {"workers": workers, "wall_s": round(wall, 3), "item_cpu_s": [round(c, 3) for c in cpu],
             "cores_used": round((_cpu() - c0) / wall, 3)}
@@ -146,6 +166,7 @@ def main() -> None:
     ap.add_argument("--box-timeout", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--control-loop", type=int, default=30_000_000, help="iterations of each control item")
+    ap.add_argument("--control-numpy", type=int, default=1500, help="batches of each numpy control item")
     ap.add_argument("--skip-sweep", action="store_true")
     ap.add_argument("--skip-certify", action="store_true")
     ap.add_argument("--one-property", default="p1_left_rays_close", help="property of workload 3")
@@ -159,6 +180,10 @@ def main() -> None:
     out["control"] = {"one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3)}
     print(f"control (4 pure-Python CPU items): 1 worker {one['wall_s']:.2f} s, 2 workers {two['wall_s']:.2f} s: "
           f"{out['control']['speedup']:.2f}x -- the parallelism this machine gives right now")
+    one, two = run_control(1, args.control_numpy, busy_numpy), run_control(2, args.control_numpy, busy_numpy)
+    out["control_numpy"] = {"one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3)}
+    print(f"control (4 numpy items, 2x32 batches like the solvers'): 1 worker {one['wall_s']:.2f} s, "
+          f"2 workers {two['wall_s']:.2f} s: {out['control_numpy']['speedup']:.2f}x")
     if not args.skip_sweep:
         todo = sweep_instances(args.sweep_n, args.kit)
         # the default exact races a MILP in a second process on hard queries; without the race one
