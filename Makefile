@@ -35,7 +35,9 @@ test-distributed: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[distributed]'
 	$(BIN)/python -m pytest -q -m slow tests/test_parallel_ray.py
 
+# every benchmark; the [peers] extra adds Marabou beside FEARL's engines in bench_fearl_hard.py
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[peers]'
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 # Retrain the shipped Playground policy (PPO + LoRA, ~1 h on 2 cores) and measure its Table 2 row.

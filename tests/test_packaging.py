@@ -89,7 +89,10 @@ def test_installed_wheel_finds_and_loads_the_specs(wheel, tmp_path):
 def test_no_unused_extras():
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert "solvers-extra" not in extras
-    assert set(extras) == {"envs", "train", "dev", "distributed"}
+    assert set(extras) == {"envs", "train", "dev", "distributed", "peers"}
+    # [peers] is used by the peer column of a benchmark, never by fearl itself
+    assert "maraboupy" in (ROOT / "benchmarks" / "bench_fearl_hard.py").read_text()
+    assert not any("maraboupy" in p.read_text() for p in (ROOT / "fearl").rglob("*.py"))
     # [distributed] is used (fearl.parallel's --ray) and pins the Ray release the code names
     from fearl.parallel import RAY_VERSION
 
