@@ -187,8 +187,9 @@ def pgd(net: Network, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, A, b, sl, s
     ``lo``/``hi`` are ``(n_in,)`` or per point ``(P, n_in)``.  Step sizes go
     from 10% to 0.5% of the box width (geometric).  Returns the best point of
     each trajectory, by BLAS scores (:func:`_search_step`: callers re-score
-    the points with :func:`scores` and replay a witness before using it).  ``stop``: optional callable checked before every step;
-    when it returns true the search ends early (with the best points so far).
+    the points with :func:`scores` and replay a witness before using it).
+    ``stop``: optional callable checked before every step; when it returns
+    true the search ends early (with the best points so far).
     ``until_unsafe``: also end as soon as some trajectory has an unsafe score
     (``< 0``): a search that needs one witness has it (the caller replays it).
     """
