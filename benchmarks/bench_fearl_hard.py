@@ -184,9 +184,14 @@ def timed(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, flo
     os.waitpid(pid, 0)
     os.close(r)
     dt = time.perf_counter() - t0
-    if st not in ("holds", "violated"):
-        st = "timeout" if dt >= timeout else st
-    return st, dt, solve
+    return _settled(st, dt, timeout), dt, solve
+
+
+def _settled(status: str, seconds: float, timeout: float) -> str:
+    """An answer that is not a decision and came at the limit is a timeout."""
+    if status in ("holds", "violated"):
+        return status
+    return "timeout" if seconds >= timeout else status
 
 
 def in_process(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float, float]:
@@ -199,9 +204,7 @@ def in_process(engine: str, net: Network, q: Query, timeout: float) -> tuple[str
         if ts[-1] >= 0.5:
             break
     dt = float(np.median(ts))
-    if st not in ("holds", "violated"):
-        st = "timeout" if dt >= timeout else st
-    return st, dt, dt
+    return _settled(st, dt, timeout), dt, dt
 
 
 def warm_up(engines: list[str]) -> None:

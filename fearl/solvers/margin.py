@@ -146,10 +146,14 @@ def gradients(net: Network, X: np.ndarray, C: np.ndarray) -> np.ndarray:
     The activation pattern comes from the BLAS forward (a search direction,
     never a decision).
     """
-    masks = [p > 0.0 for p in fast_pre_activations(net, X)[:-1]]
+    return _backprop(net, fast_pre_activations(net, X), C)
+
+
+def _backprop(net: Network, pre: list[np.ndarray], C: np.ndarray) -> np.ndarray:
+    """``d (C_p f(x_p)) / d x_p`` through the activation pattern of the pre-activations ``pre``."""
     g = C @ net.weights[-1]
     for j in range(net.n_layers - 2, -1, -1):
-        g = (g * masks[j]) @ net.weights[j]
+        g = (g * (pre[j] > 0.0)) @ net.weights[j]
     return g
 
 
@@ -174,9 +178,7 @@ def _search_step(net: Network, X: np.ndarray, A: np.ndarray, b: np.ndarray, sl: 
     with np.errstate(over="ignore", invalid="ignore"):
         pre = fast_pre_activations(net, X)
         s, row = _score_rows(pre[-1], A, b, sl)
-        g = (A[np.maximum(row, 0)] * (row >= 0)[:, None]) @ net.weights[-1]
-        for j in range(net.n_layers - 2, -1, -1):
-            g = (g * (pre[j] > 0.0)) @ net.weights[j]
+        g = _backprop(net, pre, A[np.maximum(row, 0)] * (row >= 0)[:, None])
     return s, g
 
 
