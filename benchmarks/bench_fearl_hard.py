@@ -21,7 +21,9 @@ a hard wall-clock limit (``--timeout``, default 20 s), after one run of every
 engine in the parent (:func:`warm_up`); ``--in-process`` runs them here instead.
 
 Engines: ``exact`` (the portfolio), ``milp``, ``bab`` (``exact`` without the
-raced MILP: the input-splitting search alone), ``marabou``.
+raced MILP: the input-splitting search alone), ``marabou``; ``exact-thread``
+and ``exact-process`` pin where ``exact`` races its MILP (``exact``'s
+``"auto"`` picks a thread when a core is idle).
 
 Usage: nice python benchmarks/bench_fearl_hard.py [--timeout 20] [--seed 0] [--engines exact,milp,bab,marabou] [--in-process]
 Writes benchmarks/results/fearl_hard.json (``--in-process``: fearl_hard_in_process.json).
@@ -151,6 +153,8 @@ def _run_engine(engine: str, net: Network, q: Query, timeout: float) -> str:
 
     mod = milp if engine == "milp" else bab
     cfg = {"portfolio": False} if engine == "bab" else None  # "bab": the search alone, no raced MILP
+    if engine.startswith("exact-"):  # "exact-thread" / "exact-process": where the raced MILP runs
+        cfg = {"portfolio_engine": engine.split("-", 1)[1]}
     return mod.decide(net, q, deadline=time.perf_counter() + timeout, config=cfg).status.value
 
 

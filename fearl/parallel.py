@@ -59,7 +59,12 @@ from typing import Any, Callable, Sequence
 from fearl.errors import ConfigError
 
 __all__ = ["Slot", "Failed", "Executor", "LocalExecutor", "RayExecutor", "executor", "default_workers",
-           "check_workers", "start_method", "RAY_VERSION"]
+           "check_workers", "start_method", "RAY_VERSION", "TRANSIENT_THREAD"]
+
+#: Name prefix of FEARL's short-lived helper threads (a cancelled raced MILP, a killed child's
+#: reaper): they end within milliseconds, so :func:`start_method` waits for them rather than
+#: give up forking.
+TRANSIENT_THREAD = "fearl-transient-"
 
 #: The Ray release the ``[distributed]`` extra pins (pyproject.toml).
 RAY_VERSION = "2.60.0"
@@ -262,12 +267,17 @@ def start_method() -> str:
     and never re-runs the caller's ``__main__`` (a script without an
     ``if __name__ == "__main__":`` guard works); forking a process that runs
     other threads (a progress bar, onnxruntime) can deadlock, so then the
-    workers are spawned (fresh interpreters; the caller's script must then
+    workers are spawned (FEARL's own short-lived threads, :data:`TRANSIENT_THREAD`,
+    are first waited for, up to 1 s) (fresh interpreters; the caller's script must then
     have the guard, as every ``multiprocessing`` program).
     """
     import multiprocessing
     import threading
 
+    end = time.perf_counter() + 1.0
+    for t in threading.enumerate():  # a just-cancelled raced MILP thread ends at HiGHS's next check
+        if t.name.startswith(TRANSIENT_THREAD) and t is not threading.current_thread():
+            t.join(max(0.0, end - time.perf_counter()))
     if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
         return "fork"
     return "spawn"

@@ -102,7 +102,7 @@ def search(net: Network, query: Query, cfg, deadline: float | None, rng: np.rand
     """The BaB loop; returns ``(status, cex, reason, stats)``.
 
     With ``cfg.portfolio`` the root-box MILP races beside the loop
-    (:class:`fearl.solvers.portfolio.MilpRace`); whichever engine decides first
+    (:func:`fearl.solvers.portfolio.race`: a thread or a forked child); whichever engine decides first
     answers and the other is cancelled.
     """
     box: list = [None]  # the race, once _search has started it
@@ -180,10 +180,11 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         return _race_answer(net, query, race, 0.0, _fin(stats, t_start))
 
     def start_race(root_lbs) -> None:
-        from fearl.solvers.portfolio import MilpRace
+        from fearl.solvers.portfolio import race
 
-        race_box[0] = MilpRace(net, query, cfg.milp, deadline, layer_bounds=root_lbs,
-                               sliced=cfg.portfolio_share is not None, nice=cfg.portfolio_nice)
+        race_box[0] = race(net, query, cfg.milp, deadline, layer_bounds=root_lbs,
+                           sliced=cfg.portfolio_share is not None, nice=cfg.portfolio_nice,
+                           engine=cfg.portfolio_engine)
         stats["race_started"] = round(time.perf_counter() - t_start, 6)
 
     # root falsification (corners, samples, PGD)

@@ -30,12 +30,15 @@ infeasible only when some row's *sound* lower bound is strictly greater than
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
 from typing import Literal
 
 import numpy as np
 
 from fearl.nn.network import Network
+from fearl.parallel import TRANSIENT_THREAD
 from fearl.result import SOUND, Result, Status
 from fearl.solvers.numerics import MAX_MAGNITUDE, box_magnitudes, check_query, round_rel
 from fearl.spec.property import UnsafeSet
@@ -48,8 +51,11 @@ Method = Literal["ibp", "crown-ibp", "crown"]
 
 
 _BLAS_CTL: list = []
+_BLAS_LOCK = threading.Lock()
+_BLAS_HELD: list = [0, None]  # [how many single_blas() blocks are open, in any thread; their limiter]
 
 
+@contextlib.contextmanager
 def single_blas():
     """Context manager: BLAS limited to one thread (restored on exit).
 
@@ -57,9 +63,16 @@ def single_blas():
     machine a ``(4096, 27) @ (27, 32)`` product was measured at ~20 ms
     instead of ~0.2 ms (thread hand-off), so every public entry point runs
     under this.  Needs ``threadpoolctl``; a no-op without it.
-    """
-    import contextlib
 
+    The limit is process-wide, so the blocks are counted across threads: the
+    first to open sets it, the last to close restores it (separate
+    ``threadpoolctl`` limiters restore in the wrong order when two threads
+    interleave, leaving the process at the wrong thread count).  The raced
+    MILP's thread (:mod:`fearl.solvers.portfolio`) leaves the setting to the
+    search beside it: OpenBLAS 0.3.31 (numpy's) ignores a thread count set
+    from a second thread once the first has set one (measured), so a limit
+    opened there could not be restored.
+    """
     if not _BLAS_CTL:
         try:
             import threadpoolctl
@@ -68,7 +81,21 @@ def single_blas():
         except Exception:  # optional dependency
             _BLAS_CTL.append(None)
     ctl = _BLAS_CTL[0]
-    return contextlib.nullcontext() if ctl is None else ctl.limit(limits=1, user_api="blas")
+    if ctl is None or threading.current_thread().name.startswith(TRANSIENT_THREAD):
+        yield
+        return
+    with _BLAS_LOCK:
+        if _BLAS_HELD[0] == 0:
+            _BLAS_HELD[1] = ctl.limit(limits=1, user_api="blas")
+        _BLAS_HELD[0] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            _BLAS_HELD[0] -= 1
+            if _BLAS_HELD[0] == 0:
+                _BLAS_HELD[1].restore_original_limits()
+                _BLAS_HELD[1] = None
 
 
 def _batch(lo, hi) -> tuple[np.ndarray, np.ndarray]:

@@ -168,7 +168,7 @@ class BabConfig:
             queries of ``bench_fearl_hard.py`` (seeds 0-3) the median decision
             took 0.84x the time (26 queries below 0.67x, 7 above 1.5x).
         root_pgd_steps: PGD steps of that attack.
-        portfolio: race the MILP on the whole box in a child process beside
+        portfolio: race the MILP on the whole box (a thread or a child process) beside
             the search (:mod:`fearl.solvers.portfolio`) once the root is
             neither proved nor a MILP leaf; the first decision wins, the
             other engine is killed.  The status does not depend on it; the
@@ -186,6 +186,13 @@ class BabConfig:
             session (0-19; 0: the search's priority; 19: it runs on idle
             cycles only).  A pool of workers that fills the cores sets 19
             (:meth:`sharing_cores`).
+        portfolio_engine: where the raced MILP runs: ``"thread"`` (a thread
+            of this process; HiGHS releases the GIL, and no fork is paid:
+            15 ms less per race on the trained heads), ``"process"`` (a
+            forked child in a session of its own), or ``"auto"`` (default):
+            a thread while the machine has an idle core, else a process; a
+            sliced or niced race is always a process
+            (:func:`fearl.solvers.portfolio.race`).
         milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
@@ -203,6 +210,7 @@ class BabConfig:
     portfolio_after: float = 0.0
     portfolio_share: float | None = None
     portfolio_nice: int = 0
+    portfolio_engine: str = "auto"
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:
@@ -218,6 +226,8 @@ class BabConfig:
             raise ValueError("portfolio_share must be None or in (0, 1)")
         if not 0 <= self.portfolio_nice <= 19:
             raise ValueError("portfolio_nice must be in 0..19")
+        if self.portfolio_engine not in ("auto", "thread", "process"):
+            raise ValueError(f"portfolio_engine must be 'auto', 'thread' or 'process', got {self.portfolio_engine!r}")
         if self.root_pgd_starts < 0 or self.root_pgd_steps < 0:
             raise ValueError("root_pgd_starts and root_pgd_steps must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:

@@ -209,8 +209,28 @@ def encode_network(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds) -
     return bld, xc, prev_cols, stats
 
 
-def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_limit):
-    """Add ``A y <= b`` to a copy of the encoding and solve; ``(status, x or None, nodes)``."""
+def _on_cancel(h, cancel) -> None:
+    """Let ``cancel.set()`` from another thread stop ``h``'s MIP solve (HiGHS's user interrupt).
+
+    HiGHS calls the MIP-interrupt callback at its node and limit checks (6-100
+    times per decision on the trained 2x32 heads, measured), so holding the GIL
+    there costs next to nothing; the solve then ends with ``kInterrupt``.
+    """
+    import highspy
+
+    def interrupt(_type, _message, _out, data_in, _user) -> None:
+        if cancel.is_set():
+            data_in.user_interrupt = True
+
+    h.setCallback(interrupt, None)
+    h.startCallback(highspy.cb.HighsCallbackType.kCallbackMipInterrupt)
+
+
+def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_limit, cancel=None):
+    """Add ``A y <= b`` to a copy of the encoding and solve; ``(status, x or None, nodes)``.
+
+    ``cancel``: a ``threading.Event``; once set, the solve stops (``"cancelled"``).
+    """
     import highspy
 
     clo, cup, rlo, rup, r, c, v, cint = bld_args
@@ -227,10 +247,16 @@ def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_lim
         rup = np.concatenate([rup, b - A @ bL])
     h = _highs(cfg, time_limit, int(cint.sum()))
     _pass(h, np.zeros(clo.size), clo, cup, rlo, rup, r, c, v, cint)
+    if cancel is not None:
+        if cancel.is_set():
+            return "cancelled", None, 0
+        _on_cancel(h, cancel)
     h.run()
     st = h.getModelStatus()
     nodes = int(getattr(h.getInfo(), "mip_node_count", 0) or 0)
     S = highspy.HighsModelStatus
+    if cancel is not None and (cancel.is_set() or st == S.kInterrupt):
+        return "cancelled", None, nodes
     if st == S.kOptimal:
         x = np.asarray(h.getSolution().col_value, dtype=np.float64)[xc]
         return "feasible", x, nodes
@@ -335,8 +361,14 @@ def without_tiny(net: Network, small: float, layer_bounds, lo: np.ndarray, hi: n
     return Network(ws, bs, name=net.name), e * (1.0 + 1e-6) + 1e-300
 
 
-def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bounds=None, disjuncts=None) -> tuple[Status, object, str, dict]:
-    """Core MILP decision on ``query.box``; ``(status, cex, reason, stats)`` (no Result wrapping)."""
+def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bounds=None, disjuncts=None,
+               cancel=None) -> tuple[Status, object, str, dict]:
+    """Core MILP decision on ``query.box``; ``(status, cex, reason, stats)`` (no Result wrapping).
+
+    ``cancel``: an optional ``threading.Event``; once another thread sets it,
+    the decision stops at HiGHS's next check and returns ``UNKNOWN``
+    ("cancelled") -- the raced MILP thread of :mod:`fearl.solvers.portfolio`.
+    """
     from fearl.solvers import bounds as bd
 
     lo, hi = query.box.lo, query.box.hi
@@ -368,13 +400,17 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         tl = None if deadline is None else deadline - time.perf_counter()
         if tl is not None and tl <= 0:
             return Status.TIMEOUT, None, "deadline reached in the MILP", stats
+        if cancel is not None and cancel.is_set():
+            return Status.UNKNOWN, None, "cancelled", stats
         P = query.polytopes[k]
         tau = cfg.margin_rel * (1.0 + np.abs(P.A) @ ymag + np.abs(P.b)) if P.A.shape[0] else np.zeros(0)
         if gap is not None and P.A.shape[0]:
             tau = tau + np.abs(P.A) @ gap
-        res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl)
+        res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl, cancel)
         stats["milps"] += 1
         stats["milp_nodes"] += nodes
+        if res == "cancelled":
+            return Status.UNKNOWN, None, "cancelled", stats
         if res == "infeasible":
             continue
         if res == "timeout":
@@ -389,21 +425,21 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
     if reasons:
         return Status.UNKNOWN, None, "; ".join(reasons + near), stats
     if near:
-        return _recheck(true_net, query, cfg, deadline, stats, "; ".join(near))
+        return _recheck(true_net, query, cfg, deadline, stats, "; ".join(near), cancel)
     scale = max([float(np.max(np.abs(lo), initial=0.0)), float(np.max(np.abs(hi), initial=0.0)),
                  float(np.max(ymag, initial=0.0))]
                 + [float(max(np.max(np.abs(l), initial=0.0), np.max(np.abs(u), initial=0.0))) for l, u in layer_bounds[:-1]])
     if disjuncts and stats["milps"] and scale > cfg.trust_scale:
         return _recheck(true_net, query, cfg, deadline, stats,
                         f"values up to {scale:.3g} exceed trust_scale={cfg.trust_scale:g}: HiGHS's infeasibility "
-                        "is not trusted at this scale")
+                        "is not trusted at this scale", cancel)
     small = _smallest_nonzero([args[6], args[0], args[1], args[2], args[3]]
                               + [query.polytopes[k].A.reshape(-1) for k in disjuncts]
                               + [(query.polytopes[k].A @ net.weights[-1]).reshape(-1) for k in disjuncts])
     if disjuncts and stats["milps"] and small < cfg.trust_small:
         return _recheck(true_net, query, cfg, deadline, stats,
                         f"a model value of {small:.3g} is below trust_small={cfg.trust_small:g}: HiGHS's "
-                        "infeasibility is not trusted near its tolerances")
+                        "infeasibility is not trusted near its tolerances", cancel)
     return Status.HOLDS, None, "", stats
 
 
@@ -418,9 +454,15 @@ def _smallest_nonzero(arrays) -> float:
     return best
 
 
-def _recheck(net: Network, query: Query, cfg, deadline: float | None, stats: dict, why: str):
-    """Re-decide a box whose MILP answer fell inside the soundness margin, exactly (z3) or UNKNOWN."""
+def _recheck(net: Network, query: Query, cfg, deadline: float | None, stats: dict, why: str, cancel=None):
+    """Re-decide a box whose MILP answer fell inside the soundness margin, exactly (z3) or UNKNOWN.
+
+    A cancelled decision (``cancel`` set) does not start the re-check; one
+    already running ends at its own limit (``recheck_timeout``).
+    """
     stats["recheck"] = cfg.recheck
+    if cancel is not None and cancel.is_set():
+        return Status.UNKNOWN, None, "cancelled", stats
     if cfg.recheck == "none":
         return Status.UNKNOWN, None, f"answer within the MILP soundness margin: {why}", stats
     from fearl.solvers import smt

@@ -5,10 +5,12 @@ The input-splitting search (:mod:`fearl.solvers.bab`) and the big-M MILP
 proves wide, nearly linear boxes with a few bound calls; the MILP finds deep,
 corner-located violations in 2x32 heads over wide context boxes that the
 search needs 10^5 nodes for (the "new user" playground property: 60 s timeout
-vs 4 s).  :class:`MilpRace` runs :func:`fearl.solvers.milp.decide_box` on the
-root box in a forked child process while the parent keeps searching; the
-parent polls it between search levels, takes its answer if it is a decision,
-and kills it (``SIGKILL`` on the child's pid) as soon as either side decides.
+vs 4 s).  :func:`race` runs :func:`fearl.solvers.milp.decide_box` on the
+root box beside the search, in a thread of this process (:class:`MilpThread`:
+HiGHS releases the GIL; the default while a core is idle) or in a forked child
+process (:class:`MilpRace`); the search polls it between levels, takes its
+answer if it is a decision, and stops it (HiGHS's interrupt callback for the
+thread, ``SIGKILL`` for the child) as soon as either side decides.
 
 Soundness is unchanged: the child's ``HOLDS`` is the MILP's own (margin-
 enlarged unsafe set, trust range, exact z3 re-check; docs/soundness.md), and
@@ -36,7 +38,8 @@ the child and its session yield to everything else (it runs on idle cycles):
 what a pool of workers that already fills the cores uses
 (:meth:`fearl.solvers.configs.BabConfig.sharing_cores`).
 
-Only on POSIX (``os.fork``); elsewhere, or if the fork fails, there is no race.
+The forked child only on POSIX (``os.fork``); elsewhere, or if the fork fails,
+there is no race in a process (a thread race needs no fork).
 """
 
 from __future__ import annotations
@@ -45,9 +48,14 @@ import os
 import pickle
 import select
 import signal
+import threading
 import time
 
+from fearl.parallel import TRANSIENT_THREAD
 from fearl.result import Status
+
+#: The raced MILP's thread name (:class:`MilpThread`).
+RACE_THREAD = TRANSIENT_THREAD + "milp-race"
 
 
 def _die_with(parent: int) -> None:
@@ -126,7 +134,7 @@ def _reap_soon(pid: int) -> None:
         except ChildProcessError:
             pass
 
-    threading.Thread(target=wait, name=f"fearl-reap-{pid}", daemon=True).start()
+    threading.Thread(target=wait, name=f"{TRANSIENT_THREAD}reap-{pid}", daemon=True).start()
 
 
 class MilpRace:
@@ -159,6 +167,7 @@ class MilpRace:
         self._stopped = False
         if not hasattr(os, "fork"):
             return
+        join_races()  # never fork while a cancelled MILP thread is still inside HiGHS
         r, w = os.pipe()
         parent = os.getpid()
         try:
@@ -290,3 +299,139 @@ class MilpRace:
             self.cancel()
         except Exception:
             pass
+
+
+class MilpThread:
+    """The root-box MILP in a thread of this process: :class:`MilpRace`'s interface, no fork.
+
+    HiGHS releases the GIL while it solves, so the MILP runs on a second core
+    beside the search.  Against a forked child this saves the fork, the
+    copy-on-write faults of both processes and the child's exit: measured on
+    the trained heads of ``bench_fearl_hard.py`` (one warm process, quiet
+    2-core machine), the raced MILP answered in 47 ms against 62 ms (Outdoor,
+    a 43 ms MILP) and 22 ms against 37 ms (Playground, a 20 ms MILP).
+    Cancelling sets an event that HiGHS's MIP-interrupt callback reads
+    (:func:`fearl.solvers.milp.decide_box`'s ``cancel``); the thread then ends
+    at HiGHS's next node or limit check.  :meth:`cancel` does not wait for
+    that (waiting took 1-7 ms of a 15 ms decision: HiGHS checks only after
+    its root node); whatever forks next waits instead (:func:`join_races`,
+    :func:`fearl.parallel.start_method`), so no fork copies a running solver.
+    An exact z3 re-check already under way (answers inside the MILP's margin)
+    runs to its own limit (``MilpConfig.recheck_timeout``).
+
+    Not for sliced races (a thread cannot be held stopped) nor niced ones (the
+    niceness of a process's session is what shares cores with other
+    workers): :func:`race` picks :class:`MilpRace` for those.
+
+    Soundness is :class:`MilpRace`'s: the same ``decide_box``, and the caller
+    replays any witness again.
+    """
+
+    sliced = False
+    given = 0.0
+
+    def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None) -> None:
+        from fearl.solvers import milp
+
+        self.started = time.perf_counter()
+        self.answer: tuple | None = None
+        self._stop = threading.Event()
+        self._done = threading.Event()
+        self._out: list = []
+        milp._new_highs()  # HiGHS's one-time banner redirect touches fd 1: never from the thread
+
+        def run() -> None:
+            try:
+                st, cex, why, stats = milp.decide_box(net, query, cfg, deadline, layer_bounds=layer_bounds,
+                                                      cancel=self._stop)
+                self._out.append((st, None if cex is None else cex.x, why, stats))
+            except Exception as exc:  # reported as an error answer, which the caller ignores
+                self._out.append((Status.ERROR, None, f"{type(exc).__name__}: {exc}", {}))
+            finally:
+                self._done.set()
+
+        self._thread = threading.Thread(target=run, name=RACE_THREAD, daemon=True)
+        self._thread.start()
+
+    @property
+    def running(self) -> bool:
+        return self.answer is None and not self._stop.is_set()
+
+    def resume(self) -> None:
+        """No-op (a thread race is never held)."""
+
+    def give(self, seconds: float):
+        """As :meth:`MilpRace.give`; the thread always runs, so this only waits."""
+        return self.poll(seconds)
+
+    def poll(self, wait: float = 0.0):
+        """The MILP's answer ``(status, x or None, reason, stats)`` once it has one, else ``None``."""
+        if self.answer is not None or self._stop.is_set():
+            return self.answer
+        if not self._done.wait(max(0.0, wait)):
+            return None
+        self.answer = self._out[0]
+        return self.answer
+
+    def cancel(self) -> None:
+        """Tell the MILP to stop (if still running); its thread ends on its own, at HiGHS's next check."""
+        if self.answer is None:
+            self._stop.set()
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the thread to end; ``True`` if it has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
+def join_races(timeout: float = 1.0) -> None:
+    """Wait (up to ``timeout`` s in all) for cancelled raced MILP threads to end: call before forking."""
+    end = time.perf_counter() + timeout
+    for t in threading.enumerate():
+        if t.name == RACE_THREAD and t is not threading.current_thread():
+            t.join(max(0.0, end - time.perf_counter()))
+
+
+def race(net, query, cfg, deadline: float | None, layer_bounds=None, sliced: bool = False, nice: int = 0,
+         engine: str = "auto"):
+    """The raced root MILP: a :class:`MilpThread` or a :class:`MilpRace` (a forked child).
+
+    Args:
+        engine: ``"thread"``, ``"process"``, or ``"auto"``: a thread unless
+            the race is sliced or niced (those need a process), or no core
+            is idle beside this process (:func:`_idle_core`), where a child
+            in its own session gets a fair share of a busy machine and a
+            thread would split this process's (see :func:`_own_session`).
+    """
+    if sliced or nice:
+        engine = "process"
+    elif engine == "auto":
+        engine = "thread" if _idle_core() else "process"
+    if engine == "thread":
+        return MilpThread(net, query, cfg, deadline, layer_bounds=layer_bounds)
+    return MilpRace(net, query, cfg, deadline, layer_bounds=layer_bounds, sliced=sliced, nice=nice)
+
+
+def _idle_core() -> bool:
+    """Whether a core is idle beside this process's search right now (Linux; elsewhere ``False``).
+
+    Counts the runnable tasks of other processes: ``/proc/loadavg``'s
+    instantaneous count less this process's own running threads (BLAS
+    workers spin for a while after each call).  Not the load average: it
+    counts this process's own earlier races, which would turn the thread off
+    after a minute of exact decisions on an otherwise idle machine.
+    """
+    try:
+        with open("/proc/loadavg") as f:
+            runnable = int(f.read().split()[3].split("/")[0])
+        ours = 0
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/stat") as f:
+                    ours += f.read().rsplit(")", 1)[1].split()[0] == "R"
+            except OSError:  # the thread ended meanwhile
+                pass
+        cores = len(os.sched_getaffinity(0))
+    except (OSError, ValueError, IndexError, AttributeError):
+        return False
+    return cores >= 2 and runnable - ours <= cores - 2

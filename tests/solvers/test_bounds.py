@@ -163,3 +163,77 @@ def test_decide_backend():
         bd.decide(net, Query(Box([0.0], [1.0]), unsafe), config={"methd": "ibp"})
     r = bd.decide(net, Query(Box([-1.0], [0.4]), unsafe), config={"method": "ibp"})
     assert r.status is Status.HOLDS and r.stats["method"] == "ibp"
+
+
+class _Limits:
+    """A stand-in for threadpoolctl's controller that records what single_blas() asks of it."""
+
+    def __init__(self):
+        self.calls = []
+
+    def limit(self, limits, user_api):
+        self.calls.append(("limit", limits))
+        calls = self.calls
+
+        class _Limiter:
+            def restore_original_limits(self):
+                calls.append(("restore",))
+
+        return _Limiter()
+
+
+def test_single_blas_blocks_interleaved_across_threads_restore_once_at_the_end(monkeypatch):
+    """Two threads' blocks open and close out of order: one limit at the first, one restore at the last.
+
+    With one threadpoolctl limiter per block (the old code), the first to close restored the
+    original thread count while the other block was still open.
+    """
+    import threading
+
+    fake = _Limits()
+    monkeypatch.setattr(bd, "_BLAS_CTL", [fake])
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+    seen = {}
+
+    def first():
+        with bd.single_blas():
+            a_in.set()
+            b_in.wait(5)
+        a_out.set()
+
+    def second():
+        a_in.wait(5)
+        with bd.single_blas():
+            b_in.set()
+            a_out.wait(5)
+            seen["after the first closed"] = list(fake.calls)
+
+    ts = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join(10)
+    assert seen["after the first closed"] == [("limit", 1)]
+    assert fake.calls == [("limit", 1), ("restore",)]
+
+
+def test_single_blas_in_the_race_thread_leaves_the_setting_alone(monkeypatch):
+    import threading
+
+    from fearl.solvers.portfolio import RACE_THREAD
+
+    fake = _Limits()
+    monkeypatch.setattr(bd, "_BLAS_CTL", [fake])
+
+    def raced():
+        with bd.single_blas():
+            pass
+
+    t = threading.Thread(target=raced, name=RACE_THREAD)
+    t.start()
+    t.join(10)
+    assert fake.calls == []
+    with bd.single_blas():
+        with bd.single_blas():  # nested in one thread: still one limit, one restore
+            pass
+    assert fake.calls == [("limit", 1), ("restore",)]

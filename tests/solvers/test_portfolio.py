@@ -13,7 +13,7 @@ from fearl.result import Status
 from fearl.solvers import bab, milp
 from fearl.solvers import bounds as bd
 from fearl.solvers.configs import MilpConfig
-from fearl.solvers.portfolio import MilpRace
+from fearl.solvers.portfolio import MilpRace, MilpThread
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 from fearl.spec.property import UnsafeSet
@@ -205,7 +205,7 @@ def test_side_by_side_search_never_waits_for_the_race(monkeypatch):
     monkeypatch.setattr(portfolio.MilpRace, "poll", spy)
     monkeypatch.setattr(os, "getloadavg", lambda: (8.0, 8.0, 8.0))  # what the old code read as "no idle core"
     net, q = _wide(0, [0])  # the MILP answers after some levels of the search
-    r = bab.decide(net, q, config=dict(QUIET, batch=4), deadline=time.perf_counter() + 30)
+    r = bab.decide(net, q, config=dict(QUIET, batch=4, portfolio_engine="process"), deadline=time.perf_counter() + 30)
     assert r.status is milp.decide(net, q).status and r.stats["levels"] > 1
     assert waits and max(waits) == 0.0
 
@@ -241,7 +241,8 @@ def test_bad_portfolio_config_is_refused():
     net, q = _wide(0, [0])
     with pytest.raises(ConfigError):
         bab.decide(net, q, config={"portfolio_after": -1})
-    for bad in ({"portfolio_share": 0.0}, {"portfolio_share": 1.0}, {"portfolio_nice": -1}, {"portfolio_nice": 20}):
+    for bad in ({"portfolio_share": 0.0}, {"portfolio_share": 1.0}, {"portfolio_nice": -1}, {"portfolio_nice": 20},
+                {"portfolio_engine": "fork"}):
         with pytest.raises(ConfigError):
             bab.decide(net, q, config=bad)
 
@@ -295,3 +296,118 @@ def test_new_user_playground_property_is_decided_fast(tmp_path):
     rep = verify(str(ROOT / "tests/data/playground_round2_module_s.onnx"), str(p), "exact", timeout=20)
     assert rep.status is Status.VIOLATED
     assert time.perf_counter() - t < 10
+
+
+# --- the race in a thread (MilpThread) ------------------------------------------------------------
+def _race_threads():
+    import threading
+
+    from fearl.solvers.portfolio import RACE_THREAD, join_races
+
+    join_races(2.0)  # a cancelled race's thread ends at HiGHS's next check, not at cancel()
+    return [t for t in threading.enumerate() if t.name == RACE_THREAD]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_thread_race_answers_what_the_milp_answers(seed):
+    net, q = _wide(seed, [seed % 3])
+    race = MilpThread(net, q, MilpConfig(), time.perf_counter() + 60)
+    st, x, _, stats = race.poll(wait=60)
+    assert st is milp.decide(net, q).status and st in (Status.HOLDS, Status.VIOLATED)
+    if st is Status.VIOLATED:
+        assert replay(net, q, x)[0] is not None
+    assert not race.running and "milp_nodes" in stats
+    race.cancel()
+    assert race.join(1.0)
+
+
+def test_thread_race_cancel_stops_highs_at_once():
+    """Cancelling interrupts HiGHS mid-solve (its MIP callback): no solver is left running on a core."""
+    net = Network.random([27, 32, 32, 3], 0)
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    race = MilpThread(net, q, MilpConfig(), time.perf_counter() + 60)
+    time.sleep(0.3)
+    assert race.running and race.poll() is None  # this MILP takes far longer than 0.3 s
+    t0 = time.perf_counter()
+    race.cancel()
+    assert race.join(0.5) and time.perf_counter() - t0 < 0.5  # HiGHS stopped mid-solve
+    assert not race.running and race.poll() is None and not _race_threads()
+
+
+def test_a_cancelled_decision_stops_before_any_milp():
+    import threading
+
+    net, q = _wide(0, [0])
+    stop = threading.Event()
+    stop.set()
+    st, cex, why, stats = milp.decide_box(net, q, MilpConfig(), None, cancel=stop)
+    assert st is Status.UNKNOWN and cex is None and why == "cancelled" and stats["milps"] == 0
+
+
+def test_race_picks_a_thread_only_where_one_can_serve(monkeypatch):
+    from fearl.solvers import portfolio
+
+    net, q = _wide(0, [0])
+    made = []
+    monkeypatch.setattr(portfolio, "MilpThread", lambda *a, **k: made.append("thread"))
+    monkeypatch.setattr(portfolio, "MilpRace", lambda *a, **k: made.append("process"))
+    monkeypatch.setattr(portfolio, "_idle_core", lambda: True)
+    portfolio.race(net, q, MilpConfig(), None)  # auto, idle core: a thread
+    portfolio.race(net, q, MilpConfig(), None, sliced=True)  # a thread cannot be held stopped
+    portfolio.race(net, q, MilpConfig(), None, nice=19)  # niceness is a process's session's
+    portfolio.race(net, q, MilpConfig(), None, engine="process")
+    monkeypatch.setattr(portfolio, "_idle_core", lambda: False)
+    portfolio.race(net, q, MilpConfig(), None)  # auto, busy machine: a child in its own session
+    portfolio.race(net, q, MilpConfig(), None, engine="thread")
+    assert made == ["thread", "process", "process", "process", "process", "thread"]
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/loadavg"), reason="reads /proc/loadavg")
+def test_no_idle_core_while_other_processes_fill_the_cores():
+    import subprocess
+    import sys
+
+    from fearl.solvers.portfolio import _idle_core
+
+    cores = len(os.sched_getaffinity(0))
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(max(cores - 1, 1))]
+    try:
+        time.sleep(0.3)
+        assert _idle_core() is False
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+
+
+@pytest.mark.parametrize("engine", ["thread", "process"])
+def test_exact_agrees_whichever_engine_runs_the_race(engine):
+    for seed in range(4):
+        net, q = _wide(seed, [seed % 3])
+        r = bab.decide(net, q, seed=seed, config=dict(QUIET, batch=4, portfolio_engine=engine),
+                       deadline=time.perf_counter() + 60)
+        assert r.status is milp.decide(net, q).status
+        if r.status is Status.VIOLATED:
+            assert replay(net, q, r.counterexample.x)[0] is not None
+    assert not _race_threads()  # every race thread ended with its decision
+
+
+def test_pools_still_fork_right_after_a_cancelled_race():
+    """start_method() waits for FEARL's transient threads instead of falling back to spawn."""
+    import multiprocessing
+    import threading
+
+    from fearl.parallel import TRANSIENT_THREAD, start_method
+
+    net = Network.random([27, 32, 32, 3], 0)
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    race = MilpThread(net, q, MilpConfig(), time.perf_counter() + 60)
+    time.sleep(0.1)
+    race.cancel()  # returns at once; the thread is typically still inside HiGHS here
+    # threads that are not FEARL's (pytest-xdist's, say) rightly make it spawn
+    others = [t for t in threading.enumerate()
+              if t is not threading.main_thread() and not t.name.startswith(TRANSIENT_THREAD)]
+    method = start_method()
+    assert race.join(0.0)  # start_method() waited for it
+    if not others and "fork" in multiprocessing.get_all_start_methods():
+        assert method == "fork"
