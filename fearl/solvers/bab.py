@@ -264,15 +264,25 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
+        # with a wide root attack to come, the race may wait for part of it (portfolio_wait_attack)
+        late = cfg.portfolio_wait_attack > 0 and cfg.root_pgd_starts > 0
         if cfg.portfolio and stats["levels"] == 1 and not leaf[0]:
             root_lbs = [(p[0], q[0]) for p, q in lbs]
-            if time.perf_counter() - t_start >= cfg.portfolio_after:
+            if time.perf_counter() - t_start >= cfg.portfolio_after and not late:
                 start_race(root_lbs)
         if stats["levels"] == 1 and not leaf[0] and cfg.root_pgd_starts:
             # the root is open and no MILP leaf: a wider attack before splitting (~0.1 s on a 66-32-32-4 head)
             t = time.perf_counter()
-            race = race_box[0]
-            stop = None if race is None else (lambda: race.poll() is not None)
+            due = t + cfg.portfolio_wait_attack  # a race not started yet starts then (checked between PGD steps)
+
+            def stop() -> bool:
+                if race_box[0] is None:
+                    if (cfg.portfolio and root_lbs is not None and time.perf_counter() >= due
+                            and time.perf_counter() - t_start >= cfg.portfolio_after):
+                        start_race(root_lbs)
+                    return False
+                ans = race_box[0].poll()  # only a decision ends the attack, not the MILP giving up
+                return ans is not None and ans[0] in (Status.HOLDS, Status.VIOLATED)
             # an eighth of the starts first, on a stream of its own (the full attack then draws what it
             # drew without this stage): a violation found there costs 1/8 of the time, one not found 1/8 more
             few = max(1, cfg.root_pgd_starts // 8)
@@ -280,8 +290,11 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             for g, starts in stages + [(rng, cfg.root_pgd_starts)]:
                 cex = falsify(net, query, rng=g, n_samples=4 * starts, pgd_steps=cfg.root_pgd_steps,
                               max_corners=starts, pgd_starts=starts, stop=stop)
-                if cex is not None or (stop is not None and stop()):
+                if cex is not None or stop():
                     break
+                if (late and cfg.portfolio and race_box[0] is None
+                        and time.perf_counter() - t_start >= cfg.portfolio_after):
+                    start_race(root_lbs)  # the cheap stage found nothing: now the MILP too
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)

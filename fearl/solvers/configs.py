@@ -193,6 +193,14 @@ class BabConfig:
             a thread while the machine has an idle core, else a process; a
             sliced or niced race is always a process
             (:func:`fearl.solvers.portfolio.race`).
+        portfolio_wait_attack: seconds of the wide root attack the race waits
+            for (0: it starts before the attack, as before 2026-12-24).  It
+            starts after that long, or once the attack's cheap first stage
+            (``root_pgd_starts // 8`` starts) has found nothing, whichever
+            comes first.  That stage decides most violated queries, and on the
+            2-core machine a second busy core slowed it 1.6x (PGD took 20 ms
+            alone, 33 ms beside a HiGHS thread: the vCPUs share a physical
+            core's resources); docs/perf-solvers.md has the measurements.
         milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
@@ -211,6 +219,7 @@ class BabConfig:
     portfolio_share: float | None = None
     portfolio_nice: int = 0
     portfolio_engine: str = "auto"
+    portfolio_wait_attack: float = 0.01
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:
@@ -226,6 +235,8 @@ class BabConfig:
             raise ValueError("portfolio_share must be None or in (0, 1)")
         if not 0 <= self.portfolio_nice <= 19:
             raise ValueError("portfolio_nice must be in 0..19")
+        if not self.portfolio_wait_attack >= 0:
+            raise ValueError("portfolio_wait_attack must be >= 0 (seconds)")
         if self.portfolio_engine not in ("auto", "thread", "process"):
             raise ValueError(f"portfolio_engine must be 'auto', 'thread' or 'process', got {self.portfolio_engine!r}")
         if self.root_pgd_starts < 0 or self.root_pgd_steps < 0:

@@ -338,6 +338,7 @@ class MilpThread:
         self._stop = threading.Event()
         self._done = threading.Event()
         self._out: list = []
+        join_races()  # one raced MILP at a time: an earlier cancelled one may still be in its root node
         milp._new_highs()  # HiGHS's one-time banner redirect touches fd 1: never from the thread
 
         def run() -> None:

@@ -242,7 +242,7 @@ def test_bad_portfolio_config_is_refused():
     with pytest.raises(ConfigError):
         bab.decide(net, q, config={"portfolio_after": -1})
     for bad in ({"portfolio_share": 0.0}, {"portfolio_share": 1.0}, {"portfolio_nice": -1}, {"portfolio_nice": 20},
-                {"portfolio_engine": "fork"}):
+                {"portfolio_engine": "fork"}, {"portfolio_wait_attack": -1.0}):
         with pytest.raises(ConfigError):
             bab.decide(net, q, config=bad)
 
@@ -411,3 +411,99 @@ def test_pools_still_fork_right_after_a_cancelled_race():
     assert race.join(0.0)  # start_method() waited for it
     if not others and "fork" in multiprocessing.get_all_start_methods():
         assert method == "fork"
+
+
+def _decide_with_attack(monkeypatch, attack, events, wait):
+    """``exact`` on a wide query with ``attack`` as the falsifier and every race start logged to ``events``."""
+    from fearl.solvers import falsify as fz
+    from fearl.solvers import portfolio
+
+    real_race = portfolio.race
+
+    def race(*a, **k):
+        events.append(("race",))
+        return real_race(*a, **k)
+
+    monkeypatch.setattr(fz, "falsify", attack)
+    monkeypatch.setattr(portfolio, "race", race)
+    net, q = _wide(0, [0])
+    cfg = dict(QUIET, root_pgd_starts=256, root_pgd_steps=5, batch=4, portfolio_wait_attack=wait)
+    r = bab.decide(net, q, config=cfg, deadline=time.perf_counter() + 30)
+    assert r.status is milp.decide(net, q).status
+
+
+@pytest.mark.parametrize("wait", [10.0, 0.0])
+def test_race_waits_for_the_first_stage_of_the_root_attack(monkeypatch, wait):
+    """The MILP starts once the cheap first stage (32 of 256 starts) has found nothing (or after ``wait`` s)."""
+    events = []
+
+    def falsify(*a, **k):  # an attack that finds nothing: the search and the race decide
+        events.append(("attack", k.get("pgd_starts")))
+        return None
+
+    _decide_with_attack(monkeypatch, falsify, events, wait)
+    assert ("race",) in events, events
+    i = events.index(("race",))
+    if wait > 0:
+        assert events[i - 1] == ("attack", 32) and ("attack", 256) in events[i + 1:]
+    else:
+        assert ("attack", 32) in events[i + 1:] and ("attack", 256) in events[i + 1:]
+
+
+def test_race_starts_inside_a_long_first_stage_after_the_wait(monkeypatch):
+    """A slow first stage does not hold the MILP back longer than ``portfolio_wait_attack``."""
+    events = []
+
+    def slow_attack(*a, stop=None, **k):  # 20 "PGD steps" of 10 ms, checking stop() before each
+        events.append(("attack", k.get("pgd_starts")))
+        for _ in range(20):
+            if stop is not None and stop():
+                break
+            events.append(("step",))
+            time.sleep(0.01)
+        return None
+
+    _decide_with_attack(monkeypatch, slow_attack, events, 0.05)
+    i = events.index(("race",))
+    first = events.index(("attack", 32))
+    steps_before = events[first + 1:i].count(("step",))
+    assert ("attack", 256) not in events[:i]
+    assert 1 <= steps_before < 20  # it waited, then started inside the first stage, not after it
+
+
+def test_a_race_that_gives_up_does_not_cut_the_root_attack_short(monkeypatch):
+    """Only a decision of the raced MILP ends the wide root attack; an UNKNOWN answer used to."""
+    from fearl.solvers import falsify as fz
+    from fearl.solvers import portfolio
+
+    class GaveUp:  # a race whose MILP answered at once without deciding
+        sliced, given, started = False, 0.0, time.perf_counter()
+        answer = (Status.UNKNOWN, None, "highs status kUnknown", {})
+        running = False
+
+        def poll(self, wait=0.0):
+            return self.answer
+
+        def resume(self):
+            pass
+
+        def cancel(self):
+            pass
+
+    steps = {}
+
+    def attack(*a, stop=None, **k):
+        n = 0
+        for _ in range(5):
+            if stop is not None and stop():
+                break
+            n += 1
+        steps[k.get("pgd_starts")] = n
+        return None
+
+    monkeypatch.setattr(fz, "falsify", attack)
+    monkeypatch.setattr(portfolio, "race", lambda *a, **k: GaveUp())
+    net, q = _wide(0, [0])
+    cfg = dict(QUIET, root_pgd_starts=256, root_pgd_steps=5, batch=4, portfolio_wait_attack=0.0)
+    bab.decide(net, q, config=cfg, deadline=time.perf_counter() + 30)
+    assert steps[32] == 5 and steps[256] == 5
