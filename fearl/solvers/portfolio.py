@@ -376,8 +376,10 @@ class MilpThread:
 
     def cancel(self) -> None:
         """Tell the MILP to stop (if still running); its thread ends on its own, at HiGHS's next check."""
-        if self.answer is None:
+        if self.answer is None and not self._stop.is_set():
             self._stop.set()
+            with _CANCELLED_LOCK:
+                _CANCELLED.append(self._thread)
 
     def join(self, timeout: float | None = None) -> bool:
         """Wait for the thread to end; ``True`` if it has."""
@@ -385,12 +387,24 @@ class MilpThread:
         return not self._thread.is_alive()
 
 
+_CANCELLED: list = []  # threads of cancelled races that may still be inside HiGHS
+_CANCELLED_LOCK = threading.Lock()
+
+
 def join_races(timeout: float = 1.0) -> None:
-    """Wait (up to ``timeout`` s in all) for cancelled raced MILP threads to end: call before forking."""
+    """Wait (up to ``timeout`` s in all) for cancelled raced MILP threads to end: call before forking.
+
+    Only cancelled races are waited for: another thread's decision racing its
+    own MILP right now is left alone.
+    """
     end = time.perf_counter() + timeout
-    for t in threading.enumerate():
-        if t.name == RACE_THREAD and t is not threading.current_thread():
+    with _CANCELLED_LOCK:
+        threads = list(_CANCELLED)
+    for t in threads:
+        if t is not threading.current_thread():
             t.join(max(0.0, end - time.perf_counter()))
+    with _CANCELLED_LOCK:
+        _CANCELLED[:] = [t for t in _CANCELLED if t.is_alive()]
 
 
 def race(net, query, cfg, deadline: float | None, layer_bounds=None, sliced: bool = False, nice: int = 0,

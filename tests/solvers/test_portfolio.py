@@ -507,3 +507,20 @@ def test_a_race_that_gives_up_does_not_cut_the_root_attack_short(monkeypatch):
     cfg = dict(QUIET, root_pgd_starts=256, root_pgd_steps=5, batch=4, portfolio_wait_attack=0.0)
     bab.decide(net, q, config=cfg, deadline=time.perf_counter() + 30)
     assert steps[32] == 5 and steps[256] == 5
+
+
+def test_a_new_race_does_not_wait_for_another_threads_live_race():
+    """join_races() waits for cancelled races only, not for one another decision is still running."""
+    from fearl.solvers.portfolio import join_races
+
+    net = Network.random([27, 32, 32, 3], 0)
+    q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+    live = MilpThread(net, q, MilpConfig(), time.perf_counter() + 60)  # takes far longer than 1 s
+    try:
+        t0 = time.perf_counter()
+        join_races(1.0)
+        assert time.perf_counter() - t0 < 0.5 and live.running
+    finally:
+        live.cancel()
+        join_races(2.0)
+    assert live.join(0.0)
