@@ -179,6 +179,11 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
                 race.give(owed)
         return _race_answer(net, query, race, 0.0, _fin(stats, t_start))
 
+    def race_due() -> bool:
+        """A race is wanted, has not started, the root is open and ``portfolio_after`` has passed."""
+        return (cfg.portfolio and race_box[0] is None and root_lbs is not None
+                and time.perf_counter() - t_start >= cfg.portfolio_after)
+
     def start_race(root_lbs) -> None:
         from fearl.solvers.portfolio import race
 
@@ -202,8 +207,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
     root_lbs = None  # neuron bounds of the root box (the raced MILP's big-M constants), once it is open
     while lo_s.shape[0]:
-        if (cfg.portfolio and race_box[0] is None and root_lbs is not None
-                and time.perf_counter() - t_start >= cfg.portfolio_after):
+        if race_due():
             start_race(root_lbs)
         got = raced()
         if got is not None:
@@ -277,8 +281,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
 
             def stop() -> bool:
                 if race_box[0] is None:
-                    if (cfg.portfolio and root_lbs is not None and time.perf_counter() >= due
-                            and time.perf_counter() - t_start >= cfg.portfolio_after):
+                    if time.perf_counter() >= due and race_due():
                         start_race(root_lbs)
                     return False
                 ans = race_box[0].poll()  # only a decision ends the attack, not the MILP giving up
@@ -292,8 +295,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
                               max_corners=starts, pgd_starts=starts, stop=stop)
                 if cex is not None or stop():
                     break
-                if (late and cfg.portfolio and race_box[0] is None
-                        and time.perf_counter() - t_start >= cfg.portfolio_after):
+                if late and race_due():
                     start_race(root_lbs)  # the cheap stage found nothing: now the MILP too
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:

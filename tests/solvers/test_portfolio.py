@@ -29,15 +29,19 @@ def _wide(seed, forbid):
     return net, Query(Box(-np.ones(6), np.ones(6)), UnsafeSet.from_forbidden_actions(forbid, 3))
 
 
+@pytest.mark.parametrize("engine", [MilpRace, MilpThread], ids=["process", "thread"])
 @pytest.mark.parametrize("seed", range(4))
-def test_race_answers_what_the_milp_answers(seed):
+def test_race_answers_what_the_milp_answers(seed, engine):
     net, q = _wide(seed, [seed % 3])
-    race = MilpRace(net, q, MilpConfig(), time.perf_counter() + 60)
+    race = engine(net, q, MilpConfig(), time.perf_counter() + 60)
     st, x, _, stats = race.poll(wait=60)
     assert st is milp.decide(net, q).status and st in (Status.HOLDS, Status.VIOLATED)
     if st is Status.VIOLATED:
         assert replay(net, q, x)[0] is not None
     assert not race.running and "milp_nodes" in stats
+    race.cancel()
+    if engine is MilpThread:
+        assert race.join(1.0)
 
 
 def test_cancel_kills_and_reaps_the_child():
@@ -306,19 +310,6 @@ def _race_threads():
 
     join_races(2.0)  # a cancelled race's thread ends at HiGHS's next check, not at cancel()
     return [t for t in threading.enumerate() if t.name == RACE_THREAD]
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_thread_race_answers_what_the_milp_answers(seed):
-    net, q = _wide(seed, [seed % 3])
-    race = MilpThread(net, q, MilpConfig(), time.perf_counter() + 60)
-    st, x, _, stats = race.poll(wait=60)
-    assert st is milp.decide(net, q).status and st in (Status.HOLDS, Status.VIOLATED)
-    if st is Status.VIOLATED:
-        assert replay(net, q, x)[0] is not None
-    assert not race.running and "milp_nodes" in stats
-    race.cancel()
-    assert race.join(1.0)
 
 
 def test_thread_race_cancel_stops_highs_at_once():
