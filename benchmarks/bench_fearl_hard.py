@@ -310,6 +310,10 @@ def main() -> None:
                 "exact_median_s": float(np.median(ex)) if on else None,
                 "peer_median_s": float(np.median(pe)) if on else None,
                 "median_ratio": round(float(np.median([a / b for a, b in zip(ex, pe)])), 3) if on else None}
+        # the goal: >= 90 % of the instances no peer decides (at 120 s: run with --timeout 120)
+        off = [r for r in rows if not any(r[p]["status"] in ("holds", "violated") for p in peers)]
+        summary["on_peer_undecided"] = {"of": len(off), "timeout_s": args.timeout,
+                                        "exact_decided": sum(r["exact"]["status"] in ("holds", "violated") for r in off)}
     print(summary)
     run.write(args.out, rows=rows, summary=summary, engines=engines)
 

@@ -1,14 +1,18 @@
-"""When `exact`'s raced MILP should start: `BabConfig.portfolio_wait_attack` on the FEARL-shaped family.
+"""How `exact` schedules its raced MILP: one `BabConfig` setting A/B'd on the FEARL-shaped family.
 
 Runs the 24 queries of ``bench_fearl_hard.py`` per seed, in this process, with
-the thread race (``portfolio_engine = "thread"``) and each wait in ``--waits``
-alternating per query (median of 3 runs for answers under 0.5 s), so every
-setting sees the same machine state.  Prints, per setting, the median time and
-the geometric mean of the per-query ratios to the first setting, over the
-queries every setting decides.
+the thread race (``portfolio_engine = "thread"``) and each value of ``--key``
+in ``--values`` alternating per query (median of 3 runs for answers under
+0.5 s), so every setting sees the same machine state.  Prints, per setting,
+the median time and the geometric mean of the per-query ratios to the first
+setting, over the queries every setting decides.
 
-Usage: python benchmarks/bench_race_start.py [--seeds 0 1 2] [--waits 0 0.01 10] [--timeout 8]
-Writes benchmarks/results/race_start.json.
+``--key`` is any numeric ``BabConfig`` field: ``portfolio_wait_attack``
+(default: when the race starts) writes ``results/race_start.json``, another
+key ``results/race_<key>.json``.
+
+Usage: python benchmarks/bench_race_start.py [--seeds 0 1 2] [--key portfolio_wait_attack]
+       [--values 0 0.01 10] [--timeout 8]
 """
 
 from __future__ import annotations
@@ -27,10 +31,28 @@ from fearl.solvers import bab
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--waits", type=float, nargs="+", default=[0.0, 0.01, 10.0])
+    ap.add_argument("--key", default="portfolio_wait_attack", help="a numeric BabConfig field")
+    ap.add_argument("--values", "--waits", dest="values", type=float, nargs="+", default=None,
+                    help="settings of --key (default for the wait: 0 0.01 10)")
     ap.add_argument("--timeout", type=float, default=8.0)
-    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "race_start.json")
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
+    from dataclasses import fields
+
+    from fearl.solvers.configs import BabConfig
+
+    kinds = {f.name: f.type for f in fields(BabConfig)}
+    if kinds.get(args.key) not in ("int", "float", "float | None"):
+        ap.error(f"--key must be a numeric BabConfig field, got {args.key!r}")
+    if args.values is None:
+        if args.key != "portfolio_wait_attack":
+            ap.error("--values is required with --key")
+        args.values = [0.0, 0.01, 10.0]
+    if kinds[args.key] == "int":
+        args.values = [int(v) for v in args.values]
+    if args.out is None:
+        name = "race_start.json" if args.key == "portfolio_wait_attack" else f"race_{args.key}.json"
+        args.out = Path(__file__).parent / "results" / name
     warm_up(["exact"])
     run = BenchRun("race_start", args)
     cells = [("generated", d_s, 8) for d_s in (2, 3, 11)] + [(m, *MODELS[m]) for m in MODELS]
@@ -42,8 +64,14 @@ def main() -> None:
                     net, q = instance(source, d_s, d_c, kind, seed, z_part=z_part)
                     row = {"seed": seed, "source": source, "d_s": d_s, "z": "part" if z_part else "full",
                            "kind": kind, "seconds": []}
-                    for w in args.waits:
-                        cfg = {"portfolio_engine": "thread", "portfolio_wait_attack": w}
+                    # the order of the settings turns per query: the one run second runs on warmer caches
+                    # (with a fixed order the second of two settings ran 0.94x on the queries the setting did not
+                    # change)
+                    secs = {}
+                    turn = len(rows) % len(args.values)
+                    for j in list(range(turn, len(args.values))) + list(range(turn)):
+                        w = args.values[j]
+                        cfg = {"portfolio_engine": "thread", args.key: w}
                         ts = []
                         for _ in range(3):
                             t0 = time.perf_counter()
@@ -52,18 +80,25 @@ def main() -> None:
                             if ts[-1] >= 0.5:
                                 break
                         decided = r.status.value in ("holds", "violated")
-                        row["seconds"].append(round(float(np.median(ts)), 4) if decided else None)
+                        secs[j] = round(float(np.median(ts)), 4) if decided else None
+                    row["seconds"] = [secs[j] for j in range(len(args.values))]
                     rows.append(row)
                     print(seed, source, d_s, row["z"], kind, row["seconds"], flush=True)
     ok = [r["seconds"] for r in rows if all(x is not None for x in r["seconds"])]
     summary = []
-    for j, w in enumerate(args.waits):
+    for j, w in enumerate(args.values):
         ratios = [o[j] / o[0] for o in ok]
-        summary.append({"wait_s": w, "median_s": round(float(np.median([o[j] for o in ok])), 4),
+        summary.append({"key": args.key, "value": w, "median_s": round(float(np.median([o[j] for o in ok])), 4),
                         "geomean_ratio": round(float(np.exp(np.mean(np.log(ratios)))), 3),
                         "faster_than_0.67x": sum(x < 0.67 for x in ratios),
                         "slower_than_1.5x": sum(x > 1.5 for x in ratios),
                         "max_ratio": round(max(ratios), 2), "of": len(ok)})
+        by = {}
+        for src in dict.fromkeys(r["source"] for r in rows):
+            rs = [r["seconds"] for r in rows if r["source"] == src and all(x is not None for x in r["seconds"])]
+            if rs:
+                by[src] = round(float(np.exp(np.mean(np.log([o[j] / o[0] for o in rs])))), 3)
+        summary[-1]["geomean_ratio_by_source"] = by
         print(summary[-1])
     run.write(args.out, rows=rows, summary=summary)
 
