@@ -76,6 +76,14 @@ class MilpConfig:
             below its ``small_matrix_value`` (1e-9) and cannot tell values near
             its tolerances from zero (a neuron with bounds +-5e-10 was measured
             "infeasible" on a violated query).
+        lp_tighten_above: before the MILP, tighten the bounds of the unstable
+            neurons of the second and later hidden layers by LP
+            (:mod:`fearl.solvers.lp_bounds`: rigorous lower and upper bounds
+            from the LP's duals, never HiGHS's optimum itself) when the model
+            would have more than this many binaries (-1: always, for tests;
+            a large number: never).  One LP pair per unstable neuron: ~1 ms
+            each on a 2x32 head, so not worth it on the small models that
+            HiGHS decides in milliseconds.
     """
 
     bounds: str = "crown"
@@ -88,8 +96,11 @@ class MilpConfig:
     recheck_timeout: float = 10.0
     trust_scale: float = 1e6
     trust_small: float = 1e-7
+    lp_tighten_above: int = 24
 
     def __post_init__(self) -> None:
+        if self.lp_tighten_above < -1:
+            raise ValueError("lp_tighten_above must be >= -1 (-1: always tighten)")
         if self.bounds not in ("crown", "ibp"):
             raise ValueError(f"bounds must be 'crown' or 'ibp', got {self.bounds!r}")
         if not (0 < self.mip_feasibility_tolerance < 1e-3 and 0 < self.primal_feasibility_tolerance < 1e-3):

@@ -38,40 +38,15 @@ import numpy as np
 
 from fearl.nn.network import Network
 from fearl.result import EXACT, NO_GUARANTEE, Result, Status
+from fearl.solvers.encoding import encode_network, new_highs, pass_model
 from fearl.solvers.query import Query
 from fearl.solvers.replay import replay
 
 _INF = np.inf
 
 
-def _new_highs():
-    """A raw HiGHS instance (the highspy.Highs wrapper adds per-instance callbacks we do not use)."""
-    import highspy
-
-    global _BANNER_DONE
-    if not _BANNER_DONE:  # HiGHS prints a banner on its first construction, before output_flag applies
-        import os
-        import sys
-
-        sys.stdout.flush()
-        saved = os.dup(1)
-        try:
-            with open(os.devnull, "w") as devnull:
-                os.dup2(devnull.fileno(), 1)
-                h = highspy._core._Highs()
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
-        _BANNER_DONE = True
-        return h
-    return highspy._core._Highs()
-
-
-_BANNER_DONE = False
-
-
 def _highs(cfg, time_limit: float | None, n_binaries: int = 0):
-    h = _new_highs()
+    h = new_highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", int(cfg.threads) if cfg is not None else 1)
     if cfg is not None:
@@ -82,131 +57,6 @@ def _highs(cfg, time_limit: float | None, n_binaries: int = 0):
     if time_limit is not None:
         h.setOptionValue("time_limit", max(float(time_limit), 1e-3))
     return h
-
-
-def _pass(h, cost, clo, cup, rlo, rup, rows, cols, vals, integer):
-    import highspy
-    import scipy.sparse as sp
-
-    ncol, nrow = len(clo), len(rlo)
-    M = sp.csc_matrix((vals, (rows, cols)), shape=(nrow, ncol))
-    M.sum_duplicates()
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = ncol, nrow
-    lp.col_cost_ = np.asarray(cost, dtype=np.float64)
-    lp.col_lower_ = np.asarray(clo, dtype=np.float64)
-    lp.col_upper_ = np.asarray(cup, dtype=np.float64)
-    lp.row_lower_ = np.asarray(rlo, dtype=np.float64)
-    lp.row_upper_ = np.asarray(rup, dtype=np.float64)
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-    lp.a_matrix_.start_ = M.indptr.astype(np.int32)
-    lp.a_matrix_.index_ = M.indices.astype(np.int32)
-    lp.a_matrix_.value_ = M.data.astype(np.float64)
-    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = ncol, nrow
-    if integer is not None and np.any(integer):
-        lp.integrality_ = [highspy.HighsVarType.kInteger if f else highspy.HighsVarType.kContinuous for f in integer]
-    h.passModel(lp)
-
-
-class _Builder:
-    """Accumulates a sparse model as COO triplets (vectorised per block)."""
-
-    def __init__(self) -> None:
-        self.clo: list[np.ndarray] = []
-        self.cup: list[np.ndarray] = []
-        self.cint: list[np.ndarray] = []
-        self.rlo: list[np.ndarray] = []
-        self.rup: list[np.ndarray] = []
-        self.r: list[np.ndarray] = []
-        self.c: list[np.ndarray] = []
-        self.v: list[np.ndarray] = []
-        self.ncol = 0
-        self.nrow = 0
-
-    def cols(self, lo, hi, integer: bool = False) -> np.ndarray:
-        lo = np.asarray(lo, dtype=np.float64)
-        idx = np.arange(self.ncol, self.ncol + lo.size)
-        self.clo.append(lo)
-        self.cup.append(np.asarray(hi, dtype=np.float64))
-        self.cint.append(np.full(lo.size, integer))
-        self.ncol += lo.size
-        return idx
-
-    def rows(self, n: int, lo, hi) -> np.ndarray:
-        idx = np.arange(self.nrow, self.nrow + n)
-        self.rlo.append(np.broadcast_to(np.asarray(lo, dtype=np.float64), (n,)).copy())
-        self.rup.append(np.broadcast_to(np.asarray(hi, dtype=np.float64), (n,)).copy())
-        self.nrow += n
-        return idx
-
-    def dense(self, rows: np.ndarray, cols: np.ndarray, M: np.ndarray) -> None:
-        """Add block ``M`` (len(rows) x len(cols)) at those rows/cols (zeros skipped)."""
-        if M.size == 0:
-            return
-        rr, cc = np.nonzero(M)
-        self.r.append(rows[rr])
-        self.c.append(cols[cc])
-        self.v.append(M[rr, cc])
-
-    def diag(self, rows: np.ndarray, cols: np.ndarray, vals) -> None:
-        vals = np.broadcast_to(np.asarray(vals, dtype=np.float64), rows.shape)
-        self.r.append(rows)
-        self.c.append(cols)
-        self.v.append(vals.copy())
-
-    def arrays(self):
-        cat = lambda xs, dt=np.float64: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dtype=dt)  # noqa: E731
-        return (
-            cat(self.clo), cat(self.cup), cat(self.rlo), cat(self.rup),
-            cat(self.r, np.int64), cat(self.c, np.int64), cat(self.v), cat(self.cint, bool),
-        )
-
-
-def encode_network(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds) -> tuple[_Builder, np.ndarray, np.ndarray, dict]:
-    """Big-M encoding of ``net`` on box ``[lo, hi]``.
-
-    Returns ``(builder, x_cols, last_cols, stats)`` where ``last_cols`` are the
-    columns of the last hidden layer's kept neurons (``x_cols`` for a net with
-    no hidden layer) and ``last_keep`` (in stats) their neuron indices.
-    """
-    bld = _Builder()
-    xc = bld.cols(lo, hi)
-    prev_cols, prev_keep = xc, np.arange(net.input_dim)
-    n_unstable = n_active = n_inactive = 0
-    for k in range(net.n_layers - 1):
-        W = net.weights[k][:, prev_keep]
-        bias = net.biases[k]
-        l, u = layer_bounds[k]
-        act = l >= 0.0
-        uns = (l < 0.0) & (u > 0.0)
-        n_active += int(act.sum())
-        n_unstable += int(uns.sum())
-        n_inactive += int((~act & ~uns).sum())
-        ia, iu = np.flatnonzero(act), np.flatnonzero(uns)
-        # active: h - W h_prev = b
-        ha = bld.cols(l[ia], u[ia])
-        ra = bld.rows(ia.size, bias[ia], bias[ia])
-        bld.diag(ra, ha, 1.0)
-        bld.dense(ra, prev_cols, -W[ia])
-        # unstable
-        hu = bld.cols(np.zeros(iu.size), u[iu])
-        du = bld.cols(np.zeros(iu.size), np.ones(iu.size), integer=True)
-        r1 = bld.rows(iu.size, bias[iu], _INF)  # h - W h_prev >= b
-        bld.diag(r1, hu, 1.0)
-        bld.dense(r1, prev_cols, -W[iu])
-        r2 = bld.rows(iu.size, -_INF, bias[iu] - l[iu])  # h - W h_prev - l d <= b - l
-        bld.diag(r2, hu, 1.0)
-        bld.dense(r2, prev_cols, -W[iu])
-        bld.diag(r2, du, -l[iu])
-        r3 = bld.rows(iu.size, -_INF, 0.0)  # h - u d <= 0
-        bld.diag(r3, hu, 1.0)
-        bld.diag(r3, du, -u[iu])
-        keep = np.concatenate([ia, iu])
-        cols = np.concatenate([ha, hu])
-        order = np.argsort(keep)
-        prev_keep, prev_cols = keep[order], cols[order]
-    stats = {"unstable": n_unstable, "active": n_active, "inactive": n_inactive, "last_keep": prev_keep}
-    return bld, xc, prev_cols, stats
 
 
 def _on_cancel(h, cancel) -> None:
@@ -246,7 +96,7 @@ def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_lim
         rlo = np.concatenate([rlo, np.full(A.shape[0], -_INF)])
         rup = np.concatenate([rup, b - A @ bL])
     h = _highs(cfg, time_limit, int(cint.sum()))
-    _pass(h, np.zeros(clo.size), clo, cup, rlo, rup, r, c, v, cint)
+    pass_model(h, np.zeros(clo.size), clo, cup, rlo, rup, r, c, v, cint)
     if cancel is not None:
         if cancel.is_set():
             return "cancelled", None, 0
@@ -306,7 +156,7 @@ def pattern_lp_witness(net: Network, query: Query, x0: np.ndarray, k: int, *, ti
     h = _highs(None, time_limit)
     cost = np.zeros(n + 1)
     cost[-1] = 1.0
-    _pass(h, cost, np.concatenate([box.lo, [-1e6]]), np.concatenate([box.hi, [1e6]]), rlo, rup, rr, cc, D[rr, cc], None)
+    pass_model(h, cost, np.concatenate([box.lo, [-1e6]]), np.concatenate([box.hi, [1e6]]), rlo, rup, rr, cc, D[rr, cc], None)
     h.run()
     if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
         return None
@@ -385,9 +235,19 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
     net, gap = without_tiny(net, cfg.trust_small, layer_bounds, lo, hi)
     if gap is not None:  # the encoding is of net' (tiny parameters zeroed): its own bounds
         layer_bounds = [(p[0], q[0]) for p, q in lb_fn(net, lo[None], hi[None])]
-    bld, xc, last_cols, st = encode_network(net, lo, hi, layer_bounds)
+    enc_bounds, tight = layer_bounds, None
+    n_bin = sum(int(np.sum((l < 0.0) & (u > 0.0))) for l, u in layer_bounds[:-1])
+    if net.n_layers > 2 and n_bin > cfg.lp_tighten_above and disjuncts:
+        # LP-tightened big-M constants (rigorous: lp_bounds.dual_bound); the margins and trust checks
+        # below keep using layer_bounds, the looser CROWN/IBP ones
+        from fearl.solvers.lp_bounds import tighten
+
+        enc_bounds, tight = tighten(net, lo, hi, layer_bounds, deadline=deadline, cancel=cancel)
+    bld, xc, last_cols, st = encode_network(net, lo, hi, enc_bounds)
     args = bld.arrays()
     stats = {"unstable": st["unstable"], "milps": 0, "milp_nodes": 0}
+    if tight is not None:
+        stats["lp_tighten"] = {k: v for k, v in tight.items()}
     if gap is not None:
         stats["tiny_parameters_zeroed"] = int(sum(int(np.sum(w != w2)) + int(np.sum(b != b2)) for w, w2, b, b2
                                                   in zip(true_net.weights, net.weights, true_net.biases, net.biases)))

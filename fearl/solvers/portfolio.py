@@ -44,6 +44,7 @@ there is no race in a process (a thread race needs no fork).
 
 from __future__ import annotations
 
+import atexit
 import os
 import pickle
 import select
@@ -332,6 +333,7 @@ class MilpThread:
 
     def __init__(self, net, query, cfg, deadline: float | None, layer_bounds=None) -> None:
         from fearl.solvers import milp
+        from fearl.solvers.encoding import new_highs
 
         self.started = time.perf_counter()
         self.answer: tuple | None = None
@@ -339,7 +341,7 @@ class MilpThread:
         self._done = threading.Event()
         self._out: list = []
         join_races()  # one raced MILP at a time: an earlier cancelled one may still be in its root node
-        milp._new_highs()  # HiGHS's one-time banner redirect touches fd 1: never from the thread
+        new_highs()  # HiGHS's one-time banner redirect touches fd 1: never from the thread
 
         def run() -> None:
             try:
@@ -353,6 +355,8 @@ class MilpThread:
 
         self._thread = threading.Thread(target=run, name=RACE_THREAD, daemon=True)
         self._thread.start()
+        with _CANCELLED_LOCK:
+            _LIVE[:] = [(t, e) for t, e in _LIVE if t.is_alive()] + [(self._thread, self._stop)]
 
     @property
     def running(self) -> bool:
@@ -389,6 +393,31 @@ class MilpThread:
 
 _CANCELLED: list = []  # threads of cancelled races that may still be inside HiGHS
 _CANCELLED_LOCK = threading.Lock()
+_LIVE: list = []  # (thread, stop event) of every race thread started and maybe still running
+
+
+def _stop_races_at_exit(timeout: float = 30.0) -> None:
+    """At interpreter exit: stop every race thread still in HiGHS and wait for it (atexit).
+
+    A daemon thread still inside HiGHS when Python finalises dies in the
+    MIP-interrupt callback, which then cannot take the GIL: the C++ runtime
+    aborts the process ("terminate called without an active exception",
+    exit status 134) after its work was done -- measured on VNN-COMP ACAS Xu
+    with ``exact``, whose last decision's cancelled race was still in its
+    root node.  atexit handlers run while daemon threads still can, and
+    HiGHS stops at its next check once the event is set.
+    """
+    end = time.perf_counter() + timeout
+    with _CANCELLED_LOCK:
+        live = list(_LIVE)
+    for _, stop in live:
+        stop.set()
+    for t, _ in live:
+        if t is not threading.current_thread():
+            t.join(max(0.0, end - time.perf_counter()))
+
+
+atexit.register(_stop_races_at_exit)
 
 
 def join_races(timeout: float = 1.0) -> None:

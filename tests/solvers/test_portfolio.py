@@ -515,3 +515,36 @@ def test_a_new_race_does_not_wait_for_another_threads_live_race():
         live.cancel()
         join_races(2.0)
     assert live.join(0.0)
+
+
+@pytest.mark.parametrize("cancel", [True, False], ids=["cancelled", "running"])
+def test_exit_while_a_race_thread_is_in_highs_does_not_abort(cancel):
+    """A process that ends while its raced MILP thread is still inside HiGHS exits cleanly.
+
+    Before, the daemon thread died in HiGHS's interrupt callback during interpreter shutdown and
+    the C++ runtime aborted the process (exit status 134, "terminate called without an active
+    exception") after its work was done: `fearl run-instances` on ACAS Xu with `exact`.
+    """
+    import subprocess
+    import sys
+
+    code = f"""
+import time, numpy as np
+from fearl.box import Box
+from fearl.nn.network import Network
+from fearl.solvers.configs import MilpConfig
+from fearl.solvers.portfolio import MilpThread
+from fearl.solvers.query import Query
+from fearl.spec.property import UnsafeSet
+net = Network.random([27, 64, 64, 3], 0)  # a MILP of ~128 binaries: seconds, so it is mid-solve at exit
+q = Query(Box(-np.ones(27), np.ones(27)), UnsafeSet.from_forbidden_actions([0, 1], 3))
+race = MilpThread(net, q, MilpConfig(lp_tighten_above=10**9), time.perf_counter() + 60)
+time.sleep(0.5)
+assert race.poll() is None, "the MILP must still be running for this test"
+if {cancel}:
+    race.cancel()
+print("done")
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
+    assert p.stdout.strip() == "done" and "terminate called" not in p.stderr
