@@ -43,6 +43,15 @@ _BANNER_DONE = False
 
 
 def pass_model(h, cost, clo, cup, rlo, rup, rows, cols, vals, integer):
+    """Give HiGHS instance ``h`` the model ``min cost.v`` s.t. ``rlo <= M v <= rup``, ``clo <= v <= cup``.
+
+    Args:
+        h: a raw HiGHS instance (:func:`new_highs`).
+        cost, clo, cup: ``(n,)`` per column.
+        rlo, rup: ``(m,)`` per row (``-inf`` / ``inf`` where absent).
+        rows, cols, vals: the COO triplets of ``M`` (duplicates summed).
+        integer: ``(n,)`` flags of the integer columns, or ``None`` (an LP).
+    """
     import highspy
     import scipy.sparse as sp
 
