@@ -198,16 +198,21 @@ def _settled(status: str, seconds: float, timeout: float) -> str:
     return "timeout" if seconds >= timeout else status
 
 
-def in_process(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float, float]:
-    """``(status, seconds, seconds)`` of one engine run here, the median of 3 runs if it answers in < 0.5 s."""
+def median_time(call, runs: int = 3):
+    """``(last answer, median seconds)`` of ``call()`` run here up to ``runs`` times (once it takes >= 0.5 s, no more)."""
     ts = []
-    for _ in range(3):
+    for _ in range(runs):
         t0 = time.perf_counter()
-        st = _run_engine(engine, net, q, timeout)
+        out = call()
         ts.append(time.perf_counter() - t0)
         if ts[-1] >= 0.5:
             break
-    dt = float(np.median(ts))
+    return out, float(np.median(ts))
+
+
+def in_process(engine: str, net: Network, q: Query, timeout: float) -> tuple[str, float, float]:
+    """``(status, seconds, seconds)`` of one engine run here, the median of 3 runs if it answers in < 0.5 s."""
+    st, dt = median_time(lambda: _run_engine(engine, net, q, timeout))
     return _settled(st, dt, timeout), dt, dt
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_fearl_hard import instance, warm_up
+from bench_fearl_hard import instance, median_time, warm_up
 from fearl.bench import BenchRun
 
 OFF, ON = 10**9, 24
@@ -50,18 +50,12 @@ def main() -> None:
                     net, q = instance("generated", d_s, 8, kind, seed, z_part=z_part)
                     got = {}
                     for name in (("off", "on") if len(rows) % 2 == 0 else ("on", "off")):
-                        ts = []
-                        for _ in range(1 if args.engine == "milp" else 3):
-                            t0 = time.perf_counter()
-                            r = decide(net, q, config=cfg(OFF if name == "off" else ON),
-                                       deadline=time.perf_counter() + args.timeout)
-                            ts.append(time.perf_counter() - t0)
-                            if ts[-1] >= 0.5:
-                                break
+                        r, dt = median_time(lambda: decide(net, q, config=cfg(OFF if name == "off" else ON),
+                                                           deadline=time.perf_counter() + args.timeout),
+                                            runs=1 if args.engine == "milp" else 3)
                         # the MILP's own LP time (exact's raced MILP does not report it)
                         tight = r.stats.get("lp_tighten") or {}
-                        got[name] = {"status": r.status.value, "seconds": round(float(np.median(ts)), 4),
-                                     "tighten_s": tight.get("seconds")}
+                        got[name] = {"status": r.status.value, "seconds": round(dt, 4), "tighten_s": tight.get("seconds")}
                     rows.append({"seed": seed, "d_s": d_s, "z": "part" if z_part else "full", "kind": kind, **got})
                     print(seed, d_s, rows[-1]["z"], kind, got["off"], got["on"], flush=True)
     dec = lambda r, k: r[k]["status"] in ("holds", "violated")  # noqa: E731

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_fearl_hard import MODELS, instance, warm_up
+from bench_fearl_hard import MODELS, instance, median_time, warm_up
 from fearl.bench import BenchRun
 from fearl.solvers import bab
 
@@ -72,15 +72,10 @@ def main() -> None:
                     for j in list(range(turn, len(args.values))) + list(range(turn)):
                         w = args.values[j]
                         cfg = {"portfolio_engine": "thread", args.key: w}
-                        ts = []
-                        for _ in range(3):
-                            t0 = time.perf_counter()
-                            r = bab.decide(net, q, deadline=time.perf_counter() + args.timeout, config=cfg)
-                            ts.append(time.perf_counter() - t0)
-                            if ts[-1] >= 0.5:
-                                break
+                        r, dt = median_time(lambda: bab.decide(net, q, deadline=time.perf_counter() + args.timeout,
+                                                               config=cfg))
                         decided = r.status.value in ("holds", "violated")
-                        secs[j] = round(float(np.median(ts)), 4) if decided else None
+                        secs[j] = round(dt, 4) if decided else None
                     row["seconds"] = [secs[j] for j in range(len(args.values))]
                     rows.append(row)
                     print(seed, source, d_s, row["z"], kind, row["seconds"], flush=True)

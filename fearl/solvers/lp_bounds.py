@@ -35,9 +35,7 @@ import time
 import numpy as np
 
 from fearl.nn.network import Network
-
-_U = np.finfo(np.float64).eps / 2.0
-_ROUND_REL = 1e-11
+from fearl.solvers.numerics import rel_allowance
 
 
 def dual_bound(c: np.ndarray, const: float, clo, cup, rlo, rup, A, y, absA=None) -> float:
@@ -73,8 +71,7 @@ def dual_bound(c: np.ndarray, const: float, clo, cup, rlo, rup, A, y, absA=None)
     mag = np.maximum(np.abs(clo), np.abs(cup))
     # S bounds the absolute values of every product summed (r's entries included)
     S = float(((np.abs(c) + absAt_y) * mag).sum() + np.abs(side).sum() + abs(const))
-    n_terms = A.shape[0] + A.shape[1] + 2
-    return lb - max(_ROUND_REL, 8.0 * n_terms * _U) * (1.0 + S)
+    return lb - rel_allowance(A.shape[0] + A.shape[1]) * (1.0 + S)
 
 
 def tighten(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds, *, deadline: float | None = None,
@@ -111,7 +108,7 @@ def tighten(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds, *, deadl
         if targets.size == 0:
             continue
         sub = Network(net.weights[: k + 1], net.biases[: k + 1], name=net.name)
-        bld, _xc, last_cols, st = encode_network(sub, lo, hi, out[:k] + [out[k]])
+        bld, _xc, last_cols, st = encode_network(sub, lo, hi, out[:k])
         clo, cup, rlo, rup, r, c, v, _cint = bld.arrays()
         A = sp.csr_matrix((v, (r, c)), shape=(rlo.size, clo.size))
         A.sum_duplicates()
@@ -125,6 +122,7 @@ def tighten(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds, *, deadl
         pass_model(h, np.zeros(clo.size), clo, cup, rlo, rup, r, c, v, None)
         W = net.weights[k][:, st["last_keep"]]
         idx = last_cols.astype(np.int32)
+        every_col = np.arange(clo.size, dtype=np.int32)
         for j in targets:
             for sense in (1.0, -1.0):  # 1: lower bound of z_j; -1: upper bound (as -min(-z_j))
                 if stats["lps"] >= max_lps or (cancel is not None and cancel.is_set()) or \
@@ -133,7 +131,7 @@ def tighten(net: Network, lo: np.ndarray, hi: np.ndarray, layer_bounds, *, deadl
                     return out, stats
                 cost = np.zeros(clo.size)
                 cost[idx] = sense * W[j]
-                h.changeColsCost(int(clo.size), np.arange(clo.size, dtype=np.int32), cost)
+                h.changeColsCost(int(clo.size), every_col, cost)
                 if deadline is not None:
                     h.setOptionValue("time_limit", max(1e-3, deadline - time.perf_counter()))
                 h.run()

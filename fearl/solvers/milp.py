@@ -247,7 +247,7 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
     args = bld.arrays()
     stats = {"unstable": st["unstable"], "milps": 0, "milp_nodes": 0}
     if tight is not None:
-        stats["lp_tighten"] = {k: v for k, v in tight.items()}
+        stats["lp_tighten"] = tight
     if gap is not None:
         stats["tiny_parameters_zeroed"] = int(sum(int(np.sum(w != w2)) + int(np.sum(b != b2)) for w, w2, b, b2
                                                   in zip(true_net.weights, net.weights, true_net.biases, net.biases)))

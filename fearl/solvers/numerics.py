@@ -33,6 +33,11 @@ def round_rel(net: Network) -> float:
     round-off of computing the allowance itself.
     """
     n = max(max(w.shape[1], w.shape[0]) for w in net.weights)
+    return rel_allowance(n)
+
+
+def rel_allowance(n: int) -> float:
+    """``max(1e-11, 8 (n + 4) u)``: the relative round-off allowance of a float64 sum of ``n`` products."""
     return max(1e-11, 8.0 * (n + 4) * _U)
 
 
