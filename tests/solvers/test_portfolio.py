@@ -179,8 +179,15 @@ def test_unsliced_child_runs_beside_the_search():
 
 
 @pytest.mark.parametrize("share", [0.25, None])
-def test_sliced_or_side_by_side_race_still_wins(share):
-    net, q = _wide(0, [0])  # the search needs ~5000 nodes (seconds); the MILP < 1 s
+def test_sliced_or_side_by_side_race_still_wins(share, monkeypatch):
+    net, q = _wide(0, [0])  # the search needs ~5000 nodes; the MILP ~0.6 s
+    slow = bd._margins_chunk
+
+    def slower(*a, **k):  # 10 ms more per level: the search alone takes >= 12 s, so even a MILP
+        time.sleep(0.01)  # given a quarter of the time answers first (alone the search took 1.8 s,
+        return slow(*a, **k)  # against 4 x 0.6 s for a quarter-share MILP: the race was a coin toss)
+
+    monkeypatch.setattr(bd, "_margins_chunk", slower)
     r = bab.decide(net, q, config=dict(QUIET, batch=4, portfolio_share=share), deadline=time.perf_counter() + 30)
     want = milp.decide(net, q).status
     assert r.status is want and r.stats["winner"] == "milp" and r.stats["race_sliced"] is (share is not None)
