@@ -152,7 +152,7 @@ def head(
 @app.command("sft")
 @handle_errors
 def sft(
-    env: str = typer.Argument(..., help="indoor or outdoor"),
+    env: str = typer.Argument(..., help="indoor, outdoor or playground"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML with SFTConfig fields"),
     out: Path = typer.Option(..., "--out", help="output folder (module_c/, module_s.onnx, model_card.md, ...)"),
     seed: Optional[int] = typer.Option(None, "--seed", help="overrides the config's seed"),

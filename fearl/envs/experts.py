@@ -64,21 +64,57 @@ class PlaygroundExpert:
         trained on the whole set is not penalised for the expert's arbitrary
         tie-break.  Always contains :meth:`act`'s action.
         """
-        from fearl.envs import playground as pg
-
         e = _unwrap(env)
         st = e.privileged_state()
-        key = (id(e), st["goal"], st["goals"].tobytes(), st["obstacles"].tobytes(),
-               int(st["pos"][0]) % pg.STEP, int(st["pos"][1]) % pg.STEP)  # fmt: skip
-        state = (key, int(st["pos"][0]), int(st["pos"][1]))
+        state = (id(e), int(st["pos"][0]), int(st["pos"][1]), st["goal"], st["goals"].tobytes(),
+                 st["obstacles"].tobytes())
         if self._last[0] == state:
             return self._last[1].copy()
+        ok, d_of, _ = self.move_values(st, e.safety_spec, e.monitor, layout_key=id(e))
+        if ok.any():
+            best = ok & (d_of == d_of[ok].min())
+        else:  # boxed in: any action the spec allows (the episode ends anyway)
+            forbidden = e.monitor.forbidden(self._s(st))
+            best = np.array([a not in forbidden for a in range(4)])
+            if not best.any():
+                raise EnvError(f"the playground spec forbids every action at s = {self._s(st).tolist()}")
+        self._last = (state, best)
+        return best.copy()
+
+    @staticmethod
+    def _s(st: dict) -> np.ndarray:
+        from fearl.envs import playground as pg
+
+        return np.array([int(st["pos"][0]) / pg.ARENA, int(st["pos"][1]) / pg.ARENA])
+
+    def move_values(self, st: dict, spec, monitor, *, layout_key=None) -> tuple[np.ndarray, np.ndarray, float]:
+        """The lattice potential around a (possibly estimated) state.
+
+        Args:
+            st: ``pos`` (2,) integer px, ``goals`` (k, 2) px, ``goal`` (index into ``goals``),
+                ``obstacles`` (n, 4) ``(x0, y0, x1, y1)`` px: :meth:`PlaygroundEnv.privileged_state`'s
+                layout, or a Module C's own estimate of it (:mod:`fearl.policy.playground_plan`);
+                optional ``reach``: the centre distance (px) at which the goal counts as reached
+                (default the env's 90 px).
+            spec: the safety spec whose forbidden moves the path never takes.
+            monitor: a :class:`~fearl.envs.spec_monitor.SpecMonitor` of ``spec``.
+            layout_key: part of the cache key (the env's identity; ``None`` for estimates).
+
+        Returns:
+            ``(ok (4,) bool, potential after each move (4,), potential here)``: ``ok[a]`` when
+            move ``a`` is allowed by the spec, stays in the arena and hits no obstacle; the
+            potential is ``inf`` where ``ok`` is false or the goal is unreachable.  The field is
+            planned once per layout (a few ms) and cached.
+        """
+        from fearl.envs import playground as pg
+
+        key = (layout_key, st["goal"], st.get("reach"), np.asarray(st["goals"]).tobytes(), np.asarray(st["obstacles"]).tobytes(),
+               int(st["pos"][0]) % pg.STEP, int(st["pos"][1]) % pg.STEP)  # fmt: skip
         if key != self._key:
-            self._plan(e, st)
+            self._plan(spec, st)
             self._key = key
-        x, y = state[1], state[2]
-        s = np.array([x / pg.ARENA, y / pg.ARENA])
-        forbidden = e.monitor.forbidden(s)
+        x, y = int(st["pos"][0]), int(st["pos"][1])
+        forbidden = monitor.forbidden(self._s(st))
         d_of = np.full(4, math.inf)
         ok = np.zeros(4, dtype=bool)
         for a in range(4):
@@ -88,20 +124,13 @@ class PlaygroundExpert:
             if any(pg.disc_hits_rect(nx, ny, pg.AGENT_RADIUS, o) for o in st["obstacles"]):
                 continue
             ok[a], d_of[a] = True, self._lookup(nx, ny)
-        if ok.any():
-            best = ok & (d_of == d_of[ok].min())
-        else:  # boxed in: any action the spec allows (the episode ends anyway)
-            best = np.array([a not in forbidden for a in range(4)])
-            if not best.any():
-                raise EnvError(f"the playground spec forbids every action at s = {s.tolist()}")
-        self._last = (state, best)
-        return best.copy()
+        return ok, d_of, self._lookup(x, y)
 
     def _lookup(self, x: int, y: int) -> float:
         i, j = (x - self._ox) // 10, (y - self._oy) // 10
         return float(self._dist[i, j])
 
-    def _plan(self, e, st) -> None:
+    def _plan(self, spec, st) -> None:
         from fearl.envs import playground as pg
 
         step = pg.STEP
@@ -110,11 +139,12 @@ class PlaygroundExpert:
         ys = np.arange(oy, pg.ARENA + 1, step)
         X, Y = np.meshgrid(xs, ys, indexing="ij")
         gx, gy = st["goals"][st["goal"]]
-        near_goal = (X - gx) ** 2 + (Y - gy) ** 2 <= (pg.AGENT_RADIUS + pg.GOAL_RADIUS) ** 2
+        reach = float(st.get("reach", pg.AGENT_RADIUS + pg.GOAL_RADIUS))  # centre distance that counts as arrived
+        near_goal = (X - gx) ** 2 + (Y - gy) ** 2 <= reach**2
         # forbidden[a]: the spec forbids action a at the node (same boxes as SpecMonitor.active, vectorised)
         S = np.stack([X / pg.ARENA, Y / pg.ARENA], axis=-1)
         forbidden = np.zeros((4,) + X.shape, dtype=bool)
-        for prop in e.safety_spec.properties:
+        for prop in spec.properties:
             acts = prop.unsafe.forbidden_actions
             if acts is None:
                 continue

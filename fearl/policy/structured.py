@@ -33,6 +33,13 @@ position estimates (:class:`fearl.policy.waypoint.WaypointPlanner`, not learned)
 
     z[9:12] = [ tanh(forward / 0.5), tanh(leftward / 0.5) (R(-psi) (w - q), metres) ;
                 atan2(leftward, forward) / pi ]
+``layout = "playground_plan"`` (``d_c = 4``, ``specs/playground_plan.spec``; FEARL's) regresses the
+three Playground goal centres and plans on the layout read off the image
+(:class:`fearl.policy.playground_plan.PlaygroundPlanner`, not learned) from the goal estimate
+``sum_k p_k c_k`` and the agent position ``s``::
+
+    z = [ gain per move Right, Left, Up, Down (4: +1 down the planned potential, 0 level, -1 up or blocked) ]
+
 The one-hot part is a softmax (values in ``[0, 1]``, so inside the spec's
 context box); the regressed part is tanh-bounded.  The language model is a
 BERT-family encoder with LoRA (:mod:`fearl.policy.text`, :mod:`fearl.policy.lora`),
@@ -81,6 +88,8 @@ class Layout:
         z_layout: the layout in words (written into ``module_c.json``).
         z_clip: ``z`` is clipped to ``[-z_clip, z_clip]``, so a spec may declare that smaller
             context box soundly (``None``: no clip, ``z`` in ``[-1, 1]``).
+        points: the labels are ``(x, y)`` pairs of points in the image, ``[-1, 1]`` across it with
+            ``y`` up (row 0 = ``y = 1``), so ``vision_head = "keypoints"`` may regress them.
     """
 
     env: str
@@ -88,6 +97,7 @@ class Layout:
     d_c: int
     z_layout: str
     z_clip: float | None = None
+    points: bool = False
 
 
 LAYOUTS = {
@@ -100,9 +110,21 @@ LAYOUTS = {
     # targets are drawn in [3, 13]^2 m (fearl.envs.outdoor), i.e. [-0.625, 0.625]^2 in z's units x/8 - 1
     "outdoor_target": Layout("outdoor", 6, 2, "instructed target centre = clip(sum_k softmax_k * tanh centre_k, "
                                                "-0.625, 0.625): x/8-1, y/8-1 (2)", z_clip=0.625),
+    # Playground: the vision head regresses the three goal centres (2 x / 1048 - 1, 2 y / 1048 - 1)
+    "playground_plan": Layout("playground", 6, 4, "Module C's own plan from its goal estimate (snapped to a disc "
+                                                  "seen in the image) over the obstacles read off the image: per "
+                                                  "move Right, Left, Up, Down +1 down the planned potential / 0 "
+                                                  "level / -1 up or blocked (4)",
+                              points=True),
     "outdoor": Layout("outdoor", 6, 11, "softmax target (3) | tanh: target centres x/8-1, y/8-1 (6) | "
                              "instructed target centre = sum_k softmax_k * centre_k (2)"),
 }
+
+
+def _uint8_hwc(images: torch.Tensor) -> torch.Tensor:
+    """``(B, H, W, 3)`` uint8 from uint8 or ``[0, 1]`` float images, channels last or first."""
+    imgs = images if images.dtype == torch.uint8 else (images.clamp(0, 1) * 255).round().to(torch.uint8)
+    return imgs if imgs.shape[-1] == 3 else imgs.permute(0, 2, 3, 1)
 
 
 def _vision_default() -> VisionConfig:
@@ -122,8 +144,14 @@ class StructuredCConfig:
             ``(cos yaw, sin yaw)``, read out as ``atan2(sin, cos) / pi``).  Either way
             ``z[11] = yaw / pi``; ``cos_sin`` has no jump at ``yaw = +-pi``, where ``angle``'s
             target flips from -1 to 1.
+        vision_head: ``"linear"`` (a linear map of the ViT's feature, then tanh) or ``"keypoints"``
+            (layouts whose labels are image points, with ``[module_c.vision] readout = "tokens"``: per
+            point a softmax over the patch tokens weighs the patch centres plus a learned offset of at
+            most half a patch, a spatial soft-argmax).  On Playground's three goal centres the linear
+            head stayed at the label variance (290 px mean error after 6 epochs of 6,000 views, both
+            readouts) where the keypoint head reached 5-11 px in 1-4 epochs.
         layout: ``"indoor"`` (``d_c = 12``), ``"indoor_bearing"`` or ``"indoor_waypoint"``
-            (``d_c = 12``, same labels) or
+            (``d_c = 12``, same labels) or ``"playground_plan"`` (``d_c = 4``) or
             ``"outdoor"`` (``d_c = 11``) or ``"outdoor_target"`` (``d_c = 2``, same labels): see the
             module docstring.
     """
@@ -133,9 +161,18 @@ class StructuredCConfig:
     lora: LoRASettings = field(default_factory=LoRASettings)
     yaw: str = "angle"
     layout: str = "indoor"
+    vision_head: str = "linear"
 
     def __post_init__(self) -> None:
         problems = []
+        if self.vision_head not in ("linear", "keypoints"):
+            problems.append(f"vision_head must be 'linear' or 'keypoints', got {self.vision_head!r}")
+        elif self.vision_head == "keypoints":
+            if self.layout in LAYOUTS and not LAYOUTS[self.layout].points:
+                problems.append(f"vision_head 'keypoints' needs a layout whose labels are image points "
+                                f"({sorted(k for k, v in LAYOUTS.items() if v.points)}), got {self.layout!r}")
+            if self.vision.readout != "tokens" or self.vision.ego:
+                problems.append("vision_head 'keypoints' needs [module_c.vision] readout = 'tokens' and no ego view")
         if self.yaw not in ("angle", "cos_sin"):
             problems.append(f"yaw must be 'angle' or 'cos_sin', got {self.yaw!r}")
         if self.layout not in LAYOUTS:
@@ -167,13 +204,23 @@ class StructuredModuleC(nn.Module):
         self.text = TextEncoder(cfg.text)
         self.text_head = nn.Linear(self.text.dim, N_GOALS)
         self.vision = VisionEncoder(cfg.vision, 1)
-        self.vision_head = nn.Linear(self.vision.dim, self.n_labels + (cfg.yaw == "cos_sin"))
+        if cfg.vision_head == "keypoints":
+            width = self.vision.dim // self.vision.patches
+            self.vision_head = nn.Linear(width, self.n_labels // 2)  # per point: a logit per patch token
+            self.vision_offset = nn.Linear(width, self.n_labels)  # per point and token: (dx, dy) in half patches
+        else:
+            self.vision_head = nn.Linear(self.vision.dim, self.n_labels + (cfg.yaw == "cos_sin"))
         self.lora_params = 0
         self.has_lora = False
-        self._planner = None  # indoor_waypoint: built on first use (holds a cache, no weights)
+        self._planner = None  # indoor_waypoint / playground_plan: built on first use (holds a cache, no weights)
         if lora:
             self.lora_params = add_lora(self.text.model, r=cfg.lora.r, alpha=cfg.lora.alpha, dropout=cfg.lora.dropout)
             self.has_lora = True
+
+    def vision_parameters(self) -> list[nn.Parameter]:
+        """The parameters the vision SFT trains (the ViT and its label head)."""
+        extra = list(self.vision_offset.parameters()) if self.cfg.vision_head == "keypoints" else []
+        return list(self.vision.parameters()) + list(self.vision_head.parameters()) + extra
 
     def goal_logits(self, texts: Sequence[str]) -> torch.Tensor:
         """Goal-index logits ``(B, 3)`` of the instructions."""
@@ -182,7 +229,23 @@ class StructuredModuleC(nn.Module):
     def _label_outputs(self, images: torch.Tensor) -> torch.Tensor:
         """The vision head's tanh outputs ``(B, n_labels)``, one more with ``yaw = "cos_sin"``."""
         cond = torch.zeros(images.shape[0], 1)
-        return torch.tanh(self.vision_head(self.vision(images, cond)))
+        h = self.vision(images, cond)
+        if self.cfg.vision_head == "linear":
+            return torch.tanh(self.vision_head(h))
+        return self._keypoints(h.reshape(h.shape[0], self.vision.patches, -1))
+
+    def _keypoints(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Spatial soft-argmax: ``(B, T, W)`` patch tokens -> ``(B, 2K)`` points ``(x, y)`` in ``[-1, 1]``."""
+        b, t, _ = tokens.shape
+        n = int(round(math.sqrt(t)))
+        c = (torch.arange(n, dtype=tokens.dtype) + 0.5) * (2.0 / n)
+        cx = (c - 1.0)[None, :].expand(n, n).reshape(-1)  # patch centres, x right
+        cy = (1.0 - c)[:, None].expand(n, n).reshape(-1)  # y up: row 0 is the top
+        w = torch.softmax(self.vision_head(tokens), dim=1)  # (B, T, K)
+        off = torch.tanh(self.vision_offset(tokens)).reshape(b, t, -1, 2) / n  # at most half a patch
+        x = (w * (cx[None, :, None] + off[..., 0])).sum(1)
+        y = (w * (cy[None, :, None] + off[..., 1])).sum(1)
+        return torch.stack([x, y], dim=-1).reshape(b, -1).clamp(-1.0, 1.0)
 
     def labels(self, images: torch.Tensor) -> torch.Tensor:
         """Image labels ``(B, n_labels)`` in ``[-1, 1]`` (indoor: goal centres / 3, robot position / 3,
@@ -204,7 +267,8 @@ class StructuredModuleC(nn.Module):
         return nn.functional.mse_loss(o, target)
 
     def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
-        """``z`` ``(B, d_c)`` (``s`` is read by ``indoor_waypoint`` only, to localise on the image's map)."""
+        """``z`` ``(B, d_c)`` (``s`` is read by ``indoor_waypoint``, to localise on the image's map, and by
+        ``playground_plan``, to plan from the agent's position)."""
         z = self._readout(torch.softmax(self.goal_logits(texts), dim=1), self.labels(images), images, s)
         clip = LAYOUTS[self.cfg.layout].z_clip
         return z if clip is None else z.clamp(-clip, clip)
@@ -217,6 +281,8 @@ class StructuredModuleC(nn.Module):
         goal = (p[:, :, None] * c[:, : 2 * N_GOALS].reshape(-1, N_GOALS, 2)).sum(1)
         if self.cfg.layout == "outdoor":
             return torch.cat([p, c, goal], dim=1)
+        if self.cfg.layout == "playground_plan":
+            return self._plan(images, s, goal)
         if self.cfg.layout == "outdoor_target":
             return goal
         q, yaw, scale = c[:, 6:8], c[:, 8] * math.pi, 1.0
@@ -229,6 +295,23 @@ class StructuredModuleC(nn.Module):
         rel = torch.stack([torch.tanh(scale * fwd), torch.tanh(scale * left), torch.atan2(left, fwd) / math.pi], dim=1)
         return torch.cat([p, c[:, :6], rel], dim=1)
 
+    def _plan(self, images: torch.Tensor, s: torch.Tensor | None, goal: torch.Tensor) -> torch.Tensor:
+        """``z`` ``(B, 4)`` of :class:`fearl.policy.playground_plan.PlaygroundPlanner` from the goal
+        estimate ``goal`` (labels' units ``2 p / 1048 - 1``) and the agent position ``s`` (``p / 1048``).
+        Not differentiable (no gradient flows through the plan)."""
+        from fearl.envs.playground import ARENA
+        from fearl.policy.playground_plan import PlaygroundPlanner
+
+        if s is None:
+            raise ConfigError("layout 'playground_plan' needs the safety vector s: call module_c(images, texts, s)")
+        if self._planner is None:
+            self._planner = PlaygroundPlanner()
+        imgs = _uint8_hwc(images)
+        g = (goal.detach().double().numpy() + 1.0) * (ARENA / 2.0)
+        pos = s.detach().double().numpy() * ARENA
+        z = [self._planner.context(im, g[b], pos[b]) for b, im in enumerate(imgs.numpy())]
+        return torch.tensor(np.stack(z), dtype=goal.dtype)
+
     def _waypoints(self, images: torch.Tensor, s: torch.Tensor | None, goal: torch.Tensor, pose: torch.Tensor):
         """``(waypoints (B, 2), positions (B, 2), yaws (B,))`` of the planner
         (:class:`fearl.policy.waypoint.WaypointPlanner`), positions and waypoints in the labels' units
@@ -240,9 +323,7 @@ class StructuredModuleC(nn.Module):
             raise ConfigError("layout 'indoor_waypoint' needs the LiDAR s: call module_c(images, texts, s)")
         if self._planner is None:
             self._planner = WaypointPlanner()
-        imgs = images if images.dtype == torch.uint8 else (images.clamp(0, 1) * 255).round().to(torch.uint8)
-        if imgs.shape[-1] != 3:  # (B, 3, H, W) -> (B, H, W, 3)
-            imgs = imgs.permute(0, 2, 3, 1)
+        imgs = _uint8_hwc(images)
         g = goal.detach().double().numpy() * 3.0
         pz = pose.detach().double().numpy() * np.array([3.0, 3.0, math.pi])
         sn = s.detach().double().numpy()

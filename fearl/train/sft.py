@@ -44,7 +44,7 @@ from fearl.train.imitation import ImitationConfig
 from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 from fearl.train.teacher import TeacherConfig
 
-SFT_ENVS = ("indoor", "outdoor")  # envs with a structured Module C layout (fearl.policy.structured.LAYOUTS)
+SFT_ENVS = ("indoor", "outdoor", "playground")  # envs with a structured Module C layout (fearl.policy.structured.LAYOUTS)
 LABELLERS = ("expert", "teacher")
 TEXT_VOCABULARIES = ("base", "synonyms")
 
@@ -136,7 +136,8 @@ class SFTConfig:
             expert and the student rarely visit those regions (Outdoor's 2 m wall bands lie
             outside the start / target region), so without them the head's behaviour there is
             unconstrained extrapolation, which is exactly what the verifier quantifies over.
-            Needs an env whose ``s`` is its pose (Outdoor: ``reset(options={"pose": ...})``).
+            Needs an env whose ``s`` is its pose (Outdoor: ``reset(options={"pose": ...})``; Playground:
+            ``s`` is the agent's position, ``reset(options={"start": ...})``).
         ppo: PPO on the frozen C (``total_timesteps = 0`` skips it).
         certified: the CROWN-IBP settings.
         pi: Module S widths.
@@ -214,11 +215,18 @@ def text_split(held_out: tuple[int, ...], env: str = "indoor",
     :data:`~fearl.envs.prompts.COLOR_SYNONYMS` (templates that name no colour once); held-out
     templates stay held out whatever word fills them.
     """
-    from fearl.envs.prompts import GOAL_COLORS, instructions
+    from fearl.envs.prompts import GOAL_COLORS, PLAYGROUND_PROMPTS, instructions
 
     if vocabulary not in TEXT_VOCABULARIES:
         raise ConfigError(f"vocabulary must be one of {TEXT_VOCABULARIES}, got {vocabulary!r}")
     train, test = [], []
+    if env == "playground":  # the paper's 30 prompts, verbatim: "template" k is each goal's k-th prompt
+        if vocabulary != "base":
+            raise ConfigError("playground's prompts are the paper's, verbatim: vocabulary must be 'base'")
+        for g, prompts in enumerate(PLAYGROUND_PROMPTS):
+            for k, t in enumerate(prompts):
+                (test if k in held_out else train).append((t, g))
+        return train, test
     for k in range(len(instructions(env, 0))):
         for g in range(len(GOAL_COLORS)):
             texts = instructions(env, g, colors=vocabulary, template=k)  # the vocabularies are its colour modes
@@ -299,9 +307,16 @@ def collect_views(env, layouts: int, per_layout: int, seed0: int, rng: np.random
 
 def label_errors(pred: np.ndarray, target: np.ndarray, env: str = "indoor") -> dict:
     """Held-out errors: goal-centre error in metres (Outdoor also its 90th percentile; Indoor also the
-    position error in metres and the circular yaw error in degrees)."""
+    position error in metres and the circular yaw error in degrees; Playground in px, with its 90th
+    percentile)."""
     from fearl.envs.indoor_world import ARENA_HALF
     from fearl.envs.outdoor import SIZE
+    from fearl.envs.playground import ARENA
+
+    if env == "playground":
+        goal = np.linalg.norm((pred[:, :6] - target[:, :6]).reshape(-1, 3, 2) * (ARENA / 2), axis=2)
+        return {"goal_centre_error_px": float(goal.mean()), "goal_centre_error_p90_px": float(np.quantile(goal, 0.9)),
+                "mse": float(np.mean((pred - target) ** 2))}
 
     scale = SIZE / 2 if env == "outdoor" else ARENA_HALF  # metres per label unit
     goal = np.linalg.norm((pred[:, :6] - target[:, :6]).reshape(-1, 3, 2) * scale, axis=2)
@@ -326,7 +341,7 @@ def sft_vision(module_c, env, cfg: VisionSFT, *, name: str, g, rng, log: Callabl
     img, lab = collect_views(env, cfg.layouts, cfg.states_per_layout, STATE_SEED0, rng, module_c.n_labels, cfg.poses)
     vimg, vlab = collect_views(env, cfg.val_layouts, cfg.states_per_layout, VAL_SEED0, rng, module_c.n_labels,
                                cfg.poses)
-    params = list(module_c.vision.parameters()) + list(module_c.vision_head.parameters())
+    params = module_c.vision_parameters()
     opt = torch.optim.Adam(params, lr=cfg.lr)
     n = len(lab)
     module_c.vision.train()
@@ -371,8 +386,9 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         raise ConfigError(f"fearl train sft supports {SFT_ENVS} (the structured Module C), got {env!r}")
     if cfg.module_c_from is None and LAYOUTS[cfg.module_c.layout].env != env:
         raise ConfigError(f"fearl train sft {env}: set [module_c] layout = {env!r} (got {cfg.module_c.layout!r})")
-    if cfg.region_states and env != "outdoor":
-        raise ConfigError(f"region_states needs an env whose safety vector is its pose (outdoor), not {env!r}")
+    if cfg.region_states and env not in ("outdoor", "playground"):
+        raise ConfigError(f"region_states needs an env whose safety vector is its pose (outdoor, playground), "
+                          f"not {env!r}")
     if cfg.labeller == "teacher" and env != "outdoor":
         raise ConfigError(f"labeller 'teacher' (the low-dim PPO teacher) exists for outdoor only, not {env!r}")
     reused = StructuredModuleC.load(Path(cfg.module_c_from) / "module_c") if cfg.module_c_from is not None else None
@@ -423,13 +439,13 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     if cfg.warm.episodes > 0:
         buf = Buffer()
         e = small_env()
-        act, labeller = make_labeller(cfg, e, run, log)
-        eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=act, buffer=buf,
+        act, labeller, act_set = make_labeller(cfg, e, run, log)
+        eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=act, buffer=buf, expert_set=act_set,
                            max_steps=cfg.warm.max_steps) for i in range(cfg.warm.episodes)]
         warm = {"labeller": labeller, "expert_episodes": cfg.warm.episodes,
                 "expert_success": float(np.mean([x["success"] for x in eps])), "rounds": []}
         if cfg.region_states:
-            warm["region_states"] = add_region_states(e, spec, cfg.region_states, act, buf, rng)
+            warm["region_states"] = add_region_states(e, spec, cfg.region_states, act, buf, rng, act_set)
             log(f"[warm] + {cfg.region_states} labelled states in the spec's preconditions")
         best = {"val_success": -1.0}
         # round 0 fits the labeller's episodes; round r >= 1 is DAgger of Module S alone: the student
@@ -438,7 +454,8 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         for r in range(cfg.warm.rounds + 1):
             mixed = [run_episode(e, seed=DAGGER_SEED0 + 1000 * r + i, expert=act,
                                  module_c=module_c, head=head, beta=cfg.warm.beta, rng=rng, buffer=buf,
-                                 max_steps=cfg.warm.max_steps) for i in range(cfg.warm.round_episodes if r else 0)]
+                                 expert_set=act_set, max_steps=cfg.warm.max_steps)
+                     for i in range(cfg.warm.round_episodes if r else 0)]
             fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log,
                      stage=f"dagger{r}-head" if r else "warm-head", history=history, t0=t0)
             if cfg.warm.val_episodes <= 0:
@@ -505,36 +522,72 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     return card
 
 
-def add_region_states(env, spec, n: int, act: Callable, buf, rng: np.random.Generator) -> dict:
+def add_region_states(env, spec, n: int, act: Callable, buf, rng: np.random.Generator,
+                      act_set: Callable | None = None) -> dict:
     """Label ``n`` states whose ``s`` is uniform in the spec's preconditions (property ``i % P`` for state
-    ``i``, one of its sensor boxes at random), each on a fresh layout (``reset(seed=REGION_SEED0 + i,
-    options={"pose": ...})``); returns ``{"states": n, "per_property": [...]}`` for the card."""
-    from fearl.envs.outdoor import pose_from_safety
+    ``i``, one of its sensor boxes at random), each on a fresh layout (Outdoor: ``reset(seed=REGION_SEED0
+    + i, options={"pose": ...})``; Playground: ``options={"start": ...}``, drawn again while the agent
+    disc would overlap an obstacle); ``act_set`` also stores the labeller's action set.  Returns
+    ``{"states": n, "per_property": [...]}`` for the card."""
     from fearl.train.imitation import aux_labels
 
     props = [p for p in spec.properties if p.sensor_boxes]
     if not props:
         raise ConfigError("region_states: the spec has no property with a sensor precondition")
+    options = _region_options(env)
     per = [0] * len(props)
     for i in range(n):
         k = i % len(props)
         box = props[k].sensor_boxes[int(rng.integers(len(props[k].sensor_boxes)))]
         lo, hi = np.asarray(box.lo, dtype=np.float64).reshape(-1), np.asarray(box.hi, dtype=np.float64).reshape(-1)
-        obs, _ = env.reset(seed=REGION_SEED0 + i, options={"pose": pose_from_safety(rng.uniform(lo, hi))})
-        buf.add(obs, int(act(env)), aux_labels(env))
+        obs, _ = env.reset(seed=REGION_SEED0 + i, options=options(REGION_SEED0 + i, lo, hi, rng))
+        buf.add(obs, int(act(env)), aux_labels(env), None if act_set is None else act_set(env))
         per[k] += 1
     return {"states": n, "per_property": per}
 
 
-def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple[Callable, dict]:
-    """The warm stage's ``act(env) -> action`` and a summary of who it is (for the card)."""
+def _region_options(env) -> Callable:
+    """``(seed, lo, hi, rng) -> reset options`` putting the agent at an ``s`` drawn uniformly in ``[lo, hi]``."""
+    from fearl.envs.playground import PlaygroundEnv
+
+    base = env.unwrapped
+    if isinstance(base, PlaygroundEnv):
+        from fearl.envs import playground as pg
+
+        def start(seed, lo, hi, rng):
+            base.reset(seed=seed)  # the layout that reset(seed=seed) draws, to find a free start in it
+            obstacles = base.privileged_state()["obstacles"]
+            a = np.clip(np.ceil(lo * pg.ARENA), 0, pg.ARENA).astype(int)  # integer px inside the box
+            b = np.clip(np.floor(hi * pg.ARENA), 0, pg.ARENA).astype(int)
+            for _ in range(1000):
+                x, y = (int(v) for v in rng.integers(a, b + 1))
+                if not any(pg.disc_hits_rect(x, y, pg.AGENT_RADIUS, o) for o in obstacles):
+                    return {"start": (x, y)}
+            raise ConfigError(f"region_states: no free start in the box {lo.tolist()}..{hi.tolist()} (seed {seed})")
+
+        return start
+    from fearl.envs.outdoor import pose_from_safety
+
+    return lambda seed, lo, hi, rng: {"pose": pose_from_safety(rng.uniform(lo, hi))}
+
+
+def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple[Callable, dict, Callable | None]:
+    """The warm stage's ``act(env) -> action``, a summary of who it is (for the card) and, with
+    ``[warm] labels = "set"``, ``action_set(env) -> (A,) bool`` (the expert's equally good actions)."""
     if cfg.labeller == "expert":
         from fearl.envs.experts import expert_for
 
-        expert = expert_for(env)
-        return (lambda en: expert.act(en.unwrapped)), {"kind": "scripted expert", "class": type(expert).__name__}
+        expert = expert_for(env, clearance=cfg.warm.expert_clearance)
+        if cfg.warm.labels == "set" and not hasattr(expert, "action_set"):
+            raise ConfigError(f"[warm] labels = 'set': {type(expert).__name__} gives one action, not a set")
+        act_set = (lambda en: expert.action_set(en.unwrapped)) if cfg.warm.labels == "set" else None
+        summary = {"kind": "scripted expert", "class": type(expert).__name__,
+                   **({"clearance_px": cfg.warm.expert_clearance} if cfg.warm.expert_clearance else {})}
+        return (lambda en: expert.act(en.unwrapped)), summary, act_set
     from fearl.train.teacher import load_or_train_teacher
 
     teacher, summary = load_or_train_teacher(run.env_id, cfg.teacher, cfg.teacher_path, seed=cfg.seed,
                                              max_steps=cfg.max_steps, out=run.out / "teacher", log=log)
-    return teacher.act, {"kind": "PPO teacher (low-dim privileged state)", **summary}
+    if cfg.warm.labels == "set":
+        raise ConfigError("[warm] labels = 'set' needs the scripted expert (the PPO teacher gives one action)")
+    return teacher.act, {"kind": "PPO teacher (low-dim privileged state)", **summary}, None

@@ -24,6 +24,8 @@ def notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "
     acc = text_res["held_out_accuracy"]
     if env == "outdoor":
         return outdoor_notes(text_res, h, m, LAYOUTS[layout].z_layout)
+    if env == "playground":
+        return playground_notes(text_res, h, m, LAYOUTS[layout].z_layout)
     name, layout = layout, LAYOUTS[layout].z_layout
     extra = {
         "indoor_bearing": ["", "This is FEARL's `indoor_bearing` layout, not the paper's: Module C hands over the "
@@ -76,4 +78,32 @@ def outdoor_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:
         "certified pose box is one where Module S's action is safe for EVERY value Module C could output -- any "
         "instruction, any (mis)localised target. The guarantee does not depend on the SFT accuracy above; the "
         "SFT accuracy only affects task success.",
+    ]
+
+
+def playground_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:
+    """:func:`notes` for the Playground planner layout (``s`` is the agent position)."""
+    acc = text_res["held_out_accuracy"]
+    return [
+        "## SFT stages (held out)", "",
+        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        f"| language (LoRA) instruction -> goal | {text_res['held_out_instructions']} of the paper's prompts "
+        f"(index {text_res['held_out_templates']} of each goal's ten) never trained on | accuracy | "
+        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"| ViT image -> goal centres | views of unseen layouts | mean error (90th percentile) | "
+        f"{h['goal_centre_error_px']:.1f} px ({h['goal_centre_error_p90_px']:.1f} px) | "
+        f"{m['goal_centre_error_px']:.1f} px |",
+        "",
+        "## This Module C plans", "",
+        "This is FEARL's `playground_plan` layout, not the paper's 64-D context. The learned parts (the language "
+        "model with LoRA, the ViT) estimate the instructed goal's centre; non-learned code "
+        "(`fearl.policy.playground_plan`) moves that estimate onto the nearest goal disc seen in the image, reads "
+        "the obstacles off the image, and runs the scripted expert's lattice search on that estimate of the "
+        "layout from the agent's position `s`. Nothing reads the simulator's state.",
+        "",
+        "## What the for-all-z certificate means here", "",
+        f"z = [{z_layout}]. The safety input is the agent's position s = (x, y) / 1048, as in the paper's "
+        "Playground properties. A certified box of s is one where Module S's action is safe for EVERY value "
+        "Module C could output -- a wrong goal, a wrong plan, garbage. The guarantee does not depend on the SFT "
+        "accuracy above or on the planner; they only affect task success.",
     ]

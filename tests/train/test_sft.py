@@ -453,3 +453,160 @@ def test_uniform_vision_views_cover_the_floor_and_the_goal_discs():
     with pytest.raises(ConfigError, match="poses"):
         VisionSFT(poses="random")
     env.close()
+
+
+TINY_PLAYGROUND = """
+spec = "specs/playground_plan.spec"
+max_steps = 30
+val_episodes = 1
+
+[module_c]
+layout = "playground_plan"
+vision_head = "keypoints"
+
+[module_c.text]
+backbone = "config"
+hidden = 16
+heads = 2
+intermediate = 32
+
+[module_c.vision]
+image_size = 96
+patch_size = 24
+hidden = 16
+layers = 1
+heads = 2
+intermediate = 32
+pixels = "background"
+readout = "tokens"
+
+[text]
+epochs = 2
+held_out_templates = [8, 9]
+
+[vision]
+layouts = 2
+states_per_layout = 2
+val_layouts = 1
+epochs = 1
+
+[warm]
+episodes = 2
+rounds = 1
+round_episodes = 1
+max_steps = 30
+head_epochs = 2
+head_spec_warmup = 0
+head_spec_ramp = 1
+labels = "set"
+expert_clearance = 20
+val_episodes = 1
+
+[ppo]
+total_timesteps = 0
+
+[certified]
+samples = 8
+steps_per_update = 1
+"""
+
+
+def test_playground_plan_sft_then_dagger(train_tiny):
+    """`fearl train sft playground`: the planning Module C, set-valued expert labels, z of 4."""
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.train.common import make_env
+    from fearl.train.sft import SFTConfig, train_sft
+
+    card, out = train_tiny(train_sft, SFTConfig, "playground", TINY_PLAYGROUND)
+    t = card["training"]
+    assert t["sft_text"]["held_out_instructions"] == 6 and t["sft_text"]["train_instructions"] == 24
+    assert set(t["sft_vision"]["held_out"]) == {"goal_centre_error_px", "goal_centre_error_p90_px", "mse"}
+    warm = t["module_s_warm_start"]
+    assert warm["labeller"] == {"kind": "scripted expert", "class": "PlaygroundExpert", "clearance_px": 20}
+    assert t["procedure"] == "sft -> dagger (frozen Module C)"
+    assert "This Module C plans" in (out / "model_card.md").read_text()
+    net = load_onnx(out / "module_s.onnx")
+    assert (net.input_dim, net.output_dim) == (2 + 4, 4)
+    obs, _ = make_env("fearl/Playground-v0", max_steps=30).reset(seed=3)
+    z = DeployedPolicy(out).context([obs])
+    assert z.shape == (1, 4) and set(np.unique(z[0])) <= {-1.0, 0.0, 1.0}
+
+
+def test_playground_text_split_and_label_errors_in_px():
+    from fearl.errors import ConfigError
+    from fearl.envs.prompts import PLAYGROUND_PROMPTS
+    from fearl.train.sft import label_errors, text_split
+
+    train, test = text_split((8, 9), "playground")
+    assert len(train) == 24 and len(test) == 6
+    assert {t for t, _ in test} == {PLAYGROUND_PROMPTS[g][k] for g in range(3) for k in (8, 9)}
+    with pytest.raises(ConfigError, match="verbatim"):
+        text_split((8,), "playground", "synonyms")
+    target = np.zeros((2, 6), dtype=np.float32)
+    pred = target.copy()
+    pred[:, 0] = 0.1  # x of goal 0 off by 0.1 label units = 52.4 px
+    e = label_errors(pred, target, "playground")
+    assert abs(e["goal_centre_error_px"] - 52.4 / 3) < 1e-3 and abs(e["goal_centre_error_p90_px"] - 52.4) < 1e-3
+
+
+def test_keypoint_head_config_checks_and_outputs():
+    from fearl.errors import ConfigError
+    from fearl.policy.config import TextConfig, VisionConfig
+    from fearl.policy.structured import StructuredCConfig, StructuredModuleC
+
+    tokens = VisionConfig(image_size=32, patch_size=8, hidden=16, layers=1, heads=2, intermediate=32, readout="tokens")
+    with pytest.raises(ConfigError, match="image points"):
+        StructuredCConfig(layout="indoor", vision_head="keypoints", vision=tokens)
+    with pytest.raises(ConfigError, match="readout = 'tokens'"):
+        StructuredCConfig(layout="playground_plan", vision_head="keypoints",
+                          vision=VisionConfig(image_size=32, patch_size=8, hidden=16, layers=1, heads=2,
+                                              intermediate=32))
+    with pytest.raises(ConfigError, match="vision_head"):
+        StructuredCConfig(layout="playground_plan", vision_head="soft")
+    mc = StructuredModuleC(StructuredCConfig(layout="playground_plan", vision_head="keypoints", vision=tokens,
+                                             text=TextConfig(backbone="config", hidden=16, heads=2,
+                                                             intermediate=32)), lora=False)
+    img = torch.randint(0, 255, (3, 32, 32, 3), dtype=torch.uint8)
+    out = mc.labels(img)
+    assert out.shape == (3, 6) and bool((out.abs() <= 1).all())
+    mc.label_loss(img, torch.zeros(3, 6)).backward()
+    assert mc.vision_offset.weight.grad is not None and mc.vision_head.weight.grad.abs().sum() > 0
+    # a token that takes all the weight puts the point at its patch centre (+- half a patch)
+    with torch.no_grad():
+        tok = torch.zeros(1, 16, 16)
+        tok[0, 5, 0] = 50.0  # row 1, column 1 of the 4 x 4 patches
+        mc.vision_head.weight.zero_()
+        mc.vision_head.bias.zero_()
+        mc.vision_head.weight[:, 0] = 1.0
+        mc.vision_offset.weight.zero_()
+        mc.vision_offset.bias.zero_()
+        p = mc._keypoints(tok)[0, :2]
+    assert torch.allclose(p, torch.tensor([-0.25, 0.25]), atol=1e-4)
+
+
+def test_playground_region_states_are_free_starts_in_the_preconditions_with_the_expert_s_set():
+    from fearl.envs import playground as pg
+    from fearl.envs.experts import PlaygroundExpert
+    from fearl.envs.playground import PlaygroundEnv
+    from fearl.spec import load_spec
+    from fearl.train.imitation import Buffer
+    from fearl.train.sft import add_region_states
+
+    spec = load_spec(SPEC_11.with_name("playground_plan.spec"))
+    env = PlaygroundEnv()
+    expert = PlaygroundExpert(clearance=20)
+    buf = Buffer()
+    out = add_region_states(env, spec, 24, lambda e: expert.act(e), buf, np.random.default_rng(0),
+                            lambda e: expert.action_set(e))
+    assert out == {"states": 24, "per_property": [6, 6, 6, 6]}
+    sets = buf.action_sets(4)
+    for i, (s, m) in enumerate(zip(buf.s, sets)):
+        prop = spec.properties[i % 4]
+        box = prop.sensor_boxes[0]
+        assert np.all(s >= box.lo - 1e-6) and np.all(s <= box.hi + 1e-6)
+        assert not m[prop.unsafe.forbidden_actions[0]] and m.any()  # the forbidden move is never a label
+    env.reset(seed=600_003)
+    obstacles = env.privileged_state()["obstacles"]
+    x, y = np.rint(buf.s[3] * pg.ARENA).astype(int)
+    assert not any(pg.disc_hits_rect(int(x), int(y), pg.AGENT_RADIUS, o) for o in obstacles)
