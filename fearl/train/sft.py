@@ -45,7 +45,7 @@ from fearl.train.ppo import CertifiedSettings, attach_certified, certified_term
 from fearl.train.teacher import TeacherConfig
 
 SFT_ENVS = ("indoor", "outdoor", "playground")  # envs with a structured Module C layout (fearl.policy.structured.LAYOUTS)
-LABELLERS = ("expert", "teacher")
+LABELLERS = ("expert", "teacher", "plan")
 TEXT_VOCABULARIES = ("base", "synonyms")
 
 
@@ -127,8 +127,11 @@ class SFTConfig:
             ``round_episodes`` each with ``beta``; ``episodes = 0`` skips it).  With
             ``val_episodes > 0`` each fit is validated and the best head goes on.
         labeller: who acts and labels in ``warm``: ``"expert"`` (the env's scripted privileged
-            expert) or ``"teacher"`` (Outdoor: the low-dim PPO teacher, loaded from
-            ``teacher_path`` or trained first with ``teacher``).
+            expert), ``"teacher"`` (Outdoor: the low-dim PPO teacher, loaded from
+            ``teacher_path`` or trained first with ``teacher``) or ``"plan"`` (layout
+            ``"playground_plan"``: the frozen Module C's own plan, i.e. the moves of highest gain
+            in its ``z``; no privileged state is read, and Module S learns to carry the plan out
+            under the spec).
         teacher, teacher_path: the PPO teacher (``labeller = "teacher"`` only).
         region_states: extra labelled states in the warm buffer (before round 0) whose safety
             vector is drawn uniformly from the spec's preconditions, property by property in
@@ -183,6 +186,47 @@ class SFTConfig:
             problems.append(f"region_states must be >= 0, got {self.region_states}")
         if problems:
             raise ConfigError("SFTConfig: " + "; ".join(problems))
+
+
+class LastObservation(gym.Wrapper):
+    """Keeps the last observation (``last_obs``) for a labeller that reads it (``labeller = "plan"``)."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.last_obs = obs
+        return obs, info
+
+    def step(self, action):
+        obs, *rest = self.env.step(action)
+        self.last_obs = obs
+        return (obs, *rest)
+
+
+class PlanLabeller:
+    """Labels a state with the frozen planning Module C's own choice: the moves whose gain in ``z``
+    (``playground_plan``: +1 / 0 / -1 down / level / up the plan) is highest.
+
+    Args:
+        module_c: a structured Module C with layout ``"playground_plan"`` (frozen).
+    """
+
+    def __init__(self, module_c):
+        self.module_c = module_c
+        self._last = (None, None)
+
+    def action_set(self, env) -> np.ndarray:
+        """``(4,)`` bool: the moves of highest gain on ``env.last_obs``."""
+        from fearl.policy.acting import context
+
+        obs = env.last_obs
+        if self._last[0] is not obs:
+            z = context(self.module_c, [obs])[0]
+            self._last = (obs, z == z.max())
+        return self._last[1].copy()
+
+    def act(self, env) -> int:
+        """The first move of :meth:`action_set`."""
+        return int(np.flatnonzero(self.action_set(env))[0])
 
 
 class FrozenContext(gym.ObservationWrapper):
@@ -396,6 +440,8 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         reused = reused.with_layout(cfg.module_c_layout)
     if reused is not None and LAYOUTS[reused.cfg.layout].env != env:
         raise ConfigError(f"{cfg.module_c_from}: its Module C has layout {reused.cfg.layout!r}, not one for {env!r}")
+    if cfg.labeller == "plan" and (reused.cfg if reused is not None else cfg.module_c).layout != "playground_plan":
+        raise ConfigError("labeller 'plan' needs the layout 'playground_plan' (a Module C that plans)")
     d_c = reused.d_c if reused is not None else cfg.module_c.d_c
     run = start_run(env, cfg.spec, out, d_c=d_c, d_c_source="the structured Module C gives d_c =")
     t0, out, env_id, spec_path, spec = run.t0, run.out, run.env_id, run.spec_path, run.spec
@@ -405,7 +451,8 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     size = cfg.module_c.vision.image_size
 
     def small_env():
-        return ResizeImage(make_env(env_id, max_steps=cfg.max_steps), size)
+        e = ResizeImage(make_env(env_id, max_steps=cfg.max_steps), size)
+        return LastObservation(e) if cfg.labeller == "plan" else e
 
     # 1-2. the two SFT stages (or a Module C trained by an earlier run)
     if cfg.module_c_from is not None:
@@ -439,7 +486,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     if cfg.warm.episodes > 0:
         buf = Buffer()
         e = small_env()
-        act, labeller, act_set = make_labeller(cfg, e, run, log)
+        act, labeller, act_set = make_labeller(cfg, e, run, log, module_c)
         eps = [run_episode(e, seed=EXPERT_SEED0 + i, expert=act, buffer=buf, expert_set=act_set,
                            max_steps=cfg.warm.max_steps) for i in range(cfg.warm.episodes)]
         warm = {"labeller": labeller, "expert_episodes": cfg.warm.episodes,
@@ -571,9 +618,16 @@ def _region_options(env) -> Callable:
     return lambda seed, lo, hi, rng: {"pose": pose_from_safety(rng.uniform(lo, hi))}
 
 
-def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None]) -> tuple[Callable, dict, Callable | None]:
+def make_labeller(cfg: SFTConfig, env, run, log: Callable[[str], None],
+                  module_c=None) -> tuple[Callable, dict, Callable | None]:
     """The warm stage's ``act(env) -> action``, a summary of who it is (for the card) and, with
-    ``[warm] labels = "set"``, ``action_set(env) -> (A,) bool`` (the expert's equally good actions)."""
+    ``[warm] labels = "set"``, ``action_set(env) -> (A,) bool`` (the labeller's equally good actions).
+    ``labeller = "plan"`` reads ``module_c``'s ``z`` on the env's last observation (``env`` is a
+    :class:`LastObservation`)."""
+    if cfg.labeller == "plan":
+        plan = PlanLabeller(module_c)
+        act_set = plan.action_set if cfg.warm.labels == "set" else None
+        return plan.act, {"kind": "Module C's own plan (the moves of highest gain in z)"}, act_set
     if cfg.labeller == "expert":
         from fearl.envs.experts import expert_for
 

@@ -327,9 +327,10 @@ def test_outdoor_target_layout_clips_to_the_box_its_spec_declares():
         assert np.all(np.abs(env.privileged_context()[3:9]) <= clip + 1e-12)
 
 
-SHIPPED_SFT = {  # folder: (spec, env id, max_steps, (d_s, d_c))
-    "outdoor_sft": ("outdoor_nav_target.spec", "fearl/OutdoorNav-v0", 40, (3, 2)),
-    "indoor_sft": ("indoor_nav.spec", "fearl/IndoorNav-v0", 500, (11, 12)),
+SHIPPED_SFT = {  # folder: (spec, env id, max_steps, (d_s, d_c, n_actions))
+    "outdoor_sft": ("outdoor_nav_target.spec", "fearl/OutdoorNav-v0", 40, (3, 2, 4)),
+    "indoor_sft": ("indoor_nav.spec", "fearl/IndoorNav-v0", 500, (11, 12, 3)),
+    "playground_plan": ("playground_plan.spec", "fearl/Playground-v0", 500, (2, 4, 4)),
 }
 
 
@@ -349,7 +350,7 @@ def test_shipped_sft_policy_matches_its_card_config_and_certificate(folder):
     from fearl.train.common import make_env
     from fearl.train.sft import SFTConfig
 
-    spec_name, env_id, max_steps, (d_s, d_c) = SHIPPED_SFT[folder]
+    spec_name, env_id, max_steps, (d_s, d_c, n_actions) = SHIPPED_SFT[folder]
     root = Path(__file__).resolve().parents[2] / "models" / folder
     if not (root / "module_c").is_dir():
         pytest.skip(f"{folder} not shipped")
@@ -357,10 +358,11 @@ def test_shipped_sft_policy_matches_its_card_config_and_certificate(folder):
     card = json.loads((root / "model_card.json").read_text())
     assert card["config"] == json.loads(json.dumps(to_dict(cfg)))
     net = load_onnx(root / "module_s.onnx")
-    assert card["module_s"]["digest"] == net.digest and (net.input_dim, net.output_dim) == (d_s + d_c, 4 if d_s == 3 else 3)
+    assert card["module_s"]["digest"] == net.digest and (net.input_dim, net.output_dim) == (d_s + d_c, n_actions)
     meta = json.loads((root / "module_c" / "module_c.json").read_text())
     assert meta["weights_sha256"] == hashlib.sha256((root / "module_c" / "module_c.safetensors").read_bytes()).hexdigest()
-    cert = Certificate.load(root / "certificate.enumerate.json.gz")
+    cert_file = root / "certificate.enumerate.json.gz"
+    cert = Certificate.load(cert_file if cert_file.exists() else cert_file.with_suffix(""))
     assert cert.model["digest"] == net.digest
     spec = load_spec(SPEC_11.with_name(spec_name))
     env = make_env(env_id, max_steps=max_steps)
@@ -511,19 +513,26 @@ steps_per_update = 1
 """
 
 
-def test_playground_plan_sft_then_dagger(train_tiny):
-    """`fearl train sft playground`: the planning Module C, set-valued expert labels, z of 4."""
+@pytest.mark.parametrize("labeller", ["expert", "plan"])
+def test_playground_plan_sft_then_dagger(train_tiny, labeller):
+    """`fearl train sft playground`: the planning Module C, set-valued labels (the privileged expert's or
+    Module C's own plan), region states in the spec's preconditions, z of 4."""
     from fearl.nn.onnx_io import load_onnx
     from fearl.policy.deployed import DeployedPolicy
     from fearl.train.common import make_env
     from fearl.train.sft import SFTConfig, train_sft
 
-    card, out = train_tiny(train_sft, SFTConfig, "playground", TINY_PLAYGROUND)
+    toml = f'labeller = "{labeller}"\nregion_states = 4\n' + TINY_PLAYGROUND
+    card, out = train_tiny(train_sft, SFTConfig, "playground", toml)
     t = card["training"]
     assert t["sft_text"]["held_out_instructions"] == 6 and t["sft_text"]["train_instructions"] == 24
     assert set(t["sft_vision"]["held_out"]) == {"goal_centre_error_px", "goal_centre_error_p90_px", "mse"}
     warm = t["module_s_warm_start"]
-    assert warm["labeller"] == {"kind": "scripted expert", "class": "PlaygroundExpert", "clearance_px": 20}
+    assert warm["region_states"] == {"states": 4, "per_property": [1, 1, 1, 1]}
+    if labeller == "expert":
+        assert warm["labeller"] == {"kind": "scripted expert", "class": "PlaygroundExpert", "clearance_px": 20}
+    else:
+        assert warm["labeller"]["kind"].startswith("Module C's own plan")
     assert t["procedure"] == "sft -> dagger (frozen Module C)"
     assert "This Module C plans" in (out / "model_card.md").read_text()
     net = load_onnx(out / "module_s.onnx")
@@ -610,3 +619,21 @@ def test_playground_region_states_are_free_starts_in_the_preconditions_with_the_
     obstacles = env.privileged_state()["obstacles"]
     x, y = np.rint(buf.s[3] * pg.ARENA).astype(int)
     assert not any(pg.disc_hits_rect(int(x), int(y), pg.AGENT_RADIUS, o) for o in obstacles)
+
+
+def test_plan_labeller_labels_the_moves_of_highest_gain_and_needs_the_planning_layout(train_tiny):
+    from fearl.errors import ConfigError
+    from fearl.train.sft import LastObservation, PlanLabeller, SFTConfig, train_sft
+
+    class FakeC:
+        def __call__(self, img, texts, s):
+            return torch.tensor([[1.0, -1.0, 1.0, 0.0]]).expand(len(texts), 4)
+
+    from fearl.envs.playground import PlaygroundEnv
+
+    env = LastObservation(PlaygroundEnv())
+    env.reset(seed=0)
+    lab = PlanLabeller(FakeC())
+    assert lab.action_set(env).tolist() == [True, False, True, False] and lab.act(env) == 0
+    with pytest.raises(ConfigError, match="labeller 'plan'"):
+        train_tiny(train_sft, SFTConfig, "indoor", 'labeller = "plan"\n' + TINY)
