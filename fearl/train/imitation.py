@@ -282,13 +282,23 @@ def _contexts(module_c: ModuleC, img: np.ndarray, text: list[str], s: np.ndarray
 
 
 def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationConfig, cert: CertifiedTerm | None,
-             g: torch.Generator, log: Callable[[str], None], stage: str, history: list, t0: float) -> None:
-    """The certified head stage: Module C frozen, Module S on cached ``[s; z]`` with CE + CROWN-IBP."""
+             g: torch.Generator, log: Callable[[str], None], stage: str, history: list, t0: float,
+             extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
+    """The certified head stage: Module C frozen, Module S on cached ``[s; z]`` with CE + CROWN-IBP.
+
+    ``extra``: more labelled rows ``(x = [s; z] (M, d_s + d_c), actions (M,), action sets (M, A) bool)``
+    appended to the buffer's (e.g. :func:`fearl.train.sft.plan_rows`)."""
     img, text, s, a, _ = buf.arrays()
     x = torch.cat([torch.from_numpy(s), _contexts(module_c, img, text, s)], 1)
-    sets = torch.from_numpy(buf.action_sets(linears_of(head)[-1].out_features)) if cfg.labels == "set" else None
-    fit_head_cached(head, x, torch.from_numpy(a), sets, cfg=cfg, cert=cert, g=g, log=log, stage=stage,
-                    history=history, t0=t0)
+    n_act = linears_of(head)[-1].out_features
+    sets = torch.from_numpy(buf.action_sets(n_act)) if cfg.labels == "set" else None
+    y = torch.from_numpy(a)
+    if extra is not None:
+        x = torch.cat([x, torch.from_numpy(np.asarray(extra[0], dtype=np.float32)).to(x.dtype)])
+        y = torch.cat([y, torch.from_numpy(np.asarray(extra[1], dtype=np.int64))])
+        if sets is not None:
+            sets = torch.cat([sets, torch.from_numpy(np.asarray(extra[2], dtype=bool))])
+    fit_head_cached(head, x, y, sets, cfg=cfg, cert=cert, g=g, log=log, stage=stage, history=history, t0=t0)
 
 
 def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: torch.Tensor | None, *,

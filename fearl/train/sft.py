@@ -150,6 +150,11 @@ class SFTConfig:
             reused as the frozen Module C (both SFT stages skipped; ``module_c``, ``text`` and
             ``vision`` are then ignored) and its card's SFT figures are copied.  For retraining
             Module S alone on a Module C that is already trained.
+        plan_rows: (``labeller = "plan"``) extra ``[s; z]`` rows for every head fit, not from episodes:
+            ``s`` uniform over the sensor box, ``z`` a uniform pattern of gains in ``{-1, 0, 1}^A``
+            with the moves the spec forbids at ``s`` set to -1 (as the planner does), labelled
+            with the moves of highest gain (:func:`plan_rows`).  They teach Module S its whole job,
+            carrying out any plan the planner can emit, also at ``(s, z)`` pairs no episode visits.
         module_c_layout: with ``module_c_from``: read the reused Module C out in this layout
             (same weights, same vision labels: ``"indoor_bearing"`` on an ``"indoor"`` Module C).
     """
@@ -172,6 +177,7 @@ class SFTConfig:
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     teacher_path: str | None = None
     region_states: int = 0
+    plan_rows: int = 0
 
     def __post_init__(self) -> None:
         problems = []
@@ -184,6 +190,8 @@ class SFTConfig:
                             f"got {self.module_c_layout!r}")
         if self.region_states < 0:
             problems.append(f"region_states must be >= 0, got {self.region_states}")
+        if self.plan_rows < 0 or (self.plan_rows and self.labeller != "plan"):
+            problems.append(f"plan_rows needs labeller = 'plan' and must be >= 0, got {self.plan_rows}")
         if problems:
             raise ConfigError("SFTConfig: " + "; ".join(problems))
 
@@ -202,6 +210,41 @@ class LastObservation(gym.Wrapper):
         return (obs, *rest)
 
 
+def plan_rows(spec, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` rows ``(x = [s; z] (n, d_s + A), first label (n,), label sets (n, A))`` for ``plan_rows``:
+    ``s`` uniform over the spec's sensor box, ``z`` uniform in ``{-1, 0, 1}^A`` with the moves the spec
+    forbids at ``s`` set to -1, labelled with the allowed moves of highest gain (:class:`PlanLabeller`'s rule)."""
+    from fearl.envs.spec_monitor import SpecMonitor
+
+    monitor = SpecMonitor(spec)
+    lo, hi = (np.asarray(b, dtype=np.float64).reshape(-1) for b in (spec.sensor_domain.lo, spec.sensor_domain.hi))
+    n_act = spec.n_outputs
+    s = rng.uniform(lo, hi, size=(n, lo.size))
+    z = rng.integers(-1, 2, size=(n, n_act)).astype(np.float64)
+    sets = np.zeros((n, n_act), dtype=bool)
+    for i in range(n):
+        allowed = _allowed(monitor, s[i], n_act)
+        z[i, ~allowed] = -1.0
+        sets[i] = _best_allowed(z[i], allowed)
+    first = sets.argmax(axis=1)
+    return np.concatenate([s, z], axis=1).astype(np.float32), first, sets
+
+
+def _allowed(monitor, s: np.ndarray, n_act: int) -> np.ndarray:
+    forbidden = monitor.forbidden(np.asarray(s, dtype=np.float64))
+    return np.array([a not in forbidden for a in range(n_act)])
+
+
+def _best_allowed(z: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """The allowed moves of highest gain (every move if none is allowed)."""
+    if not allowed.any():
+        return np.ones_like(allowed)
+    best = np.full(z.shape, False)
+    top = z[allowed].max()
+    best[allowed] = z[allowed] == top
+    return best
+
+
 class PlanLabeller:
     """Labels a state with the frozen planning Module C's own choice: the moves whose gain in ``z``
     (``playground_plan``: +1 / 0 / -1 down / level / up the plan) is highest.
@@ -215,13 +258,15 @@ class PlanLabeller:
         self._last = (None, None)
 
     def action_set(self, env) -> np.ndarray:
-        """``(4,)`` bool: the moves of highest gain on ``env.last_obs``."""
+        """``(4,)`` bool: the moves of highest gain on ``env.last_obs`` among those the env's spec allows
+        at its ``s`` (every move if it allows none)."""
         from fearl.policy.acting import context
 
         obs = env.last_obs
         if self._last[0] is not obs:
             z = context(self.module_c, [obs])[0]
-            self._last = (obs, z == z.max())
+            allowed = _allowed(env.unwrapped.monitor, obs["safety"], z.size)
+            self._last = (obs, _best_allowed(z, allowed))
         return self._last[1].copy()
 
     def act(self, env) -> int:
@@ -494,6 +539,10 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         if cfg.region_states:
             warm["region_states"] = add_region_states(e, spec, cfg.region_states, act, buf, rng, act_set)
             log(f"[warm] + {cfg.region_states} labelled states in the spec's preconditions")
+        extra = plan_rows(spec, cfg.plan_rows, rng) if cfg.plan_rows else None
+        if extra is not None:
+            warm["plan_rows"] = cfg.plan_rows
+            log(f"[warm] + {cfg.plan_rows} plan rows (uniform s, random gains) in every head fit")
         best = {"val_success": -1.0}
         # round 0 fits the labeller's episodes; round r >= 1 is DAgger of Module S alone: the student
         # drives (the labeller with probability beta), the labeller labels every visited state, the head
@@ -503,7 +552,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
                                  module_c=module_c, head=head, beta=cfg.warm.beta, rng=rng, buffer=buf,
                                  expert_set=act_set, max_steps=cfg.warm.max_steps)
                      for i in range(cfg.warm.round_episodes if r else 0)]
-            fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log,
+            fit_head(module_c, head, buf, cfg=cfg.warm, cert=cert, g=g, log=log, extra=extra,
                      stage=f"dagger{r}-head" if r else "warm-head", history=history, t0=t0)
             if cfg.warm.val_episodes <= 0:
                 continue

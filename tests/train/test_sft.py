@@ -637,3 +637,37 @@ def test_plan_labeller_labels_the_moves_of_highest_gain_and_needs_the_planning_l
     assert lab.action_set(env).tolist() == [True, False, True, False] and lab.act(env) == 0
     with pytest.raises(ConfigError, match="labeller 'plan'"):
         train_tiny(train_sft, SFTConfig, "indoor", 'labeller = "plan"\n' + TINY)
+
+
+def test_plan_rows_never_label_a_forbidden_move_and_follow_the_highest_gain():
+    from fearl.envs.spec_monitor import SpecMonitor
+    from fearl.errors import ConfigError
+    from fearl.spec import load_spec
+    from fearl.train.sft import SFTConfig, plan_rows
+
+    spec = load_spec(SPEC_11.with_name("playground_plan.spec"))
+    x, first, sets = plan_rows(spec, 3000, np.random.default_rng(0))
+    x2, _, _ = plan_rows(spec, 3000, np.random.default_rng(0))
+    assert x.shape == (3000, 6) and np.array_equal(x, x2)  # same seed, same rows
+    monitor = SpecMonitor(spec)
+    for row, a, m in zip(x[:500], first, sets):
+        s, z = row[:2].astype(np.float64), row[2:]
+        forbidden = monitor.forbidden(s)
+        assert all(z[f] == -1 and not m[f] for f in forbidden)
+        assert m[a] and z[m].min() == z[[k for k in range(4) if k not in forbidden]].max()
+    assert (x[:, 1] <= 0.1).sum() > 100  # the wall bands are covered
+    with pytest.raises(ConfigError, match="plan_rows"):
+        SFTConfig(plan_rows=10)  # only with labeller = "plan"
+
+
+def test_plan_labeller_never_labels_a_move_the_spec_forbids():
+    from fearl.envs.playground import PlaygroundEnv
+    from fearl.train.sft import LastObservation, PlanLabeller
+
+    class Blocked:  # a plan that (wrongly) says every move is uphill
+        def __call__(self, img, texts, s):
+            return -torch.ones(len(texts), 4)
+
+    env = LastObservation(PlaygroundEnv())
+    env.reset(seed=0, options={"start": (50, 50)})  # in the bottom-left corner: Left and Down forbidden
+    assert PlanLabeller(Blocked()).action_set(env).tolist() == [True, False, True, False]
