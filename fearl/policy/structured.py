@@ -217,6 +217,13 @@ class StructuredModuleC(nn.Module):
             self.lora_params = add_lora(self.text.model, r=cfg.lora.r, alpha=cfg.lora.alpha, dropout=cfg.lora.dropout)
             self.has_lora = True
 
+    @property
+    def vision_source(self) -> str:
+        """Where the ViT came from and how it is read out (for ``module_c.json`` and the card)."""
+        if self.cfg.vision_head == "keypoints":
+            return self.vision.source + ", keypoint head (spatial soft-argmax over the patch tokens)"
+        return self.vision.source
+
     def vision_parameters(self) -> list[nn.Parameter]:
         """The parameters the vision SFT trains (the ViT and its label head)."""
         extra = list(self.vision_offset.parameters()) if self.cfg.vision_head == "keypoints" else []
@@ -366,7 +373,7 @@ class StructuredModuleC(nn.Module):
         sd = self.state_dict()
         save_file({k: v.detach().contiguous().cpu() for k, v in sd.items() if k not in skip}, str(out / WEIGHTS_FILE))
         meta = {"format": FORMAT, "config": asdict(self.cfg), "lora": self.has_lora,
-                "text_source": self.text.source, "vision_source": self.vision.source,
+                "text_source": self.text.source, "vision_source": self.vision_source,
                 "text_base_digest": _digest({k: sd[k] for k in sorted(skip)}) if skip else None,
                 "weights_sha256": hashlib.sha256((out / WEIGHTS_FILE).read_bytes()).hexdigest(),
                 "parameters": int(sum(p.numel() for p in self.parameters())),

@@ -535,6 +535,7 @@ def test_playground_plan_sft_then_dagger(train_tiny, labeller):
         assert warm["labeller"]["kind"].startswith("Module C's own plan")
     assert t["procedure"] == "sft -> dagger (frozen Module C)"
     assert "This Module C plans" in (out / "model_card.md").read_text()
+    assert "keypoint head" in card["module_c"]["vision_backbone"]
     net = load_onnx(out / "module_s.onnx")
     assert (net.input_dim, net.output_dim) == (2 + 4, 4)
     obs, _ = make_env("fearl/Playground-v0", max_steps=30).reset(seed=3)
