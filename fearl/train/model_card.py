@@ -166,8 +166,9 @@ def render(card: dict) -> str:
                   f"{_pct(ws['expert_success'])})"
                   + (f" + {ws['region_states']['states']} labelled states drawn from the spec's preconditions"
                      if ws.get("region_states") else "")
-                  + ", then DAgger rounds of Module S alone, each followed by "
-                  f"{fit}; {ws['samples']} labelled states in all; round "
+                  + (", then DAgger rounds of Module S alone, each followed by " if len(ws.get("rounds", [])) > 1
+                     else ", fitted by ")
+                  + f"{fit}; {ws['samples']} labelled states in all; round "
                   f"{ws.get('kept_round', '-')} kept (best validation).", "",
                   "| round | mixed-policy success | samples | validation success |", "|---|---|---|---|"]
         lines += [f"| {r['round']} | {_pct(r['mixed_policy_success'])} | {r['samples']} | {_pct(r['val_success'])} |"
