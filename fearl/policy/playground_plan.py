@@ -105,14 +105,7 @@ class PlaygroundPlanner:
     def snap(self, image: np.ndarray, goal: tuple[float, float]) -> tuple[float, float]:
         """The centre of the disc nearest the estimate ``goal`` (px), or ``goal`` itself when no disc is
         within :attr:`snap_px`."""
-        d = self.discs(image)
-        if d.shape[0] == 0:
-            return float(goal[0]), float(goal[1])
-        dist = np.hypot(d[:, 0] - goal[0], d[:, 1] - goal[1])
-        k = int(np.argmin(dist))
-        if dist[k] > self.snap_px:
-            return float(goal[0]), float(goal[1])
-        return float(d[k, 0]), float(d[k, 1])
+        return _nearest(self.discs(image), goal, self.snap_px)
 
     # ---------------------------------------------------------------- the plan
     def context(self, image: np.ndarray, goal: tuple[float, float], position: tuple[float, float]) -> np.ndarray:
@@ -130,8 +123,8 @@ class PlaygroundPlanner:
             agent's own node lies inside the widened obstacles, the moves to its lowest neighbour
             get ``+1``.
         """
-        scene = self.scene(image)
-        g = self.snap(image, goal)
+        scene = self.scene(image)  # read once per step: snap() would read it again
+        g = _nearest(scene["discs"], goal, self.snap_px)
         pos = (int(round(position[0])), int(round(position[1])))
         st = {"pos": np.asarray(pos), "goals": np.asarray([g]), "goal": 0, "obstacles": scene["obstacles"],
               "reach": self.reach}
@@ -145,6 +138,17 @@ class PlaygroundPlanner:
         for a in np.flatnonzero(reachable):
             gains[a] = float(np.clip(here - d_of[a], -1.0, 1.0))
         return gains
+
+
+def _nearest(discs: np.ndarray, goal, snap_px: float) -> tuple[float, float]:
+    """The disc centre nearest ``goal`` (px), or ``goal`` when none is within ``snap_px``."""
+    if discs.shape[0] == 0:
+        return float(goal[0]), float(goal[1])
+    dist = np.hypot(discs[:, 0] - goal[0], discs[:, 1] - goal[1])
+    k = int(np.argmin(dist))
+    if dist[k] > snap_px:
+        return float(goal[0]), float(goal[1])
+    return float(discs[k, 0]), float(discs[k, 1])
 
 
 # pixel classes: nearest of the scene's fixed colours, else "other" (goal discs and their digits)

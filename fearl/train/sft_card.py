@@ -6,6 +6,15 @@ from __future__ import annotations
 from fearl.policy.structured import LAYOUTS
 
 
+#: the heading and header rows of the "SFT stages (held out)" table
+STAGE_TABLE_HEAD = ("## SFT stages (held out)", "",
+                    "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|")
+
+
+def _accuracy(acc: float | None) -> str:
+    return "-" if acc is None else f"{100 * acc:.1f} %"
+
+
 def procedure_name(dagger_rounds: int | None, ppo_steps: int) -> str:
     """What ran on Module S after the SFT stages (``dagger_rounds``: ``None`` = no warm stage),
     e.g. ``"sft -> dagger (frozen Module C)"``."""
@@ -38,11 +47,10 @@ def notes(text_res: dict, vision_res: dict, env: str = "indoor", layout: str = "
                             "the planner outputs."],
     }.get(name, [])
     return [
-        "## SFT stages (held out)", "",
-        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        *STAGE_TABLE_HEAD,
         f"| language (LoRA) instruction -> goal | {text_res['held_out_instructions']} instructions from templates "
         f"{text_res['held_out_templates']} never trained on | accuracy | "
-        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"{_accuracy(acc)} | 33.3 % (chance) |",
         f"| ViT image -> goal centres | {vision_res['held_out_images']} views of unseen layouts | mean error | "
         f"{h['goal_centre_error_m']:.3f} m | {m['goal_centre_error_m']:.3f} m |",
         f"| ViT image -> robot position | same | mean error | {h['position_error_m']:.3f} m | "
@@ -63,11 +71,10 @@ def outdoor_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[str]:
     """:func:`sft_notes` for the Outdoor layouts (targets only; ``s`` is the pose)."""
     acc = text_res["held_out_accuracy"]
     return [
-        "## SFT stages (held out)", "",
-        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        *STAGE_TABLE_HEAD,
         f"| language (LoRA) instruction -> target | {text_res['held_out_instructions']} instructions from templates "
         f"{text_res['held_out_templates']} never trained on | accuracy | "
-        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"{_accuracy(acc)} | 33.3 % (chance) |",
         f"| ViT bird's-eye image -> target centres | views of unseen layouts | mean error (90th percentile) | "
         f"{h['goal_centre_error_m']:.3f} m ({h.get('goal_centre_error_p90_m', float('nan')):.3f} m) | "
         f"{m['goal_centre_error_m']:.3f} m |",
@@ -85,11 +92,10 @@ def playground_notes(text_res: dict, h: dict, m: dict, z_layout: str) -> list[st
     """:func:`notes` for the Playground planner layout (``s`` is the agent position)."""
     acc = text_res["held_out_accuracy"]
     return [
-        "## SFT stages (held out)", "",
-        "| stage | held-out data | figure | trained | predicting the training mean |", "|---|---|---|---|---|",
+        *STAGE_TABLE_HEAD,
         f"| language (LoRA) instruction -> goal | {text_res['held_out_instructions']} of the paper's prompts "
         f"(index {text_res['held_out_templates']} of each goal's ten) never trained on | accuracy | "
-        f"{'-' if acc is None else f'{100 * acc:.1f} %'} | 33.3 % (chance) |",
+        f"{_accuracy(acc)} | 33.3 % (chance) |",
         f"| ViT image -> goal centres | views of unseen layouts | mean error (90th percentile) | "
         f"{h['goal_centre_error_px']:.1f} px ({h['goal_centre_error_p90_px']:.1f} px) | "
         f"{m['goal_centre_error_px']:.1f} px |",

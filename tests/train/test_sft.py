@@ -9,19 +9,21 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("peft")
 
-TINY = """
+TINY_TEXT = """[module_c.text]
+backbone = "config"
+hidden = 16
+heads = 2
+intermediate = 32
+"""  # a tiny random-init BERT: the tiny runs need no pretrained weights
+
+TINY = f"""
 max_steps = 12
 val_episodes = 1
 
 [module_c]
 yaw = "cos_sin"
 
-[module_c.text]
-backbone = "config"
-hidden = 16
-heads = 2
-intermediate = 32
-
+{TINY_TEXT}
 [module_c.vision]
 image_size = 32
 patch_size = 16
@@ -457,7 +459,7 @@ def test_uniform_vision_views_cover_the_floor_and_the_goal_discs():
     env.close()
 
 
-TINY_PLAYGROUND = """
+TINY_PLAYGROUND = f"""
 spec = "specs/playground_plan.spec"
 max_steps = 30
 val_episodes = 1
@@ -466,12 +468,7 @@ val_episodes = 1
 layout = "playground_plan"
 vision_head = "keypoints"
 
-[module_c.text]
-backbone = "config"
-hidden = 16
-heads = 2
-intermediate = 32
-
+{TINY_TEXT}
 [module_c.vision]
 image_size = 96
 patch_size = 24
