@@ -47,6 +47,8 @@ Verdict = Literal["certified", "refuted", "undecided"]
 
 #: Guarantee kinds that are proofs (a fully certified property with only these HOLDS).
 PROOF_KINDS = (GuaranteeKind.EXACT, GuaranteeKind.SOUND_INCOMPLETE)
+#: Guarantee kinds a certified box may carry: the proofs, and sampling (never "none").
+CERTIFIED_KINDS = (*PROOF_KINDS, GuaranteeKind.PROBABILISTIC)
 
 
 def measure(box: Box) -> float:
@@ -99,6 +101,11 @@ class BoxRecord:
             raise ValueError("a refuted box needs a replayed witness")
         if self.verdict == "certified" and self.guarantee is None:
             raise ValueError("a certified box needs a guarantee")
+        if self.verdict == "certified" and self.guarantee.kind not in CERTIFIED_KINDS:
+            # "none" establishes nothing: counted as certified it would inflate the share, pass the
+            # checker unchecked and let a trusting shield skip the spec there
+            raise ValueError(f"a certified box needs a proof or a probabilistic guarantee, not "
+                             f"{self.guarantee.kind.value!r}")
 
     @property
     def volume(self) -> float:
@@ -605,6 +612,10 @@ def _parse_record(d: Any, verdict: str, probs: _Problems, path: str, d_s: int | 
         probs.add(path, "empty box (lo > hi)")
     if verdict == "certified" and "guarantee" not in d:
         probs.add(path, "certified box without a guarantee")
+    if verdict == "certified" and g is not None and g.kind not in CERTIFIED_KINDS:
+        probs.add(f"{path}.guarantee.kind", f"a certified box needs a proof ('exact', 'sound-incomplete') or a "
+                                            f"'probabilistic' guarantee, not {g.kind.value!r}")
+        return None
     if verdict == "refuted" and "witness" not in d:
         probs.add(path, "refuted box without a witness")
     if len(probs.items) > n0 or lo is None or hi is None:

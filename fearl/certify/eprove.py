@@ -647,7 +647,8 @@ def _sample_nodes(run: _Run, nodes: list[Node], idx: list[int], trial: _Trial | 
     out: dict[int, str] = {}
     take_all = []
     for i in idx:
-        if run.sampled >= cfg.box_budget:  # union-bound budget spent: no more sampling
+        # union-bound budget spent (counting the boxes queued in this call): no more sampling
+        if run.sampled + len(take_all) >= cfg.box_budget:
             if nodes[i].depth >= cfg.max_depth:
                 run.emit(BoxRecord(nodes[i].box, "undecided", depth=nodes[i].depth))
                 out[i] = "undecided"

@@ -53,6 +53,7 @@ import numpy as np
 
 from fearl.box import Box
 from fearl.errors import ShieldError
+from fearl.result import GuaranteeKind
 from fearl.shield.index import DEFAULT_MAX_CELLS, EMPTY, FULL, MAX_INDEX_WORK, MIXED, BoxSetIndex, Grid
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -64,6 +65,12 @@ OutOfDomain = Literal["clip", "fail"]
 
 # per-cell codes of the joint table
 _FREE, _ALL_CERT, _SOME_UNCERT = 0, 1, 2
+
+
+def _is_probabilistic(record) -> bool:
+    """A certified box whose guarantee is sampling (not a proof); ``"none"`` never counts as certified."""
+    g = getattr(record, "guarantee", None)
+    return g is not None and g.kind is GuaranteeKind.PROBABILISTIC
 
 
 @dataclass(frozen=True)
@@ -240,7 +247,8 @@ class Shield:
         certified: dict[str, list[Box]] = {}
         for pc in certificate.properties:
             certified[pc.name] = [
-                r.box for r in pc.certified if accept_probabilistic or getattr(r, "is_proof", False)
+                r.box for r in pc.certified
+                if getattr(r, "is_proof", False) or (accept_probabilistic and _is_probabilistic(r))
             ]
         self.certificate = certificate
         self._init(spec, certified, fallback_action=fallback_action, mode=mode, max_cells=max_cells,
