@@ -40,6 +40,11 @@ give: the machine's load average is recorded at the start and the end.
 Usage::
 
     python benchmarks/bench_scaleout.py [--sweep-n 16] [--max-boxes 40] [--box-timeout 0.5] [--skip-certify]
+        [--skip-one-property] [--skip-no-portfolio] [--file-order]
+
+With several workers a sweep hands out the instances biggest first
+(``solve_instances(order="estimate")``); ``--file-order`` also times the
+CSV's order on 2 workers, in the same run.
 
 Prints the figures and writes ``benchmarks/results/scaleout.json``.
 """
@@ -114,7 +119,7 @@ def sweep_instances(n: int, kit: Path) -> list:
     return read_instances_csv(tmp)
 
 
-def run_sweep(todo, workers: int, seed: int, config=None) -> dict:
+def run_sweep(todo, workers: int, seed: int, config=None, order: str = "estimate") -> dict:
     from fearl.vnncomp import solve_instances
 
     from fearl.parallel import start_method
@@ -122,13 +127,14 @@ def run_sweep(todo, workers: int, seed: int, config=None) -> dict:
     load0 = load_avg()
     how = start_method()  # fork (ms) or spawn (1-2 s per worker: fresh interpreters)
     c0, t0 = _cpu(), time.perf_counter()
-    rows = solve_instances(todo, backend="exact", config=config, seed=seed, workers=workers)
+    rows = solve_instances(todo, backend="exact", config=config, seed=seed, workers=workers, order=order)
     wall = time.perf_counter() - t0
     cores = (_cpu() - c0) / wall
     words = [r.word for _, r in rows]
-    return {"workers": workers, "start_method": how, "wall_s": round(wall, 3), "instances": len(rows),
+    return {"workers": workers, "order": order, "start_method": how, "wall_s": round(wall, 3), "instances": len(rows),
             "throughput_per_s": round(len(rows) / wall, 4), "answers": words,
             "sum_instance_s": round(sum(r.seconds for _, r in rows), 3), "cores_used": round(cores, 3),
+            "instance_s": [round(r.seconds, 3) for _, r in rows],
             "load_avg_start": load0,
             "load_avg_end": load_avg()}
 
@@ -172,6 +178,9 @@ def main() -> None:
     ap.add_argument("--one-property", default="p1_left_rays_close", help="property of workload 3")
     ap.add_argument("--shards", type=int, default=8, help="shards of that property (workload 3)")
     ap.add_argument("--skip-one-property", action="store_true")
+    ap.add_argument("--skip-no-portfolio", action="store_true", help="sweep: skip the portfolio = false runs")
+    ap.add_argument("--file-order", action="store_true",
+                    help="sweep: also run 2 workers in file order (--order file) beside the default biggest-first")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scaleout.json")
     args = ap.parse_args()
     run = BenchRun("scaleout", args)
@@ -188,15 +197,23 @@ def main() -> None:
         todo = sweep_instances(args.sweep_n, args.kit)
         # the default exact races a MILP in a second process on hard queries; without the race one
         # instance is one process, which is what the executor's scaling is about
-        for key, cfg, what in (("sweep", None, "exact (default: MILP race on)"),
-                               ("sweep_no_portfolio", {"portfolio": False}, "exact, portfolio off")):
+        runs = [("sweep", None, "exact (default: MILP race on)")]
+        if not args.skip_no_portfolio:
+            runs.append(("sweep_no_portfolio", {"portfolio": False}, "exact, portfolio off"))
+        for key, cfg, what in runs:
             one, two = run_sweep(todo, 1, args.seed, cfg), run_sweep(todo, 2, args.seed, cfg)
             out[key] = {"backend": what, "one": one, "two": two, "speedup": round(one["wall_s"] / two["wall_s"], 3),
                         "same_answers": one["answers"] == two["answers"]}
             print(f"sweep of {len(todo)} ACAS Xu instances, {what}: 1 worker {one['wall_s']:.1f} s "
                   f"({one['throughput_per_s']:.2f}/s), 2 workers {two['wall_s']:.1f} s "
                   f"({two['throughput_per_s']:.2f}/s): {out[key]['speedup']:.2f}x, same answers: "
-                  f"{out[key]['same_answers']}")
+                  f"{out[key]['same_answers']}", flush=True)
+            if args.file_order:
+                two_f = run_sweep(todo, 2, args.seed, cfg, order="file")
+                out[key].update(two_file_order=two_f, speedup_file_order=round(one["wall_s"] / two_f["wall_s"], 3),
+                                same_answers_file_order=one["answers"] == two_f["answers"])
+                print(f"  the same, 2 workers in file order: {two_f['wall_s']:.1f} s: "
+                      f"{out[key]['speedup_file_order']:.2f}x", flush=True)
     if not args.skip_certify:
         one = run_certify(1, args.seed, args.max_boxes, args.box_timeout)
         two = run_certify(2, args.seed, args.max_boxes, args.box_timeout)

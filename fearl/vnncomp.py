@@ -39,7 +39,8 @@ from fearl.solvers.query import Query
 
 __all__ = ["VNNCOMP_ATOL", "InstanceResult", "OrtModel", "ort_check", "solve_instance", "format_result",
            "write_result", "run_instance", "Instance", "read_instances_csv", "solve_instances", "RESULT_WORDS",
-           "RESULTS_CSV_HEADER", "write_results_csv", "solve_sweep_item"]
+           "RESULTS_CSV_HEADER", "write_results_csv", "solve_sweep_item",
+           "root_gap", "dispatch_weights"]
 
 #: The words of a VNN-COMP result file / results.csv, in summary order.
 RESULT_WORDS = ("sat", "unsat", "unknown", "timeout", "error")
@@ -253,9 +254,74 @@ def read_instances_csv(path, *, check_files: bool = True) -> list[Instance]:
     return out
 
 
+#: Instances whose files are larger than this are not estimated by :func:`dispatch_weights` (bytes).
+ESTIMATE_MAX_ONNX = 4 << 20
+ESTIMATE_MAX_VNNLIB = 1 << 20
+
+
+def root_gap(inst: Instance) -> float:
+    """How far sound bounds on the whole input box are from proving ``inst``: a cheap size estimate.
+
+    The sum over the disjuncts of ``max(-margin, 0)``, where ``margin`` is the
+    CROWN margin of the disjunct's box (:func:`fearl.solvers.bounds.margins`:
+    ``> 0`` proved).  Zero for an instance the root bounds already prove,
+    larger for one further from it; on the kit's 45 ACAS Xu property-1
+    instances its rank correlation with the time ``exact`` takes is 0.63
+    (docs/performance.md).  Only an ordering hint: it decides nothing.
+
+    Args:
+        inst: a line of :func:`read_instances_csv`.
+
+    Returns:
+        The gap (``>= 0``, ``inf`` where the bounds are not finite), or ``0.0``
+        for files too large to estimate cheaply or that fail to load (their
+        errors are reported when the instance itself runs).
+    """
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.solvers.bounds import margins
+    from fearl.spec.vnnlib import read_vnnlib
+
+    try:
+        if inst.onnx.stat().st_size > ESTIMATE_MAX_ONNX or inst.vnnlib.stat().st_size > ESTIMATE_MAX_VNNLIB:
+            return 0.0
+        net = load_onnx(inst.onnx)
+        spec = read_vnnlib(inst.vnnlib)
+        gap = 0.0
+        for box, polys in spec.disjuncts:
+            m = margins(net, box.lo[None], box.hi[None], UnsafeSet(tuple(polys), spec.n_outputs), method="crown")
+            gap += float(np.sum(np.maximum(-m, 0.0)))
+        return gap
+    except Exception:  # noqa: BLE001 - a hint must never stop a sweep; the instance reports its own error
+        return 0.0
+
+
+def dispatch_weights(instances, *, budget_s: float = 5.0) -> list[float]:
+    """Relative expected size of each instance, for biggest-first dispatch over several workers.
+
+    A pool hands out the biggest items first (:meth:`fearl.parallel.Executor.map`),
+    so the sweep does not end with one long instance on one worker while the
+    others idle.  Instances are ranked by their timeout, then by
+    :func:`root_gap`; equal keys keep file order.  Estimating stops after
+    ``budget_s`` seconds (the rest rank by timeout alone).  Only the order of
+    dispatch depends on this: each instance's answer and time limit do not.
+
+    Args:
+        instances: from :func:`read_instances_csv`.
+        budget_s: the most seconds spent estimating.
+
+    Returns:
+        One weight per instance (``1, 2, ...``: the rank of its key).
+    """
+    instances = list(instances)
+    end = time.perf_counter() + float(budget_s)
+    keys = [(inst.timeout, root_gap(inst) if time.perf_counter() < end else 0.0) for inst in instances]
+    rank = {k: r for r, k in enumerate(sorted(set(keys)), start=1)}
+    return [float(rank[k]) for k in keys]
+
+
 def solve_instances(instances, *, backend: str = "exact", timeout_scale: float = 1.0, config=None, seed: int = 0,
                     results_dir=None, on_result=None, workers: int | None = 1,
-                    ray: str | None = None) -> list[tuple[Instance, InstanceResult]]:
+                    ray: str | None = None, order: str = "estimate") -> list[tuple[Instance, InstanceResult]]:
     """Decide every instance with its own (scaled) timeout; a failing instance is an ``error`` row.
 
     Args:
@@ -271,6 +337,9 @@ def solve_instances(instances, *, backend: str = "exact", timeout_scale: float =
             ``None``: one per core).  Each still gets its own timeout.
         ray: a Ray address (``"auto"``...): send the instances to that cluster
             instead (the files must be readable at the same paths there).
+        order: how several workers are handed the instances: ``"estimate"``
+            (the biggest first by :func:`dispatch_weights`) or ``"file"``.
+            One worker always runs them in file order.
 
     Returns:
         ``(instance, result)`` pairs in file order (the same answers for any
@@ -278,6 +347,8 @@ def solve_instances(instances, *, backend: str = "exact", timeout_scale: float =
     """
     from fearl.parallel import Failed, executor
 
+    if order not in ("estimate", "file"):
+        raise ValueError(f"order must be 'estimate' or 'file', got {order!r}")
     instances = list(instances)
     job = _SweepJob(backend, float(timeout_scale), config)
 
@@ -296,7 +367,8 @@ def solve_instances(instances, *, backend: str = "exact", timeout_scale: float =
     with executor(workers, ray) as ex:
         if ex.workers > 1 or ray is not None:  # one core per instance: helper processes run on idle cycles only
             job = replace(job, config=registry.sharing_cores(backend, config))
-        ex.map(solve_sweep_item, instances, shared=job, seed=seed, on_done=done)
+        weights = dispatch_weights(instances) if order == "estimate" and (ex.workers > 1 or ray is not None) else None
+        ex.map(solve_sweep_item, instances, shared=job, seed=seed, weights=weights, on_done=done)
     return list(zip(instances, results))
 
 

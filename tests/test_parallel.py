@@ -185,6 +185,45 @@ def test_sweep_on_two_workers_equals_one_process(tmp_path):
     assert len(list(tmp_path.glob("*.txt"))) == len(todo)
 
 
+def test_root_gap_is_zero_where_root_bounds_prove_and_positive_where_they_do_not():
+    from fearl.vnncomp import Instance, read_instances_csv, root_gap
+
+    todo = {i.onnx.stem: i for i in read_instances_csv(VNN / "instances.csv")}
+    assert root_gap(todo["test_unsat"]) == 0.0 and root_gap(todo["test_nano"]) == 0.0
+    assert root_gap(todo["test_sat"]) > 0.0  # a violated instance: no bound proves it
+    missing = Instance(VNN / "onnx" / "missing.onnx", todo["test_sat"].vnnlib, 60.0, 1)
+    assert root_gap(missing) == 0.0  # an ordering hint only: the error is the instance's own, when it runs
+
+
+def test_dispatch_weights_rank_by_timeout_then_root_gap(tmp_path):
+    from fearl.vnncomp import dispatch_weights, read_instances_csv
+
+    lines = ["onnx/test_sat.onnx,vnnlib/test_prop.vnnlib,60", "onnx/test_unsat.onnx,vnnlib/test_prop.vnnlib,60",
+             "onnx/test_nano.onnx,vnnlib/test_nano.vnnlib,300", "onnx/test_tiny.onnx,vnnlib/test_tiny.vnnlib,60"]
+    csv = tmp_path / "instances.csv"
+    csv.write_text("".join(f"{VNN}/{ln.split(',')[0]},{VNN}/{ln.split(',')[1]},{ln.split(',')[2]}\n" for ln in lines))
+    todo = read_instances_csv(csv)
+    assert dispatch_weights(todo) == [2.0, 1.0, 3.0, 1.0]  # longest timeout first, then the open root gap
+    assert dispatch_weights(todo, budget_s=0.0) == [1.0, 1.0, 2.0, 1.0]  # no time to estimate: timeout alone
+
+
+def test_a_sweep_on_several_workers_hands_out_the_biggest_first(monkeypatch):
+    import fearl.parallel as parallel
+    import fearl.vnncomp as vnncomp
+
+    seen = []
+    real = parallel.Executor.map
+    monkeypatch.setattr(parallel.Executor, "map", lambda self, *a, **k: seen.append(k.get("weights")) or real(self, *a, **k))
+    todo = vnncomp.read_instances_csv(VNN / "instances.csv")
+    est = vnncomp.solve_instances(todo, backend="milp", workers=2)
+    kept = vnncomp.solve_instances(todo, backend="milp", workers=2, order="file")
+    one = vnncomp.solve_instances(todo, backend="milp", workers=1)
+    assert seen[0] == vnncomp.dispatch_weights(todo) and seen[1] is None and seen[2] is None
+    assert [r.word for _, r in est] == [r.word for _, r in kept] == [r.word for _, r in one]
+    with pytest.raises(ValueError, match="order"):
+        vnncomp.solve_instances(todo, workers=2, order="size")
+
+
 def test_workers_that_fill_the_cores_run_the_raced_milp_on_idle_cycles(monkeypatch):
     # 45 ACAS Xu instances, 2 cores: 2 workers each racing a full-priority MILP took 317 s against 224 s
     # for one worker, and 2 instances timed out; with the race at nice 19, 140 s (docs/performance.md)

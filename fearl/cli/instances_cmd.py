@@ -14,6 +14,9 @@ relative to the CSV) and prints a summary table.  Exit code 0 when every
 instance ran (whatever the answers), 2 for a bad CSV or usage.  ``--workers N``
 decides N instances at once (one process each; default one per core), ``--ray
 ADDRESS`` on a Ray cluster (:mod:`fearl.parallel`); the answers are the same.
+With several workers the instances are handed out biggest first (``--order
+estimate``: by timeout, then by how far root bounds are from a proof), so a
+long instance does not start last; ``--order file`` keeps the CSV's order.
 """
 
 from __future__ import annotations
@@ -94,6 +97,9 @@ def run_instances(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no per-instance lines"),
     workers: Optional[int] = workers_option("instances"),
     ray: Optional[str] = ray_option("send the instances to"),
+    order: str = typer.Option("estimate", "--order",
+                              help="with several workers, hand out the instances 'estimate' (biggest first: timeout, "
+                                   "then how far root bounds are from a proof) or in 'file' order"),
 ) -> None:
     """Run every instance of INSTANCES (a VNN-COMP benchmark's instances.csv) and summarise.
 
@@ -107,6 +113,10 @@ def run_instances(
     check_usage(outputs=[("--out", out)], dirs=[("--results-dir", results_dir)], seed=seed,
                 timeout=timeout_scale, timeout_option="--timeout-scale", workers=workers)
     _check_backend(backend, "run-instances")
+    if order not in ("estimate", "file"):
+        from fearl.errors import UsageError
+
+        raise UsageError(f"--order must be 'estimate' or 'file', got {order!r}")
     todo = read_instances_csv(instances)
     con = console()
     n = len(todo)
@@ -118,7 +128,8 @@ def run_instances(
                       markup=False, highlight=False)
 
     rows = solve_instances(todo, backend=backend, timeout_scale=timeout_scale, seed=seed,
-                           results_dir=results_dir, on_result=progress, workers=workers, ray=ray)
+                           results_dir=results_dir, on_result=progress, workers=workers, ray=ray,
+                           order=order)
     write_results_csv(out, rows)
     table = Table(title=f"{n} instances of {escape(instances.name)}, backend {backend}")
     table.add_column("result")

@@ -60,6 +60,18 @@ def test_timeout_scale_and_errors_per_instance(tmp_path):
     assert "error" in r.stdout and "50%" in r.stdout
 
 
+def test_order_of_dispatch_never_changes_the_answers(tmp_path):
+    outs = {}
+    for order in ("estimate", "file"):
+        outs[order] = tmp_path / f"{order}.csv"
+        r = run("run-instances", VNN / "instances.csv", "--out", outs[order], "--workers", "2", "--order", order, "-q")
+        assert r.exit_code == 0, r.output
+    rows = {k: [(row["onnx"], row["result"]) for row in csv.DictReader(p.read_text().splitlines())] for k, p in outs.items()}
+    assert rows["estimate"] == rows["file"] and {Path(o).stem: w for o, w in rows["file"]} == EXPECTED
+    r = run("run-instances", VNN / "instances.csv", "--out", tmp_path / "x.csv", "--order", "size")
+    assert r.exit_code == 2 and "--order" in r.output and not (tmp_path / "x.csv").exists()
+
+
 def test_bad_instances_csv_lists_every_problem_located(tmp_path):
     bench = tmp_path / "bench"
     shutil.copytree(VNN, bench)
