@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -303,8 +304,6 @@ def evaluate(check: Check, summary: Mapping[str, Any], seconds: float) -> list[s
     top = str(summary.get("status"))
     if isinstance(check.expect, str):
         wanted = {name: check.expect for name in props}
-        if not props and not _verdict_ok(check.expect, top):
-            fails.append(f"status {top!r}, expected {check.expect!r}")
     else:
         wanted = dict(check.expect)
         for name in wanted:
@@ -316,10 +315,17 @@ def evaluate(check: Check, summary: Mapping[str, Any], seconds: float) -> list[s
     for name, got in props.items():
         if got == "error" and name not in wanted:
             fails.append(f"property {name!r}: error")
+    # the overall status too, even when properties are listed: a summary whose listed properties hold but
+    # whose status is "violated" (a custom verifier, an edited file) must not pass; when a property already
+    # failed, that failure says it
+    if isinstance(check.expect, str) and not fails and not _verdict_ok(check.expect, top):
+        fails.append(f"status {top!r}, expected {check.expect!r}")
     if check.min_certified_share is not None:
         share = summary.get("certified_share")
-        if not isinstance(share, (int, float)):
+        if not isinstance(share, (int, float)) or isinstance(share, bool):
             fails.append("result has no certified_share")
+        elif not math.isfinite(share):  # NaN compares false with everything: it would pass "share < min"
+            fails.append(f"certified share is {share}, not a number in [0, 1]")
         elif share < check.min_certified_share:
             fails.append(f"certified share {100 * share:.2f}% < required {100 * check.min_certified_share:.2f}%")
     if check.timeout is not None and seconds > check.timeout * TIMEOUT_FACTOR + TIMEOUT_SLACK_S:

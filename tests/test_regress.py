@@ -138,7 +138,12 @@ def _check(**kw):
     return Check(name="c", model="m", spec="s", **kw)
 
 
-def _summary(status="holds", props=(("p", "holds"),), share=None):
+def _summary(status=None, props=(("p", "holds"),), share=None):
+    """A verifier's summary; its status, unless given, combined from the properties' as the library does."""
+    from fearl.result import Status, combine
+
+    if status is None:
+        status = combine(Status(s) for _, s in props).value if props else "holds"
     d = {"status": status, "properties": [{"name": n, "status": s} for n, s in props]}
     if share is not None:
         d["certified_share"] = share

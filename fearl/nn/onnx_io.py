@@ -5,7 +5,8 @@ from the input is kept as an affine map ``W h + b`` of the output ``h`` of the
 last ReLU (or of the input), so consecutive affine operations (MatMul, Gemm,
 Add, Sub, Mul, Div, Neg, Transpose) fold into one layer and shape-only
 operations (Flatten, Reshape, Squeeze, Unsqueeze, Identity, Cast to a float
-type, Dropout) change nothing.  Tensors that depend only on constants
+type at least as precise as the input's, Dropout) change nothing; a Cast to
+a narrower float type (FLOAT16 in a float32 graph, say) is refused.  Tensors that depend only on constants
 (initializers, Constant nodes, Shape of a tensor of known shape, ...) are
 folded with ``onnx.reference``.  Shapes are evaluated with every symbolic
 dimension (the batch) set to 1: the resulting :class:`Network` maps one input
@@ -42,6 +43,9 @@ SUPPORTED_OPS = frozenset({
 _CONST_ONLY = frozenset({"Shape", "Gather", "Concat", "Slice", "ConstantOfShape"})
 _SHAPE_ONLY = frozenset({"Flatten", "Reshape", "Squeeze", "Unsqueeze", "Identity", "Dropout", "Cast"})
 _FLOAT_TYPES = frozenset({1, 10, 11, 16})  # FLOAT, FLOAT16, DOUBLE, BFLOAT16
+#: Precision (significand bits) of the float types; a Cast to fewer bits than the graph's input rounds
+#: values to a coarse grid -- not an identity, so refused (a Cast to FLOAT16 read as a no-op was a false proof)
+_FLOAT_BITS = {1: 24, 10: 11, 11: 53, 16: 8}
 
 
 class NetworkErrorList(ErrorList, NetworkError):
@@ -151,6 +155,7 @@ class _Converter:
         self.model = model
         self.g = model.graph
         self.fname = fname
+        self.in_type = 1  # the input's float type (set when the input is read)
         self.opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 13)
         self.errors: list[NetworkError] = []
 
@@ -185,6 +190,7 @@ class _Converter:
             raise NetworkError(f"{self.fname}: input {inp.name!r} has no (or a scalar) shape")
         if inp.type.tensor_type.elem_type not in _FLOAT_TYPES:
             raise NetworkError(f"{self.fname}: input {inp.name!r} is not a float tensor")
+        self.in_type = inp.type.tensor_type.elem_type
         if len(in_shape) >= 2:  # dim 0 is the batch (symbolic, 1, or fixed N): one sample
             in_shape = (1,) + in_shape[1:]
         n_in = int(np.prod(in_shape))
@@ -274,6 +280,9 @@ class _Converter:
             v = vals[ins[0]]
             if op == "Cast" and a.get("to") not in _FLOAT_TYPES:
                 raise _Unsupported(f"Cast to a non-float type ({a.get('to')})")
+            if op == "Cast" and _FLOAT_BITS[a["to"]] < _FLOAT_BITS[self.in_type]:
+                raise _Unsupported(f"Cast to a narrower float type ({a['to']}) than the input's "
+                                   f"({self.in_type}) rounds values: not an identity")
             if op == "Dropout" and len(node.output) > 1 and node.output[1]:
                 raise _Unsupported("Dropout with a mask output")
             shape = self.new_shape(node, v, consts, a)

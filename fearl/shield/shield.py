@@ -557,20 +557,35 @@ class Shield:
 
     # -- queries -----------------------------------------------------------
     def _query_point(self, s) -> tuple[list, bool]:
-        """(``s`` as float64 clipped onto the domain, whether it was outside); never raises for outside."""
+        """(``s`` as float64 clipped onto the domain, whether it was outside); never raises for outside.
+
+        Raises:
+            ShieldError: a non-finite value (NaN compares false both ways, so it once read as
+                "inside, certified, nothing forbidden").
+        """
         x = self._vector(s, self.d_s, "sensor values")
+        if not all(math.isfinite(v) for v in x):
+            raise ShieldError(f"non-finite sensor value in s={x}: failing closed")
         outside = any(v < a or v > b for v, (a, b) in zip(x, self._dom))
         return [a if v < a else b if v > b else v for v, (a, b) in zip(x, self._dom)], outside
 
     def forbidden_actions(self, s) -> frozenset[int]:
-        """Union of the forbidden actions of the properties active at ``s`` (clipped onto the domain)."""
+        """Union of the forbidden actions of the properties active at ``s`` (clipped onto the domain).
+
+        Raises:
+            ShieldError: ``s`` has the wrong shape or a non-finite value.
+        """
         x, _ = self._query_point(s)
         _, m, _ = self._lookup(x)
         return frozenset(a for a in range(self.n_actions) if (m >> a) & 1)
 
     def is_certified(self, s) -> bool:
         """``s`` is certified for every property active there (vacuously true if none is);
-        never for ``s`` outside the declared domain."""
+        never for ``s`` outside the declared domain.
+
+        Raises:
+            ShieldError: ``s`` has the wrong shape or a non-finite value.
+        """
         x, outside = self._query_point(s)
         return not outside and self._lookup(x)[2] != _SOME_UNCERT
 

@@ -24,6 +24,10 @@ NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
 # not a name).
 _NUMBERISH_RE = re.compile(r"[+-]?\.?\d")
 _DELIMS = set("() \t\r\n;")
+#: Line breaks, as ``str.splitlines`` (and editors) see them: a ``;`` comment ends at any of them, so a
+#: comment cannot silently run over a line break an editor shows (U+2028, NEL, ...) and swallow what follows
+_LINE_BREAKS = frozenset("\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029")
+_LINE_BREAK_RE = re.compile("[" + "".join(sorted(_LINE_BREAKS)) + "]")
 
 
 @dataclass(frozen=True)
@@ -117,8 +121,8 @@ def read(text: str, filename: str = "<string>") -> ReadResult:
 
     while i < n:
         c = text[i]
-        if c == "\n":
-            i += 1
+        if c in _LINE_BREAKS:
+            i += 2 if text.startswith("\r\n", i) else 1
             line, col = line + 1, 1
             continue
         if c.isspace():  # any other whitespace (\t, \r, \u2028...) separates tokens
@@ -127,8 +131,8 @@ def read(text: str, filename: str = "<string>") -> ReadResult:
             continue
         if c == ";":
             start = loc()
-            j = text.find("\n", i)
-            j = n if j < 0 else j
+            m = _LINE_BREAK_RE.search(text, i)
+            j = n if m is None else m.start()
             body = text[i:j].lstrip(";")
             if body.startswith(" "):
                 body = body[1:]

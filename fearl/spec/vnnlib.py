@@ -536,11 +536,16 @@ class _Reader:
             g = m.lastindex
             if g == 2:  # a run of flat groups "(...)": atoms (op a b), checked here
                 run = m.group(2)
-                toks = run.replace("(", " ").replace(")", " ").split()
+                # "(" kept as a token: every group must be "( op a b" -- counting only the run's tokens once
+                # read "(<= X_0)(0.5 <= X_1 0.3)" as two valid atoms
+                toks = run.replace("(", " ( ").replace(")", " ").split()
                 n = run.count("(")
+                if len(toks) != 4 * n or toks[0::4].count("(") != n:
+                    self.scan(_TOKEN_NORUN, m.start(2), m.end(2))  # not all atoms: token by token
+                    continue
+                del toks[0::4]
                 ops = toks[0::3]
-                if (len(toks) != 3 * n or not _OPS.issuperset(ops) or not _OPS.isdisjoint(toks[1::3])
-                        or not _OPS.isdisjoint(toks[2::3])):
+                if not _OPS.issuperset(ops) or not _OPS.isdisjoint(toks[1::3]) or not _OPS.isdisjoint(toks[2::3]):
                     self.scan(_TOKEN_NORUN, m.start(2), m.end(2))  # not all atoms: token by token
                     continue
                 f = stack[-1] if stack else None
