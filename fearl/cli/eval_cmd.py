@@ -25,12 +25,14 @@ def eval(  # noqa: A001 - the command's name
     threads: int = typer.Option(1, "--threads", help="torch threads"),
 ) -> None:
     """The paper's Table 2 row: SR/VR unshielded and shielded, override rate, Proposition 2 bound."""
+    from fearl.cli.common import check_usage
     from fearl.evaluation.episodes import EvalConfig, read_instructions, run_episodes
     from fearl.evaluation.report import summarise, table_row
     from fearl.policy.deployed import DeployedPolicy
     from fearl.spec import load_spec
     from fearl.train.common import env_entry, make_env, setup_torch
 
+    check_usage(outputs=[("--json", json_out)])
     setup_torch(0, threads)
     env_id, default_spec = env_entry(env)
     sp = load_spec(spec or default_spec)
@@ -39,7 +41,9 @@ def eval(  # noqa: A001 - the command's name
     instr = read_instructions(instructions) if instructions else None
 
     def factory():
-        return make_env(env_id, max_steps=cfg.max_steps)
+        # the env monitors (counts violations of) the same spec the shield enforces: with --spec it once
+        # kept its default one, so violations of the given spec went uncounted
+        return make_env(env_id, max_steps=cfg.max_steps, spec=sp)
 
     unsh = run_episodes(factory, pol.scores, cfg, instructions=instr)
     sh = cert = None

@@ -201,7 +201,7 @@ class OutdoorNavEnv(gym.Env):
         if self._walker is not None:
             self._walker.reset(self._pose)
         self._bg = self._draw_static() if (self.render_image or self.render_mode) else None
-        info = self._info(self._s64(), False, False, {n: False for n in self.monitor.names}, 0.0)
+        info = self._info(self._reading(), False, False, {n: False for n in self.monitor.names}, 0.0)
         return self._obs(), info
 
     def step(self, action):
@@ -210,7 +210,7 @@ class OutdoorNavEnv(gym.Env):
         a = int(action)
         if not 0 <= a < 4:
             raise EnvError(f"invalid action {action!r}; Outdoor actions are 0..3 {ACTIONS}")
-        s_before = self._s64()
+        s_before = self._reading()
         violations = self.monitor.violations(s_before, a)
         v, w = COMMANDS[a]
         if self._walker is not None:
@@ -279,11 +279,19 @@ class OutdoorNavEnv(gym.Env):
     def _s64(self) -> np.ndarray:
         return safety_vector(*self._pose)
 
+    def _reading(self) -> np.ndarray:
+        """``s`` as the policy and the shield see it (``obs["safety"]``, float32), in float64.
+
+        The monitor judges this reading, not the float64 pose: judging the pose once counted a step
+        whose float32 reading a shield had rightly let through, and missed one it should have stopped.
+        """
+        return self._s64().astype(np.float32).astype(np.float64)
+
     def _obs(self) -> dict:
         obs = {
             "instruction": self.instruction,
             "instruction_tokens": self._tokens.copy(),
-            "safety": self._s64().astype(np.float32),
+            "safety": self._reading().astype(np.float32),
             "target": self._onehot.copy(),
         }
         if self.render_image:

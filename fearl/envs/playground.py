@@ -244,7 +244,9 @@ class PlaygroundEnv(gym.Env):
         if v is None:
             if len(self._viol_cache) > 200_000:
                 self._viol_cache.clear()
-            v = self._viol_cache[key] = self.monitor.violations(np.array([x / ARENA, y / ARENA]), a)
+            # judged at the reading the policy and the shield see (obs["safety"] is float32)
+            s = np.array([x / ARENA, y / ARENA], dtype=np.float32).astype(np.float64)
+            v = self._viol_cache[key] = self.monitor.violations(s, a)
         return dict(v)
 
     def render(self):

@@ -17,8 +17,24 @@ class SpecMonitor:
     """
 
     def __init__(self, spec: Spec):
+        """Args:
+            spec: the lowered spec; every property must be a set of forbidden actions.
+
+        Raises:
+            EnvError: a property whose unsafe set is not "argmax in F" (``require``, or ``forbid``
+                mixed with ``require``): the executed action alone cannot decide it, and skipping it
+                once left its violations uncounted.
+        """
+        from fearl.errors import EnvError
+
+        undecidable = [p.name for p in spec.properties if p.unsafe.forbidden_actions is None]
+        if undecidable:
+            raise EnvError(f"the env's violation monitor decides a property from the executed action alone; "
+                           f"{', '.join(map(repr, undecidable))} constrain{'s' if len(undecidable) == 1 else ''} "
+                           f"the action scores (require, or forbid mixed with require): monitor a spec of "
+                           f"forbid-only properties")
         self.spec = spec
-        self._props = [p for p in spec.properties if p.unsafe.forbidden_actions is not None]
+        self._props = list(spec.properties)
         self._names = tuple(p.name for p in self._props)
         boxes = [(i, b) for i, p in enumerate(self._props) for b in p.sensor_boxes]
         d = spec.d_s

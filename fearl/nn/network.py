@@ -61,12 +61,17 @@ class Network:
         weights: ``W_i`` with shape ``(n_out_i, n_in_i)``, float64, read-only.
         biases: ``b_i`` with shape ``(n_out_i,)``.
         name: free-form label (e.g. the file it came from).
+        unmodelled_rounding: empty, or why evaluating this network layer by layer in floating point
+            does not model how its source computes (an ONNX graph whose nodes folded into one layer
+            round in between); :mod:`fearl.solvers.semantics` then refuses a float semantics.
+            Real-arithmetic verification is unaffected.
     """
 
     weights: tuple[np.ndarray, ...]
     biases: tuple[np.ndarray, ...]
     name: str = ""
     _digest: str = field(default="", repr=False, compare=False)
+    unmodelled_rounding: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
         ws = tuple(_ro(w) for w in self.weights)
@@ -139,9 +144,10 @@ class Network:
         return out
 
     @classmethod
-    def from_layers(cls, layers: Sequence[tuple], name: str = "") -> "Network":
+    def from_layers(cls, layers: Sequence[tuple], name: str = "", unmodelled_rounding: str = "") -> "Network":
         """Build from ``[(W0, b0), (W1, b1), ...]``."""
-        return cls(tuple(w for w, _ in layers), tuple(b for _, b in layers), name=name)
+        return cls(tuple(w for w, _ in layers), tuple(b for _, b in layers), name=name,
+                   unmodelled_rounding=unmodelled_rounding)
 
     @classmethod
     def random(cls, sizes: Sequence[int], seed: int | np.random.Generator = 0, name: str = "") -> "Network":

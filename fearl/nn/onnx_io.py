@@ -65,10 +65,22 @@ class _Var:
     shape: tuple[int, ...]
     layers: tuple          # tuple of (W, b); identity-compared
     relu_out: bool = False  # this value is exactly a ReLU output (W = I, b = 0)
+    # rounding operations since the last ReLU, as the float semantics models a layer: 0 none (shape-only,
+    # Neg, Transpose), 1 one product (MatMul, Gemm, Mul/Div by constants), 2 a product then one bias (or a
+    # bias alone), 3 anything more (e.g. an Add before a MatMul: its rounding is not in the model)
+    stage: int = 0
 
     @property
     def n(self) -> int:
         return int(self.W.shape[0])
+
+
+def _after_product(stage: int) -> int:
+    return 1 if stage == 0 else 3
+
+
+def _after_bias(stage: int) -> int:
+    return 2 if stage <= 1 else 3
 
 
 class _Unsupported(Exception):
@@ -156,6 +168,7 @@ class _Converter:
         self.g = model.graph
         self.fname = fname
         self.in_type = 1  # the input's float type (set when the input is read)
+        self.unmodelled: set[int] = set()  # layers whose ONNX nodes round more than the float model covers
         self.opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 13)
         self.errors: list[NetworkError] = []
 
@@ -232,12 +245,23 @@ class _Converter:
             raise NetworkError(f"{self.fname}: output {out!r} is not computed by any node")
         v = vals[out]
         layers = list(v.layers) + [(v.W, v.b)]
+        self.note_stage(len(v.layers), v.stage)
         name = Path(self.fname).name
+        note = ""
+        if self.unmodelled:
+            note = (f"{name}: layer(s) {', '.join(map(str, sorted(self.unmodelled)))} fold several rounding ONNX "
+                    "nodes (e.g. an Add or Mul before a MatMul, two products in a row); the float rounding between "
+                    "them is not modelled, so a float semantics cannot be decided")
         try:
-            net = Network.from_layers(layers, name=name)
+            net = Network.from_layers(layers, name=name, unmodelled_rounding=note)
         except ValueError as e:  # e.g. weights that overflowed to infinity when folded
             raise NetworkError(f"{self.fname}: {e}") from None
         return net, inp.name, in_shape, inp.type.tensor_type.elem_type
+
+    def note_stage(self, layer: int, stage: int) -> None:
+        """Layer ``layer`` ends (a ReLU or the output) after rounding stage ``stage`` (see :class:`_Var`)."""
+        if stage > 2:
+            self.unmodelled.add(layer)
 
     # -- one node -------------------------------------------------------------
     def step(self, node, consts: dict, vals: dict) -> None:
@@ -274,6 +298,7 @@ class _Converter:
                 vals[out] = v
             else:
                 layers = v.layers + ((v.W, v.b),)
+                self.note_stage(len(v.layers), v.stage)
                 vals[out] = _Var(np.eye(v.n), np.zeros(v.n), v.shape, layers, True)
             return
         if op in _SHAPE_ONLY:
@@ -286,18 +311,18 @@ class _Converter:
             if op == "Dropout" and len(node.output) > 1 and node.output[1]:
                 raise _Unsupported("Dropout with a mask output")
             shape = self.new_shape(node, v, consts, a)
-            vals[out] = _Var(v.W, v.b, shape, v.layers, v.relu_out)
+            vals[out] = _Var(v.W, v.b, shape, v.layers, v.relu_out, v.stage)
             return
         if op == "Transpose":
             v = vals[ins[0]]
             perm = a.get("perm", list(range(len(v.shape)))[::-1])
             order = np.arange(v.n).reshape(v.shape).transpose(perm).reshape(-1)
             vals[out] = _Var(v.W[order], v.b[order], tuple(v.shape[p] for p in perm), v.layers,
-                             v.relu_out and bool(np.all(order == np.arange(v.n))))
+                             v.relu_out and bool(np.all(order == np.arange(v.n))), v.stage)
             return
         if op == "Neg":
             v = vals[ins[0]]
-            vals[out] = _Var(-v.W, -v.b, v.shape, v.layers)
+            vals[out] = _Var(-v.W, -v.b, v.shape, v.layers, stage=v.stage)
             return
         if op in ("Add", "Sub", "Mul", "Div"):
             vals[out] = self.elementwise(op, ins, consts, vals)
@@ -369,23 +394,23 @@ class _Converter:
                 raise _Unsupported(f"{op} of two computed tensors from different layers or shapes "
                                    "(residual connections are not supported)")
             s = 1.0 if op == "Add" else -1.0
-            return _Var(vx.W + s * vy.W, vx.b + s * vy.b, vx.shape, vx.layers)
+            return _Var(vx.W + s * vy.W, vx.b + s * vy.b, vx.shape, vx.layers, stage=3)
         var_first = x in vals
         v = vals[x] if var_first else vals[y]
         c, shape = _bcast_const(self.const(y if var_first else x, consts), v.shape, op)
         if op == "Add":
-            return _Var(v.W, v.b + c, shape, v.layers)
+            return _Var(v.W, v.b + c, shape, v.layers, stage=_after_bias(v.stage))
         if op == "Sub":
             if var_first:
-                return _Var(v.W, v.b - c, shape, v.layers)
-            return _Var(-v.W, c - v.b, shape, v.layers)
+                return _Var(v.W, v.b - c, shape, v.layers, stage=_after_bias(v.stage))
+            return _Var(-v.W, c - v.b, shape, v.layers, stage=_after_bias(v.stage))
         if op == "Div":
             if not var_first:
                 raise _Unsupported("division by a computed tensor is not affine")
             if np.any(c == 0):
                 raise _Unsupported("division by zero")
             c = 1.0 / c
-        return _Var(v.W * c[:, None], v.b * c, shape, v.layers)
+        return _Var(v.W * c[:, None], v.b * c, shape, v.layers, stage=_after_product(v.stage))
 
     def matmul(self, ins, consts, vals) -> _Var:
         x, y = ins
@@ -397,7 +422,7 @@ class _Converter:
             if M.ndim == 1:
                 if s[-1] != M.shape[0] or int(np.prod(s[:-1])) != 1:
                     raise _Unsupported(f"MatMul {s} @ {M.shape} is not a matrix-vector product")
-                return _Var(M[None, :] @ v.W, M[None, :] @ v.b, s[:-1], v.layers)
+                return _Var(M[None, :] @ v.W, M[None, :] @ v.b, s[:-1], v.layers, stage=_after_product(v.stage))
             if M.ndim != 2:
                 raise _Unsupported(f"MatMul by a constant of rank {M.ndim} (batched matmul)")
             if s[-1] != M.shape[0]:
@@ -405,7 +430,7 @@ class _Converter:
             if int(np.prod(s[:-1])) != 1:
                 raise _Unsupported(f"MatMul of a {s} tensor (several rows per sample) is not supported")
             Wt = M.T
-            return _Var(Wt @ v.W, Wt @ v.b, s[:-1] + (M.shape[1],), v.layers)
+            return _Var(Wt @ v.W, Wt @ v.b, s[:-1] + (M.shape[1],), v.layers, stage=_after_product(v.stage))
         v, M = vals[y], self.const(x, consts).astype(np.float64)  # M @ v
         s = v.shape
         if M.ndim > 2:
@@ -419,7 +444,7 @@ class _Converter:
             if s[-1] != 1 or s[-2] != Mm.shape[1] or int(np.prod(s[:-2])) != 1:
                 raise _Unsupported(f"MatMul {M.shape} @ {s} is not a matrix-vector product")
             out_shape = s[:-2] + ((Mm.shape[0], 1) if M.ndim == 2 else (1,))
-        return _Var(Mm @ v.W, Mm @ v.b, out_shape, v.layers)
+        return _Var(Mm @ v.W, Mm @ v.b, out_shape, v.layers, stage=_after_product(v.stage))
 
     def gemm(self, ins, consts, vals, a) -> _Var:
         alpha, beta = float(a.get("alpha", 1.0)), float(a.get("beta", 1.0))
@@ -464,7 +489,11 @@ class _Converter:
                 bias = beta * np.broadcast_to(c, out_shape).reshape(-1)
             except ValueError:
                 raise _Unsupported(f"Gemm bias of shape {c.shape} does not broadcast to {out_shape}") from None
-        return _Var(Wt @ v.W, Wt @ v.b + bias, out_shape, v.layers)
+        if alpha != 1.0 or (C is not None and beta != 1.0):
+            stage = 3  # alpha * (A B) + beta * C: more roundings than one product and one bias
+        else:
+            stage = _after_bias(_after_product(v.stage)) if C is not None else _after_product(v.stage)
+        return _Var(Wt @ v.W, Wt @ v.b + bias, out_shape, v.layers, stage=stage)
 
 
 def _ort_check(net: Network, data: bytes, in_name: str, in_shape: tuple[int, ...], elem_type: int,

@@ -48,12 +48,18 @@ def evaluation_error_bound(net: Network, lo, hi, semantics: str) -> np.ndarray:
     """Per output ``(n_out,)``: ``|f_fmt(x) - f_real(x)|`` is at most this for every ``x`` in the box.
 
     Raises:
-        SemanticsRangeError: magnitudes on the box could overflow the format.
+        SemanticsRangeError: magnitudes on the box could overflow the format, or the network's
+            source rounds between operations this layer-by-layer model does not see
+            (:attr:`Network.unmodelled_rounding`).
     """
     from fearl.solvers.bounds import interval_bounds
 
     if check_semantics(semantics) == "real":
         return np.zeros(net.output_dim)
+    if getattr(net, "unmodelled_rounding", ""):
+        # e.g. (x + 128) - 128 folded into x: onnxruntime rounds x to a multiple of 2^-16 there, which a
+        # bound for one product and one bias per layer does not cover (it once gave a false float32 HOLDS)
+        raise SemanticsRangeError(net.unmodelled_rounding)
     u = _UNIT[semantics]
     dt = _DTYPE[semantics]
     lo = np.asarray(lo, dtype=np.float64)

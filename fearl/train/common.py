@@ -195,11 +195,20 @@ def setup_torch(seed: int, threads: int = 1):
 
 
 def make_env(env_id: str, *, spec_path: str | None = None, max_steps: int | None = None, **kwargs):
-    """``gymnasium.make(env_id)`` with the FEARL ids registered."""
+    """``gymnasium.make(env_id)`` with the FEARL ids registered.
+
+    Args:
+        env_id: a registered FEARL id.
+        spec_path: the safety spec the env monitors (``None``: the env's own).
+        max_steps: the episode length limit.
+        **kwargs: passed to the env (``spec=`` a lowered spec, ``render_image=``, ...).
+    """
     import gymnasium as gym
 
     import fearl.envs  # noqa: F401  (registers ids)
 
+    if spec_path is not None:
+        kwargs["spec"] = spec_path
     if max_steps is not None:
         kwargs["max_episode_steps"] = int(max_steps)
     return gym.make(env_id, **kwargs)

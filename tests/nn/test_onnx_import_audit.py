@@ -327,3 +327,20 @@ def test_narrowing_cast_is_refused_by_name_and_a_widening_cast_loads(tmp_path):
     onnx.save(_simple(nodes, {"W": f32([[2.0], [-1.0]]), "b": f32([0.5, 0.0])}, in_dims=("batch", 1),
                       out_dims=("batch", 2)), str(q))
     np.testing.assert_allclose(load_onnx(q).forward(np.array([[0.25]]))[0], [1.0, -0.25])
+
+
+def test_folded_rounding_chains_are_recorded_and_plain_layers_are_not(tmp_path):
+    from fearl.nn.network import Network
+    from fearl.nn.onnx_io import save_onnx
+
+    plain = save_onnx(Network.random([3, 4, 2], seed=1), tmp_path / "plain.onnx", dtype="float32")
+    assert load_onnx(plain).unmodelled_rounding == ""
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    norm = [helper.make_node("Sub", ["x", "mean"], ["xc"]), helper.make_node("Div", ["xc", "std"], ["xn"]),
+            helper.make_node("Gemm", ["xn", "W", "b"], ["y"], transB=1)]  # (x - mean) / std, then a layer
+    q = tmp_path / "norm.onnx"
+    onnx.save(_simple(norm, {"mean": f32([0.5]), "std": f32([3.0]), "W": f32([[2.0], [-1.0]]), "b": f32([0.5, 0.0])},
+                      in_dims=("batch", 1), out_dims=("batch", 2)), str(q))
+    net = load_onnx(q)
+    assert "layer(s) 0" in net.unmodelled_rounding
+    np.testing.assert_allclose(net.forward(np.array([[2.0]]))[0], [1.5, -0.5], rtol=1e-6)  # real values unchanged
