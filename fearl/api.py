@@ -364,7 +364,7 @@ def verify(model, spec, backend: str = "exact", *, timeout: float | None = None,
                              start=t_start, weights=[max(len(qs), 1) for _, qs in work], on_start=start_bar,
                              on_done=lambda i, r: advance(len(work[i][1]), name=work[i][0].name))
                 reports = [_failed_property(job, work[i][0], work[i][1], seed, r.reason) if isinstance(r, Failed)
-                           else r for i, r in enumerate(got)]
+                           else _checked_report(job, work[i][0], work[i][1], seed, r) for i, r in enumerate(got)]
     finally:
         for bar, _ in bars:
             bar.close()
@@ -476,6 +476,23 @@ def _property_report(prop: Property, boxes, seconds: float) -> "PropertyReport":
         first.result.counterexample if first is not None else None,
         _guarantee(b.result for b in boxes) if status is Status.HOLDS else NO_GUARANTEE,
         first.spec_conflict if first is not None else ())
+
+
+def _checked_report(job: _VerifyJob, prop: Property, queries, seed: int, rep) -> "PropertyReport":
+    """A worker's report, if it is one for ``prop`` with one box per query (in order); else every box ``ERROR``.
+
+    A report with boxes missing would combine to ``HOLDS`` over the boxes it has (a report of no
+    boxes at all is a vacuous ``HOLDS``), and one for another property would answer the wrong
+    question: neither may stand in for this property's answer.
+    """
+    ok = (isinstance(rep, PropertyReport) and rep.name == prop.name and len(rep.boxes) == len(queries)
+          and all(isinstance(b, BoxReport) and b.index == k for k, b in enumerate(rep.boxes)))
+    if ok:
+        return rep
+    got = f"a report for {rep.name!r} with {len(rep.boxes)} boxes" if isinstance(rep, PropertyReport) else \
+        f"a {type(rep).__name__}"
+    return _failed_property(job, prop, queries, seed, f"the worker returned {got}, not one for {prop.name!r} "
+                                                      f"with its {len(queries)} boxes")
 
 
 def _failed_property(job: _VerifyJob, prop: Property, queries, seed: int, reason: str) -> "PropertyReport":

@@ -352,13 +352,21 @@ def solve_instances(instances, *, backend: str = "exact", timeout_scale: float =
     instances = list(instances)
     job = _SweepJob(backend, float(timeout_scale), config)
 
+    def result_path(inst: Instance) -> Path:
+        return Path(results_dir) / f"{inst.line}_{_stem(inst.onnx)}_{_stem(inst.vnnlib)}.txt"
+
+    if results_dir is not None:
+        # an earlier sweep's answers go before any instance runs: an interrupted sweep must not leave an old
+        # "unsat" beside this run's files
+        for inst in instances:
+            result_path(inst).unlink(missing_ok=True)
+
     def done(i: int, res) -> None:
         inst = instances[i]
         if isinstance(res, Failed):
             res = InstanceResult(Status.ERROR, reason=res.reason)
         if results_dir is not None:
-            name = f"{inst.line}_{_stem(inst.onnx)}_{_stem(inst.vnnlib)}.txt"
-            write_result(Path(results_dir) / name, res)
+            write_result(result_path(inst), res)
         results[i] = res
         if on_result is not None:
             on_result(inst, res)

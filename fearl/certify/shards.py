@@ -26,10 +26,12 @@ No torch / gymnasium import here.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from fearl.certify.certificate import PropertyCertificate
 from fearl.certify.eprove import Node, region_volume, root_nodes, split_widest
 from fearl.certify.measure import measure_dim, measure_in
+from fearl.errors import VerificationError
 from fearl.result import Status
 from fearl.spec.property import Property
 
@@ -115,12 +117,19 @@ def merge(prop: Property, parts: list[PropertyCertificate]) -> PropertyCertifica
     wall time when shards ran at once); a shard cut short (TIMEOUT / ERROR)
     makes the property's undecided boxes report that status.
     """
+    records = [r for p in parts for r in p.records]
+    vol, k = region_volume(prop), measure_dim(prop.sensor_boxes)
+    # shares are fractions of the boxes present: a part (from a worker) that lost boxes would leave the
+    # rest "100 % certified" (and HOLDS) over a region they do not cover
+    covered = math.fsum(measure_in(r.box, k) for r in records)
+    if not math.isclose(covered, vol, rel_tol=1e-9, abs_tol=1e-300):
+        raise VerificationError(f"property {prop.name!r}: its shards' boxes cover a measure of {covered!r}, "
+                                f"not the precondition's {vol!r}; a shard lost part of its region")
     if len(parts) == 1:
         return parts[0]
-    records = [r for p in parts for r in p.records]
     interrupted = next((s for s in (Status.ERROR, Status.TIMEOUT) if any(p.status is s for p in parts)), None)
-    return PropertyCertificate.build(prop.name, region_volume(prop), records, sum(p.seconds for p in parts),
-                                     interrupted=interrupted, measure_dim=measure_dim(prop.sensor_boxes))
+    return PropertyCertificate.build(prop.name, vol, records, sum(p.seconds for p in parts),
+                                     interrupted=interrupted, measure_dim=k)
 
 
 def _splittable(nd: Node) -> bool:

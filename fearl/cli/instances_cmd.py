@@ -55,8 +55,13 @@ def run_instance(
     from fearl.result import Status
     from fearl.vnncomp import InstanceResult, solve_instance, write_result
 
+    # never leave an earlier run's answer behind, not even when this run stops at a usage error
+    if result_file.is_file() or result_file.is_symlink():
+        try:
+            result_file.unlink()
+        except OSError:
+            pass  # check_usage says why the path is unusable
     check_usage(outputs=[("RESULT_FILE", result_file), ("--json", json_out)], timeout=timeout, seed=seed)
-    result_file.unlink(missing_ok=True)  # never leave an earlier run's answer behind
     _check_backend(backend, "run-instance")
     try:
         res = solve_instance(onnx, vnnlib, backend=backend, timeout=timeout, seed=seed)

@@ -15,6 +15,7 @@ from fearl.certify.eprove import region_volume, root_nodes
 from fearl.certify.measure import measure_in
 from fearl.certify.recheck import recheck
 from fearl.certify.shards import certify_shard, merge, shard_config, shard_roots
+from fearl.errors import VerificationError
 from fearl.result import GuaranteeKind, Status
 from fearl.spec.property import Property, UnsafeSet
 
@@ -127,7 +128,13 @@ def test_a_forged_merge_that_overlaps_is_rejected():
     spec = load_spec(DATA / "tiny.spec")
     prop = spec.properties[0]
     pc = cert.properties[0]
-    dup = merge(prop, [pc, pc])  # every box twice
+    with pytest.raises(VerificationError, match="lost part of its region|cover a measure"):
+        merge(prop, [pc, pc])  # every box twice: merge itself refuses it
+    from fearl.certify.certificate import PropertyCertificate
+    from fearl.certify.measure import measure_dim
+
+    dup = PropertyCertificate.build(prop.name, region_volume(prop), list(pc.records) * 2, pc.seconds,
+                                    measure_dim=measure_dim(prop.sensor_boxes))  # a forger skips merge
     import dataclasses
 
     forged = dataclasses.replace(cert, properties=(dup,) + cert.properties[1:])
