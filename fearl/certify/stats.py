@@ -19,6 +19,7 @@ the accepted ones, so our statement is the more conservative of the two.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 
 def _check(rho: float, delta: float) -> None:
@@ -34,8 +35,34 @@ def box_failure_probability(rho: float, n: int) -> float:
     return math.exp(n * math.log1p(-rho))
 
 
+def covered(rho: float, delta: float, n: int, max_boxes: int) -> bool:
+    """Exactly: ``max_boxes * (1 - rho)^n <= 1 - delta`` for the given floats (no rounding).
+
+    Decided in log space where the two sides are clearly apart, else in exact rationals: float
+    rounding once put :func:`samples_needed` one sample short (by a relative 1e-16) on the unsafe side.
+    """
+    if max_boxes <= 0:
+        return True
+    a, b = math.log(max_boxes), n * math.log1p(-rho)
+    lhs, rhs = a + b, math.log1p(-delta)
+    tol = 1e-12 * (1.0 + abs(a) + abs(b) + abs(rhs))  # far above the few ulps these logs can be off
+    if lhs < rhs - tol:
+        return True
+    if lhs > rhs + tol or n > EXACT_MAX_N:
+        return False  # too close to call cheaply: "not covered" is the safe answer
+    return Fraction(max_boxes) * (1 - Fraction(rho)) ** n <= 1 - Fraction(delta)
+
+
+#: Up to this many samples a too-close-to-call :func:`covered` is settled in exact rationals (milliseconds);
+#: above, it answers "not covered" (one sample more, or one box fewer: never an unearned guarantee).
+EXACT_MAX_N = 100_000
+
+
 def samples_needed(rho: float, delta: float, max_boxes: int = 1) -> int:
-    """Smallest ``n`` with ``max_boxes * (1 - rho)^n <= 1 - delta``.
+    """Smallest ``n`` with ``max_boxes * (1 - rho)^n <= 1 - delta`` (decided by :func:`covered`).
+
+    Above :data:`EXACT_MAX_N` samples, a bound too close to call in floating point counts as not
+    met, so the answer may be a few above the smallest (a relative 1e-11): never below it.
 
     >>> samples_needed(0.005, 0.9999)     # one box at 99.99 %
     1838
@@ -43,14 +70,13 @@ def samples_needed(rho: float, delta: float, max_boxes: int = 1) -> int:
     _check(rho, delta)
     if max_boxes < 1:
         raise ValueError("max_boxes must be >= 1")
-    n = math.ceil(math.log(max_boxes / (1.0 - delta)) / -math.log1p(-rho))
-    # guard against the ceil landing one short through rounding
-    for _ in range(4):  # the float ceil can be off by one either way
-        if max_boxes * box_failure_probability(rho, n) > 1.0 - delta:
-            n += 1
-        elif n > 1 and max_boxes * box_failure_probability(rho, n - 1) <= 1.0 - delta:
-            n -= 1
-    return max(n, 1)
+    n = max(1, math.ceil((math.log(max_boxes) - math.log1p(-delta)) / -math.log1p(-rho)))
+    # the float estimate can be off by a few either way: settle it with the exact test
+    while not covered(rho, delta, n, max_boxes):
+        n += 1
+    while n > 1 and covered(rho, delta, n - 1, max_boxes):
+        n -= 1
+    return n
 
 
 def max_boxes_covered(rho: float, delta: float, n: int) -> int:
@@ -66,11 +92,18 @@ def max_boxes_covered(rho: float, delta: float, n: int) -> int:
     if log_k > 700:  # astronomically many: cap (no run samples that many boxes)
         return 10**300
     k = math.floor(math.exp(log_k))
-    for _ in range(4):  # the float floor can be off by one
-        if k > 0 and k * box_failure_probability(rho, n) > 1.0 - delta:
-            k -= 1
-        elif (k + 1) * box_failure_probability(rho, n) <= 1.0 - delta:
-            k += 1
+    if k > 2**50:  # the float estimate is off by more than 1 here: back off by a margin the log test decides
+        margin = 1e-9 * (1.0 + abs(n * math.log1p(-rho)) + abs(math.log1p(-delta)))
+        k = math.floor(math.exp(log_k - margin))
+        while k > 0 and not covered(rho, delta, n, k):
+            margin *= 10.0
+            k = math.floor(math.exp(log_k - margin))
+        return k
+    # the float floor can be off by a few: settle it with the exact test
+    while k > 0 and not covered(rho, delta, n, k):
+        k -= 1
+    while covered(rho, delta, n, k + 1):
+        k += 1
     return k
 
 
