@@ -216,7 +216,10 @@ VNNLIB = """\
 """
 
 
-@pytest.mark.parametrize("lo,word", [("0.5", "sat"), ("0.6", "unsat")])
+LO_THIN = repr(0.5 + 2.0**-27)  # still unsafe: s <= 0.5 + 2^-26
+
+
+@pytest.mark.parametrize("lo,word", [("0.5", "sat"), ("0.6", "unsat"), (LO_THIN, "sat")])
 def test_run_instance(tmp_path, files, lo, word):
     d, onnx = files
     v = tmp_path / "p.vnnlib"
@@ -265,7 +268,6 @@ def test_spec_check_codes(tmp_path, files):
 
 
 # ------------------------------------------------------------------ the thinnest sliver and combinations
-LO_THIN = repr(0.5 + 2.0**-27)  # still unsafe: s <= 0.5 + 2^-26
 
 
 @pytest.mark.parametrize("backend", ["exact", "milp", "bounds"])
@@ -278,14 +280,6 @@ def test_thin_sliver_not_holds(tmp_path, files, backend):
     assert EXIT[doc["status"]] == r.exit_code
 
 
-def test_run_instance_thin_sliver_not_unsat(tmp_path, files):
-    d, onnx = files
-    v = tmp_path / "p.vnnlib"
-    v.write_text(VNNLIB.format(lo=LO_THIN))
-    res = tmp_path / "out.txt"
-    r = run("run-instance", onnx, v, res, "--timeout", "30")
-    assert r.exit_code == 0, r.output
-    assert res.read_text().split()[0] != "unsat"
 
 
 TWO = """\
