@@ -53,7 +53,6 @@ import numpy as np
 
 from fearl.box import Box
 from fearl.errors import ShieldError
-from fearl.result import GuaranteeKind
 from fearl.shield.index import DEFAULT_MAX_CELLS, EMPTY, FULL, MAX_INDEX_WORK, MIXED, BoxSetIndex, Grid
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -65,12 +64,6 @@ OutOfDomain = Literal["clip", "fail"]
 
 # per-cell codes of the joint table
 _FREE, _ALL_CERT, _SOME_UNCERT = 0, 1, 2
-
-
-def _is_probabilistic(record) -> bool:
-    """A certified box whose guarantee is sampling (not a proof); ``"none"`` never counts as certified."""
-    g = getattr(record, "guarantee", None)
-    return g is not None and g.kind is GuaranteeKind.PROBABILISTIC
 
 
 @dataclass(frozen=True)
@@ -244,12 +237,14 @@ class Shield:
                 problems.append(f"certificate property {pc.name!r} is not in the spec")
         if problems:
             raise ShieldError("; ".join(problems))
+        from fearl.certify.certificate import CERTIFIED_KINDS, PROOF_KINDS
+
+        # by kind, never by "not a proof": a certified box without a guarantee ("none") is never trusted
+        kinds = CERTIFIED_KINDS if accept_probabilistic else PROOF_KINDS
         certified: dict[str, list[Box]] = {}
         for pc in certificate.properties:
-            certified[pc.name] = [
-                r.box for r in pc.certified
-                if getattr(r, "is_proof", False) or (accept_probabilistic and _is_probabilistic(r))
-            ]
+            certified[pc.name] = [r.box for r in pc.certified
+                                  if r.guarantee is not None and r.guarantee.kind in kinds]
         self.certificate = certificate
         self._init(spec, certified, fallback_action=fallback_action, mode=mode, max_cells=max_cells,
                    log_limit=log_limit, out_of_domain=out_of_domain)

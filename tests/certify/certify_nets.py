@@ -69,3 +69,16 @@ def rederive(d: dict) -> None:
         p["certified_share"], p["refuted_share"], p["undecided_share"] = q.certified_share, q.refuted_share, q.undecided_share
         p["status"], p["n_boxes"] = q.status.value, q.n_boxes
     d["status"] = combine(q.status for q in c.properties).value
+
+
+def write_model_and_spec(tmp_path, net: Network, spec_text: str, *, max_depth: int):
+    """``net`` saved as ``m.onnx`` and ``spec_text`` as ``p.spec`` under ``tmp_path``, with the
+    ``enumerate`` certificate of the pair (seed 0): ``(model path, spec path, certificate)``."""
+    from fearl.certify.api import certify
+    from fearl.nn.onnx_io import save_onnx
+
+    model = tmp_path / "m.onnx"
+    save_onnx(net, model)
+    spec = tmp_path / "p.spec"
+    spec.write_text(spec_text)
+    return model, spec, certify(model, spec, "enumerate", config={"max_depth": max_depth}, seed=0)

@@ -3,10 +3,9 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from fearl.certify.api import certify
 from fearl.cli.certificate_cmd import app
 
-from certify_nets import halfplane_net
+from certify_nets import halfplane_net, write_model_and_spec
 
 SPEC = """\
 (sensor s_x 0 1)
@@ -21,16 +20,8 @@ SPEC = """\
 
 @pytest.fixture
 def files(tmp_path):
-    from fearl.nn.onnx_io import save_onnx
-
-    net, _ = halfplane_net()
-    model = tmp_path / "m.onnx"
-    save_onnx(net, model)
-    spec = tmp_path / "p.spec"
-    spec.write_text(SPEC)
-    cert = certify(model, spec, "enumerate", config={"max_depth": 6}, seed=0)
-    path = cert.save(tmp_path / "cert.json")
-    return model, spec, path
+    model, spec, cert = write_model_and_spec(tmp_path, halfplane_net()[0], SPEC, max_depth=6)
+    return model, spec, cert.save(tmp_path / "cert.json")
 
 
 def test_check_accepts(files):

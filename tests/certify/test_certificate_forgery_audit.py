@@ -23,7 +23,7 @@ from fearl.errors import CertificateError
 from fearl.nn.network import Network
 from fearl.spec.property import Property, UnsafeSet
 
-from certify_nets import SMALL_EPROVE, spec_of
+from certify_nets import SMALL_EPROVE, spec_of, write_model_and_spec
 
 
 def s_sliver_net() -> tuple[Network, Property]:
@@ -239,14 +239,8 @@ def test_cli_check_does_not_accept_a_certified_box_without_a_guarantee(tmp_path)
     from typer.testing import CliRunner
 
     from fearl.cli.certificate_cmd import app
-    from fearl.nn.onnx_io import save_onnx
 
-    net, _ = s_sliver_net()
-    model = tmp_path / "m.onnx"
-    save_onnx(net, model)
-    spec = tmp_path / "p.spec"
-    spec.write_text(SLIVER_SPEC)
-    genuine = certify(model, spec, "enumerate", config={"max_depth": 2}, seed=0)
+    model, spec, genuine = write_model_and_spec(tmp_path, s_sliver_net()[0], SLIVER_SPEC, max_depth=2)
     assert genuine.properties[0].refuted or genuine.properties[0].undecided  # the property is violated
     d = json.loads(genuine.dumps())
     p = d["properties"][0]
