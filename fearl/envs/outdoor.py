@@ -276,16 +276,13 @@ class OutdoorNavEnv(gym.Env):
         gx, gy = self.targets[self.goal]
         return float(math.hypot(self._pose[0] - gx, self._pose[1] - gy))
 
-    def _s64(self) -> np.ndarray:
-        return safety_vector(*self._pose)
-
     def _reading(self) -> np.ndarray:
         """``s`` as the policy and the shield see it (``obs["safety"]``, float32), in float64.
 
         The monitor judges this reading, not the float64 pose: judging the pose once counted a step
         whose float32 reading a shield had rightly let through, and missed one it should have stopped.
         """
-        return self._s64().astype(np.float32).astype(np.float64)
+        return safety_vector(*self._pose).astype(np.float32).astype(np.float64)
 
     def _obs(self) -> dict:
         obs = {
