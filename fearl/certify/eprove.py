@@ -580,6 +580,8 @@ class _Trial:
 
 #: Trial half-boxes per bounds call (memory: ~ rows * n_in * 8 bytes per array).
 TRIAL_ROWS = 16_384
+#: Trial keys (summed worst margins) this close to the best, relative to 1 + |best|, are ties.
+TRIAL_TIE = 1e-9
 
 
 def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str = "crown", top: int = 0,
@@ -625,10 +627,13 @@ def _trial_halves(net: Network, nodes: list[Node], Z: Box, unsafe, method: str =
     s2[ii, jj] = worst[m:]
     big = 1e300
     key = np.where(act_try, np.clip(s1, -big, big) + np.clip(s2, -big, big), -np.inf)
-    # the best summed worst margin; ties go to the relatively widest side
+    # the best summed worst margin; ties go to the relatively widest side.  Keys within TRIAL_TIE of the
+    # best are ties: the bounds' outward rounding (~1e-10 on unit-scale nets) is not a difference, and a
+    # 1e-12 tolerance let it pick the side the net ignores forever (a violation only on a face s_j = c
+    # was then cut along the other sides and refuted whole, where enumerate certified 75 %).
     rel = np.where(act, w / np.where(root_w > 0, root_w, 1.0), -1.0)
     kmax = key.max(axis=1, keepdims=True)
-    tie = np.isfinite(key) & (key >= kmax - 1e-12 * (1.0 + np.abs(np.where(np.isfinite(kmax), kmax, 0.0))))
+    tie = np.isfinite(key) & (key >= kmax - TRIAL_TIE * (1.0 + np.abs(np.where(np.isfinite(kmax), kmax, 0.0))))
     best = np.argmax(np.where(tie, rel, -np.inf), axis=1)
     none = ~act.any(axis=1)
     best[none] = -1

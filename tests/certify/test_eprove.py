@@ -415,3 +415,23 @@ def test_proofs_hold_in_every_exact_box_and_split_mode(seed, mode, split, d_c):
     keys = [(tuple(r.box.lo), tuple(r.box.hi)) for r in pc.records]
     assert len(keys) == len(set(keys))
     assert pc.certified_share + pc.refuted_share + pc.undecided_share == pytest.approx(1.0)
+
+
+def test_a_violation_only_on_a_face_is_cut_around_not_refuted_whole():
+    """y1 - y0 = -4 |s0 - 0.5|: the forbidden B ties only on the face s0 = 0.5.  The trial split's keys for
+    s0 and s1 differed only by the bounds' outward rounding (~1e-10), which a 1e-12 tie tolerance took for a
+    difference: every box was cut along s1 (which the net ignores) and 100 % of S was refuted."""
+    from fearl.nn.network import Network
+    from fearl.spec import lower, parse_spec
+
+    W1 = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
+    b1 = np.array([-0.5, 0.5, 0])
+    W2 = np.array([[0, 0, 0.1], [-4.0, -4.0, 0.1]])
+    net = Network.from_layers([(W1, b1), (W2, np.zeros(2))])
+    spec = lower(parse_spec("(sensor s0 0 1)\n(sensor s1 0 1)\n(context z 1)\n(actions (A 0) (B 1))\n"
+                            "(property p (forbid B))"))
+    p = certify(net, spec, "eprove", config={"n_points": 500, "rho": 0.02, "delta": 0.99, "max_depth": 6},
+                seed=0).properties[0]
+    assert p.status is Status.VIOLATED
+    assert p.refuted_share <= 0.25 and p.certified_share >= 0.75
+    assert all(r.box.lo[0] <= 0.5 <= r.box.hi[0] for r in p.refuted)  # only boxes on the face are refuted
