@@ -34,9 +34,12 @@ def scores(module_c: ModuleC, head: nn.Module, obs_list: list[dict], memory=None
             observation's episode (default: ``range(B)``).  ``None``: memoryless.
     """
     img, texts, s = batch_obs(obs_list)
-    if memory is not None:
-        z = memory.z(img, texts, s, list(range(len(texts))) if keys is None else keys)
-    else:
+    if memory is None:
         z = module_c(img, texts, s)
-    return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()
+        return head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()
+    keys = list(range(len(texts))) if keys is None else keys
+    z = memory.z(img, texts, s, keys)
+    sc = head(torch.cat([s.to(z.dtype), z], 1)).double().numpy()
+    memory.propose(keys, sc)  # what the next step's Module C remembers (``last_proposal``)
+    return sc
 

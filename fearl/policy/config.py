@@ -124,6 +124,16 @@ class ModuleCConfig:
             whole-image ViT's goal estimate moved with the agent by 40-80 px, and the
             memoryless head went Left, Right, Left... between two lattice points; read once,
             the estimate cannot move.  Training losses see single frames either way.
+        last_proposal: ``0`` (default) or the number of actions ``n``: Module C also reads the
+            one-hot of Module S's previous greedy proposal (zeros at an episode's first step),
+            appended to the features ``h`` before the adapter, ``z = tanh(W [h; e_prev] + b)``.
+            It is the proposal (Module S's argmax), not the executed action: with a shield that
+            overrode the previous step the two differ.  Why: the memoryless head's failures on
+            Playground were 2-cycles (Left, Right, Left...); a Module C that remembers what was
+            proposed lets Module S learn not to undo it (measured on Playground: it did not,
+            docs/reproduction.md).  Set by ``fearl train head`` (``last_proposal = true``); the
+            certificate holds for every ``z`` in ``[-1, 1]^d_c``, so it holds whatever Module C
+            remembers.
     """
 
     d_c: int = 64
@@ -132,9 +142,14 @@ class ModuleCConfig:
     aux_dim: int = 0
     aux_input: str = "h"
     memory: float = 1.0
+    last_proposal: int = 0
 
     def __post_init__(self) -> None:
         from fearl.errors import ConfigError
+
+        if isinstance(self.last_proposal, bool) or not isinstance(self.last_proposal, int) or self.last_proposal < 0:
+            raise ConfigError(f"ModuleCConfig.last_proposal must be an int >= 0 (0 = off, else the number of "
+                              f"actions), got {self.last_proposal!r}")
 
         if self.aux_input not in ("h", "z"):
             raise ConfigError(f"ModuleCConfig.aux_input must be 'h' or 'z', got {self.aux_input!r}")

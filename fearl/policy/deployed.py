@@ -65,7 +65,10 @@ class DeployedPolicy:
         """Module S scores ``(B, n_actions)`` on ``x = [s; z]`` (``keys``: see :meth:`context`)."""
         z = self.context(observations, keys)
         s = np.stack([np.asarray(o["safety"], dtype=np.float64) for o in observations])
-        return self.module_s.forward(np.concatenate([s, z], axis=1))
+        sc = self.module_s.forward(np.concatenate([s, z], axis=1))
+        if keys is not None and self.memory is not None:
+            self.memory.propose(keys, sc)  # what the next step's Module C remembers (``last_proposal``)
+        return sc
 
 
 def z_bound(module_c) -> float:

@@ -45,14 +45,20 @@ class ModuleC(nn.Module):
         self.cfg = cfg
         self.text = TextEncoder(cfg.text)
         self.vision = VisionEncoder(cfg.vision, self.text.dim)
-        self.adapter = nn.Linear(self.vision.dim, cfg.d_c)
-        aux_in = cfg.d_c if cfg.aux_input == "z" else self.vision.dim
+        self.adapter = nn.Linear(self.feature_dim, cfg.d_c)
+        aux_in = cfg.d_c if cfg.aux_input == "z" else self.feature_dim
         self.aux = nn.Linear(aux_in, cfg.aux_dim) if cfg.aux_dim > 0 else None
         self.lora: LoRASettings | None = None
 
     @property
     def d_c(self) -> int:
         return self.cfg.d_c
+
+    @property
+    def feature_dim(self) -> int:
+        """Size of ``h``, the adapter's input: the backbones' features, then ``cfg.last_proposal`` slots
+        for the one-hot of Module S's previous proposal (:mod:`fearl.policy.memory`)."""
+        return self.vision.dim + self.cfg.last_proposal
 
     @property
     def z_bound(self) -> float:
@@ -65,8 +71,33 @@ class ModuleC(nn.Module):
         return self.vision.ego_vit is not None
 
     def encode(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
-        """Backbone features ``h``, shape ``(B, vision.dim)``; ``s`` ``(B, d_s)`` when :attr:`reads_s`."""
-        return self.vision(images, self.text(texts), s)
+        """Features ``h``, shape ``(B, feature_dim)``; ``s`` ``(B, d_s)`` when :attr:`reads_s`.
+
+        With ``cfg.last_proposal`` the last slots are zeros ("no previous proposal", an episode's
+        first step); :class:`fearl.policy.memory.EpisodeMemory` fills them when acting.
+        """
+        h = self.vision(images, self.text(texts), s)
+        if self.cfg.last_proposal:
+            h = torch.cat([h, h.new_zeros(h.shape[0], self.cfg.last_proposal)], dim=1)
+        return h
+
+    def with_last_proposal(self, n_actions: int) -> "ModuleC":
+        """This Module C reading Module S's previous proposal too (``cfg.last_proposal = n_actions``).
+
+        The adapter (and an auxiliary head reading ``h``) gain ``n_actions`` input columns set to
+        zero, so ``z`` is unchanged until they are trained.  Modifies and returns ``self``.
+        """
+        from dataclasses import replace
+
+        if self.cfg.last_proposal:
+            raise ConfigError(f"Module C already reads the last proposal ({self.cfg.last_proposal} actions)")
+        if n_actions < 1:
+            raise ConfigError(f"n_actions must be >= 1, got {n_actions}")
+        self.cfg = replace(self.cfg, last_proposal=int(n_actions))
+        self.adapter = _grown(self.adapter, n_actions)
+        if self.aux is not None and self.cfg.aux_input == "h":
+            self.aux = _grown(self.aux, n_actions)
+        return self
 
     def forward(self, images: torch.Tensor, texts: Sequence[str], s: torch.Tensor | None = None) -> torch.Tensor:
         """``z = tanh(W h + b)``, shape ``(B, d_c)``.
@@ -161,6 +192,18 @@ class ModuleC(nn.Module):
             raise ConfigError(f"{src}: weights do not match the config: {bad[:5]}")
         mc.eval()
         return mc
+
+
+def _grown(layer: nn.Linear, extra: int) -> nn.Linear:
+    """``layer`` with ``extra`` zero input columns appended (same outputs on the old inputs)."""
+    new = nn.Linear(layer.in_features + extra, layer.out_features).to(layer.weight.dtype)
+    with torch.no_grad():
+        new.weight.zero_()
+        new.weight[:, : layer.in_features] = layer.weight
+        new.bias.copy_(layer.bias)
+    new.weight.requires_grad_(layer.weight.requires_grad)
+    new.bias.requires_grad_(layer.bias.requires_grad)
+    return new
 
 
 def _digest(state: dict) -> str:

@@ -71,6 +71,11 @@ class HeadConfig:
         adapter: also train Module C's adapter ``z = tanh(W h + b)`` (with ``adapter_lr``) on the
             cached backbone features ``h``; the backbones stay frozen.  Module C then changes
             (its adapter only) and is saved with the new weights.
+        last_proposal: Module C also reads Module S's previous greedy proposal
+            (``ModuleCConfig.last_proposal``): the adapter gains one zero-initialised input column per
+            action and trains (needs ``adapter = true``).  While collecting, the remembered action
+            is the executed one: Module S's proposal where it acted (as deployed), the expert's
+            where the expert acted (the head's unexecuted proposal was measured too: no difference).
         time_budget_s: no new round starts once the run's wall time passes this (0 = none).
     """
 
@@ -99,6 +104,7 @@ class HeadConfig:
     certified: CertifiedSettings = field(default_factory=CertifiedSettings)
     adapter: bool = False
     adapter_lr: float = 1e-4
+    last_proposal: bool = False
     time_budget_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -114,6 +120,8 @@ class HeadConfig:
         if min(self.episodes, self.rounds, self.round_episodes, self.val_episodes, self.head_epochs) < 0 \
                 or self.max_steps < 1 or self.val_max_steps < 1:
             problems.append("episode counts, rounds and epochs must be >= 0, max_steps >= 1")
+        if self.last_proposal and not self.adapter:
+            problems.append("last_proposal = true needs adapter = true (the adapter reads the proposal)")
         if problems:
             raise ConfigError("HeadConfig: " + "; ".join(problems))
 
@@ -180,13 +188,17 @@ def rollout(env, *, seed: int, module_c, head, expert: Callable, expert_set: Cal
         img, texts, s = batch_obs([obs])
         h = memory.features(img, texts, s, [0])
         x = deployed_x(s, h, module_c.adapter)
+        with torch.no_grad():
+            sc = head(x)
         if buffer is not None:
             buffer.add(s[0].numpy(), h[0].numpy(), expert(env), expert_set(env))
         if beta > 0 and rng.random() < beta:
             a = int(expert(env))
         else:
-            with torch.no_grad():
-                a = int(torch.argmax(head(x)[0]))
+            a = int(torch.argmax(sc[0]))
+        # the next step's Module C remembers the executed action (``last_proposal``): where Module S acted it
+        # is its proposal, as when deployed; where the expert acted, the move that led to the next state
+        memory.propose([0], np.eye(sc.shape[1])[[a]])
         obs, _, term, trunc, info = env.step(a)
         steps += 1
         success |= bool(info.get("success"))
@@ -219,6 +231,13 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     if not (src / "module_c").is_dir() or not (src / "module_s.onnx").is_file():
         raise ConfigError(f"policy {src}: a policy folder needs module_c/ and module_s.onnx")
     module_c = load_module_c(src / "module_c")
+    net0 = load_onnx(src / "module_s.onnx")
+    if cfg.last_proposal:
+        if not hasattr(module_c, "with_last_proposal"):
+            raise ConfigError(f"{src}/module_c: last_proposal needs a learned Module C (ModuleC), "
+                              f"not {type(module_c).__name__}")
+        if not module_c.cfg.last_proposal:
+            module_c.with_last_proposal(net0.output_dim)
     module_c.eval()
     module_c.requires_grad_(False)
     module_c.adapter.requires_grad_(cfg.adapter)
@@ -226,7 +245,6 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     t0, out, spec = run.t0, run.out, run.spec
     if Path(out).resolve() == src.resolve():
         raise ConfigError(f"--out {out} is the policy folder being refined: write elsewhere")
-    net0 = load_onnx(src / "module_s.onnx")
     head = from_network(net0) if cfg.init == "policy" else ModuleS(net0.input_dim, cfg.pi, net0.output_dim)
     if net0.input_dim != spec.d_s + module_c.d_c:
         raise ConfigError(f"{src}/module_s.onnx has {net0.input_dim} inputs, the spec d_s + d_c = "
@@ -317,7 +335,8 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
         env_id=run.env_id, spec_path=run.spec_path, module_c=module_c, onnx_path=out / "module_s.onnx",
         cfg=to_dict(cfg),
         training={"procedure": "head", "source_policy": str(src), "dagger": summary,
-                  "module_c_changed": "adapter retrained (backbones frozen)" if cfg.adapter else "no (same weights)",
+                  "module_c_changed": ("adapter retrained (backbones frozen)" if cfg.adapter else "no (same weights)")
+                  + ("; reads Module S's previous proposal (last_proposal)" if cfg.last_proposal else ""),
                   "final_certified_repair": final_cert, "final_validation": final_val,
                   "seconds": {"total": round(wall, 1)}, "threads": cfg.threads},
     )

@@ -99,3 +99,56 @@ def test_scores_with_memory_and_deployed_policy(images, tmp_path):
     np.testing.assert_allclose(pol.scores([o2]), scores(mc, head, [o2]), atol=1e-5)  # no keys: no memory
     loaded = ModuleC.load(tmp_path / "pol" / "module_c")
     assert loaded.cfg.memory == 0.0 and dataclasses.asdict(loaded.cfg) == dataclasses.asdict(mc.cfg)
+
+
+def test_last_proposal_must_be_a_count():
+    for bad in (-1, True, 2.0):
+        with pytest.raises(ConfigError, match="last_proposal"):
+            dataclasses.replace(cfg(1.0), last_proposal=bad)
+    assert has_memory(ModuleC(dataclasses.replace(cfg(1.0), last_proposal=4)))
+
+
+def test_last_proposal_is_read_from_the_previous_step_of_the_same_episode(images):
+    """z reads the one-hot of the previous step's argmax (zeros at an episode's first step), per episode."""
+    torch.manual_seed(0)
+    mc = ModuleC(cfg(1.0)).eval()
+    o = obs(images, 0, (0.2, 0.3))
+    z_plain = context(mc, [o])
+    mc.with_last_proposal(4)
+    assert mc.feature_dim == mc.vision.dim + 4 and mc.adapter.in_features == mc.feature_dim
+    np.testing.assert_allclose(context(mc, [o]), z_plain, rtol=0, atol=1e-6)  # zero columns: z unchanged
+    with torch.no_grad():
+        mc.adapter.weight[:, -4:] = torch.randn(8, 4)
+    mem = EpisodeMemory(mc)
+    z0 = mem.context([o, o], ["a", "b"])
+    np.testing.assert_allclose(z0[0], context(mc, [o])[0], rtol=0, atol=1e-6)  # first step: no proposal yet
+    mem.propose(["a", "b"], np.array([[0.0, 0, 3, 1], [5.0, 0, 0, 0]]))  # a proposed 2, b proposed 0
+    z1 = mem.context([o, o], ["a", "b"])
+    with torch.no_grad():
+        from fearl.policy.acting import batch_obs
+
+        h = mc.encode(*batch_obs([o]))
+        for row, a in ((0, 2), (1, 0)):
+            hh = h.clone()
+            hh[0, -4 + a] = 1.0
+            np.testing.assert_allclose(z1[row], torch.tanh(mc.adapter(hh))[0].double().numpy(), rtol=0, atol=1e-6)
+    assert not np.allclose(z1[0], z1[1])
+    # the acting helper records its own argmax: the next call reads it
+    head = torch.nn.Linear(2 + 8, 4)
+    mem2 = EpisodeMemory(mc)
+    sc = scores(mc, head, [o], mem2, ["e"])
+    assert mem2._last == {"e": int(np.argmax(sc[0]))}
+    with pytest.raises(ValueError, match="scores of shape"):
+        mem2.propose(["e"], np.zeros((1, 3)))
+
+
+def test_a_module_c_reading_the_last_proposal_saves_and_loads(tmp_path):
+    from fearl.policy.module_c import ModuleC as MC
+
+    torch.manual_seed(0)
+    mc = ModuleC(cfg(1.0)).with_last_proposal(4)
+    mc.save(tmp_path / "c")
+    back = MC.load(tmp_path / "c")
+    assert back.cfg.last_proposal == 4 and back.adapter.in_features == mc.feature_dim
+    with pytest.raises(ConfigError, match="already"):
+        back.with_last_proposal(4)

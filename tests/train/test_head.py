@@ -123,3 +123,46 @@ def test_head_refuses_to_overwrite_its_source(tmp_path):
     with pytest.raises(ConfigError, match="policy folder being refined"):
         train_head("playground", HeadConfig(policy=str(src)), src, log=lambda m: None)
 
+
+
+def test_last_proposal_head_run_grows_the_adapter_and_acts_with_it(train_tiny):
+    """``last_proposal = true``: the saved Module C reads the previous proposal; the deployed policy remembers it."""
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.train.head import HeadConfig, train_head
+
+    toml = TINY.replace("[certified]", 'init = "fresh"\nadapter = true\nadapter_lr = 1e-2\nlast_proposal = true\n'
+                                       '[certified]')
+    card, out = train_tiny(train_head, HeadConfig, "playground", toml, "lp")
+    assert "previous proposal" in card["training"]["module_c_changed"]
+    pol = DeployedPolicy(out)
+    assert pol.module_c.cfg.last_proposal == 4 and pol.memory is not None
+    from fearl.train.common import make_env
+
+    env = make_env("fearl/Playground-v0", max_steps=50)
+    o, _ = env.reset(seed=3)
+    sc = pol.scores([o], ["ep"])
+    assert pol.memory._last == {"ep": int(np.argmax(sc[0]))}
+    with pytest.raises(ConfigError, match="needs adapter"):
+        HeadConfig(policy="x", last_proposal=True)
+
+
+def test_collecting_remembers_the_executed_action():
+    """With last_proposal, the features of step t+1 end with the one-hot of the action executed at step t (the
+    expert's here, beta = 1), and the first step's with zeros."""
+    from fearl.envs.experts import expert_for
+    from fearl.policy.deployed import DeployedPolicy
+    from fearl.policy.module_s import from_network
+    from fearl.train.common import make_env
+    from fearl.train.head import DeployedBuffer, rollout
+
+    pol = DeployedPolicy(PLAYGROUND)
+    mc = pol.module_c.with_last_proposal(4)
+    env = make_env("fearl/Playground-v0", max_steps=50)
+    ex = expert_for(env, clearance=20)
+    buf = DeployedBuffer()
+    rollout(env, seed=7, module_c=mc, head=from_network(pol.module_s), expert=lambda e: ex.act(e.unwrapped),
+            expert_set=lambda e: ex.action_set(e.unwrapped), beta=1.0, rng=np.random.default_rng(0),
+            max_steps=6, buffer=buf)
+    tail = np.stack(buf.h)[:, -4:]
+    assert len(buf) == 6 and not tail[0].any()
+    np.testing.assert_array_equal(tail[1:], np.eye(4, dtype=np.float32)[buf.a[:-1]])
