@@ -200,14 +200,17 @@ def read_instances_csv(path, *, check_files: bool = True) -> list[Instance]:
     """Read a VNN-COMP ``instances.csv`` (no header; ``onnx,vnnlib,timeout`` per line).
 
     Relative paths are relative to the CSV's folder (as in the competition's
-    benchmark folders).  Every problem is reported at once, located
-    ``file:line:col``: a wrong number of columns, a timeout that is not a
-    finite number > 0, a missing file.
+    benchmark folders).  A line whose first character other than blanks is an
+    unquoted ``#`` is a comment (a quoted ``"#n.onnx"`` is a path).  Every problem is
+    reported at once, located ``file:line:col``: a wrong number of columns, a
+    timeout that is not a finite number > 0, a missing file, a field with a line
+    break (a quoted field may span lines in CSV; no instance path does).
 
     Raises:
         ConfigError / ErrorList: the problems.
     """
     import csv
+    import io
     import math
 
     from fearl.errors import ConfigError, ErrorList, SourceLocation
@@ -220,13 +223,23 @@ def read_instances_csv(path, *, check_files: bool = True) -> list[Instance]:
     base = path.parent
     out: list[Instance] = []
     errors = []
-    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
-        if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
+    # comments go before the CSV reader sees them (a quote in a comment must not open a field), blanked so
+    # that line numbers stay those of the file; the reader then keeps a quoted field's line breaks
+    lines = text.splitlines(keepends=True)
+    body = "".join("\n" if ln.lstrip().startswith("#") else ln for ln in lines)
+    reader = csv.reader(io.StringIO(body, newline=""))
+    next_line = 1
+    for row in reader:
+        lineno, next_line = next_line, reader.line_num + 1  # the row's first physical line
+        if not row or all(not c.strip() for c in row):
             continue
 
         def err(msg: str, col: int = 1) -> None:
             errors.append(ConfigError(msg, SourceLocation(str(path), lineno, col)))
 
+        if any("\n" in c or "\r" in c for c in row):
+            err("a field holds a line break (a quoted field spans lines): no instance path does")
+            continue
         if len(row) != 3:
             err(f"expected 3 columns onnx,vnnlib,timeout, got {len(row)}")
             continue

@@ -239,6 +239,62 @@ def test_a_shard_part_missing_its_boxes_is_never_certified_in_full(fork, monkeyp
         certify(_net(), spec, "enumerate", config=dict(ENUM, shards=2), workers=2)
 
 
+# twelfth pass: these three failed on the code before the fix (the merge checked only the summed measure)
+def _part_of_shard0(job, index, shard, *a, **kw):
+    """A worker that answers with shard 0's part whatever shard it was given (an index mix-up)."""
+    return _REAL_PART(job, index, 0, *a, **kw)
+
+
+def test_a_shard_answering_for_another_shard_is_refused(fork, monkeypatch):
+    from fearl.certify import certify
+
+    spec = _spec(_prop("straddle", ([0.0, 0], [0.8, 1])))  # shards [0, 0.4] and [0.4, 0.8]: the same measure
+    monkeypatch.setattr(fearl.certify.api, "certify_part", _part_of_shard0)
+    # was: HOLDS, 100 % certified, two copies of [0, 0.4] and s_x >= 0.5 (unsafe) in no box
+    with pytest.raises(FearlError, match="shard 1 of 2: its boxes do not cover"):
+        certify(_net(), spec, "enumerate", config=dict(ENUM, shards=2), workers=2)
+
+
+@pytest.mark.parametrize("backend", ["enumerate", "eprove"])
+def test_a_lost_shard_of_measure_zero_is_refused(fork, monkeypatch, backend):
+    from fearl.certify import certify
+
+    # a box and an unsafe point: the point is shard 1 on its own; losing it loses no measure
+    spec = _spec(_prop("box_and_point", ([0.0, 0], [0.4, 1]), ([0.6, 0.5], [0.6, 0.5])))
+    honest = certify(_net(), spec, backend, config=dict(ENUM, shards=2), workers=1, seed=0)
+    assert honest.properties[0].status is Status.VIOLATED
+    monkeypatch.setattr(fearl.certify.api, "certify_part", _part_empty_on_shard1)
+    # was: HOLDS, the replayed counterexample at (0.6, 0.5) gone
+    with pytest.raises(FearlError, match="shard 1 of 2: its boxes do not cover"):
+        certify(_net(), spec, backend, config=dict(ENUM, shards=2), workers=2, seed=0)
+
+
+def _answer_for_property0(job, index, shard, *a, **kw):
+    return _REAL_PART(job, 0, shard, *a, **kw)
+
+
+def test_an_unsharded_worker_answering_for_another_property_is_refused(fork, monkeypatch):
+    from fearl.certify import certify
+
+    spec = _spec(_prop("safe", ([0, 0], [0.4, 1])), _prop("unsafe", ([0.3, 0], [0.7, 1])))
+    monkeypatch.setattr(fearl.certify.api, "certify_part", _answer_for_property0)
+    # was: HOLDS with two properties named "safe" (the worker's result was used unchecked without shards)
+    with pytest.raises(FearlError, match="property 'unsafe': the result is for property 'safe'"):
+        certify(_net(), spec, "enumerate", config=ENUM, workers=2)
+
+
+def test_check_parts_accepts_honest_parts_of_every_shard_count():
+    from fearl.certify.shards import certify_shard, check_parts
+    from fearl.certify.configs import EnumerateConfig
+
+    net = _net()
+    for prop in SPEC.properties + (_prop("box_and_point", ([0.0, 0], [0.4, 1]), ([0.6, 0.5], [0.6, 0.5])),):
+        for k in (1, 2, 3, 5):
+            cfg = EnumerateConfig(max_boxes=64, max_depth=6, shards=k)
+            parts = [certify_shard(net, prop, cfg, "enumerate", j, seed=0) for j in range(k)]
+            check_parts(prop, parts)  # no error
+
+
 def test_shard_roots_partition_the_precondition():
     from fearl.certify.measure import measure_dim, measure_in
     from fearl.certify.shards import shard_roots

@@ -183,7 +183,13 @@ def certify(
                 props = []
                 for i in range(len(spec.properties)):  # in spec order, each property's shards in shard order
                     parts = [got[k][0] for k, (pi, _) in enumerate(items) if pi == i]
-                    props.append(parts[0] if n_shards == 1 else finish_property(job, i, parts, seed, overall, timings))
+                    if n_shards == 1:  # finished in the worker: still check it answers for this property, all of it
+                        from fearl.certify.shards import check_parts
+
+                        check_parts(spec.properties[i], parts)
+                        props.append(parts[0])
+                    else:
+                        props.append(finish_property(job, i, parts, seed, overall, timings))
     finally:
         for bar in bars:
             bar.close()

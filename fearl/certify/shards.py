@@ -28,14 +28,16 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 from fearl.certify.certificate import PropertyCertificate
 from fearl.certify.eprove import Node, region_volume, root_nodes, split_widest
-from fearl.certify.measure import measure_dim, measure_in
+from fearl.certify.measure import VolumeTooExpensive, check_partition, measure_dim, measure_in
 from fearl.errors import VerificationError
 from fearl.result import Status
 from fearl.spec.property import Property
 
-__all__ = ["shard_roots", "shard_config", "certify_shard", "merge"]
+__all__ = ["shard_roots", "shard_config", "certify_shard", "check_parts", "merge"]
 
 
 def shard_roots(prop: Property, shards: int) -> list[list[Node]]:
@@ -110,15 +112,67 @@ def certify_shard(net, prop: Property, cfg, backend: str, index: int, *, seed: i
                roots=roots, stream=stream)
 
 
+def check_parts(prop: Property, parts: list[PropertyCertificate]) -> None:
+    """Refuse shard results that do not cover their own shards of ``prop`` (parts in shard order).
+
+    Each part must be ``prop``'s, every box of part ``j`` must lie inside a root box of shard ``j``
+    (:func:`shard_roots`), the boxes inside each root must have the root's measure, and a root of
+    measure zero (a point or face of a mixed precondition) must be covered exactly
+    (:func:`~fearl.certify.measure.check_partition`).  Shares are fractions of the boxes present, so a
+    part that lost boxes, or a worker's answer for another shard or property, would otherwise leave the
+    rest "100 % certified" (and HOLDS) over a region nobody examined.  Cheap: no partition check of
+    positive-measure roots (``fearl certificate check`` does the full one).
+
+    Raises:
+        VerificationError: naming the property and shard.
+    """
+    k = measure_dim(prop.sensor_boxes)
+    roots = shard_roots(prop, len(parts)) if len(parts) > 1 else [root_nodes(prop)]
+    for j, (part, rs) in enumerate(zip(parts, roots)):
+        where = f"property {prop.name!r}" + (f", shard {j} of {len(parts)}" if len(parts) > 1 else "")
+        if part.name != prop.name:
+            raise VerificationError(f"{where}: the result is for property {part.name!r}")
+        recs = part.records
+        L = np.stack([r.box.lo for r in recs]) if recs else np.zeros((0, prop.d_s))
+        H = np.stack([r.box.hi for r in recs]) if recs else np.zeros((0, prop.d_s))
+        if L.shape[1] != prop.d_s:
+            raise VerificationError(f"{where}: boxes of dimension {L.shape[1]}, the spec has {prop.d_s} sensors")
+        owner = np.full(len(recs), -1)
+        for r, nd in enumerate(rs):
+            inside = (owner < 0) & np.all((L >= nd.lo) & (H <= nd.hi), axis=1)
+            owner[inside] = r
+            want = measure_in(nd.box, k)
+            got = math.fsum(measure_in(recs[i].box, k) for i in np.flatnonzero(inside))
+            if want > 0:
+                ok = math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-300)
+            else:
+                try:
+                    ok = check_partition(nd.box, L[inside], H[inside], overlaps=False,
+                                         max_steps=20 * int(inside.sum()) + 1000).gap is None
+                except VolumeTooExpensive as exc:  # an arrangement FEARL never writes: refused, not trusted
+                    raise VerificationError(f"{where}: the cover of its root box {nd.box!r} was not checked "
+                                            f"({exc})") from None
+            if not ok:
+                raise VerificationError(f"{where}: its boxes do not cover its root box {nd.box!r} (measure "
+                                        f"{got!r} of {want!r}); a shard lost part of its region")
+        if (owner < 0).any():
+            b = recs[int(np.flatnonzero(owner < 0)[0])].box
+            raise VerificationError(f"{where}: box {b!r} lies outside the shard's region")
+
+
 def merge(prop: Property, parts: list[PropertyCertificate]) -> PropertyCertificate:
     """The property's certificate: the union of its shards' records, in shard order.
 
     ``seconds`` is the sum over the shards (time spent on the property, not
     wall time when shards ran at once); a shard cut short (TIMEOUT / ERROR)
     makes the property's undecided boxes report that status.
+
+    Raises:
+        VerificationError: a part does not cover its shard (:func:`check_parts`).
     """
-    records = [r for p in parts for r in p.records]
+    check_parts(prop, parts)
     vol, k = region_volume(prop), measure_dim(prop.sensor_boxes)
+    records = [r for p in parts for r in p.records]
     # shares are fractions of the boxes present: a part (from a worker) that lost boxes would leave the
     # rest "100 % certified" (and HOLDS) over a region they do not cover
     covered = math.fsum(measure_in(r.box, k) for r in records)

@@ -76,6 +76,9 @@ class HeadConfig:
             action and trains (needs ``adapter = true``).  While collecting, the remembered action
             is the executed one: Module S's proposal where it acted (as deployed), the expert's
             where the expert acted (the head's unexecuted proposal was measured too: no difference).
+        feature_shuffle: with ``adapter = true``, the probability that a sample's backbone features are
+            another sample's in a head-stage batch (its ``s`` and remembered action kept), so the head
+            also learns what ``s`` and the previous action say without them (0 = off).
         time_budget_s: no new round starts once the run's wall time passes this (0 = none).
     """
 
@@ -105,6 +108,7 @@ class HeadConfig:
     adapter: bool = False
     adapter_lr: float = 1e-4
     last_proposal: bool = False
+    feature_shuffle: float = 0.0
     time_budget_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -120,6 +124,8 @@ class HeadConfig:
         if min(self.episodes, self.rounds, self.round_episodes, self.val_episodes, self.head_epochs) < 0 \
                 or self.max_steps < 1 or self.val_max_steps < 1:
             problems.append("episode counts, rounds and epochs must be >= 0, max_steps >= 1")
+        if not 0.0 <= self.feature_shuffle < 1.0 or (self.feature_shuffle and not self.adapter):
+            problems.append("feature_shuffle must lie in [0, 1) and needs adapter = true")
         if self.last_proposal and not self.adapter:
             problems.append("last_proposal = true needs adapter = true (the adapter reads the proposal)")
         if problems:
@@ -304,7 +310,8 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
             sets = sets if cfg.labels == "set" else None
             if cfg.adapter:
                 fit_head_cached(head, s_, y, sets, cfg=icfg, cert=cert, g=g, log=log, stage=f"round{r}-adapter+head",
-                                history=history, t0=t0, adapter=module_c.adapter, h=h_, adapter_lr=cfg.adapter_lr)
+                                history=history, t0=t0, adapter=module_c.adapter, h=h_, adapter_lr=cfg.adapter_lr,
+                                h_shuffle=cfg.feature_shuffle, h_keep=module_c.cfg.last_proposal)
             else:
                 fit_head_cached(head, deployed_x(s_, h_, module_c.adapter), y, sets, cfg=icfg, cert=cert, g=g,
                                 log=log, stage=f"round{r}-head", history=history, t0=t0)

@@ -304,16 +304,29 @@ def fit_head(module_c: ModuleC, head: nn.Module, buf: Buffer, *, cfg: ImitationC
 def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: torch.Tensor | None, *,
                     cfg: ImitationConfig, cert: CertifiedTerm | None, g: torch.Generator,
                     log: Callable[[str], None], stage: str, history: list, t0: float,
-                    adapter: nn.Module | None = None, h: torch.Tensor | None = None, adapter_lr: float = 0.0) -> None:
+                    adapter: nn.Module | None = None, h: torch.Tensor | None = None, adapter_lr: float = 0.0,
+                    h_shuffle: float = 0.0, h_keep: int = 0) -> None:
     """:func:`fit_head` on given inputs: ``x = [s; z]`` ``(N, d_s + d_c)``, expert actions ``y`` ``(N,)``,
     their action sets ``(N, A)`` bool (``None``: ``cfg.labels == "action"``); uses ``cfg.head_*``.
 
     With ``adapter`` (Module C's ``z = tanh(W h + b)``), ``x`` is ``s`` alone and ``z`` is computed from the
     backbone features ``h`` ``(N, dim)``; the adapter trains too, at ``adapter_lr``.  The CROWN-IBP term
     quantifies over every ``z``, so it does not depend on the adapter.
+
+    ``h_shuffle`` (with ``adapter``): the probability that a training sample's features ``h`` are another
+    sample's of its batch, all but the last ``h_keep`` columns (its own remembered action stays); such a
+    sample cannot be fitted by its features, so the head learns what ``s`` and the kept columns say alone.
     """
-    def inputs(idx=slice(None)) -> torch.Tensor:
-        return x[idx] if adapter is None else torch.cat([x[idx], torch.tanh(adapter(h[idx]))], 1)
+    def inputs(idx=slice(None), train: bool = False) -> torch.Tensor:
+        if adapter is None:
+            return x[idx]
+        hh = h[idx]
+        if train and h_shuffle > 0:
+            other = h[idx[torch.randperm(len(idx), generator=g)]].clone()
+            if h_keep:
+                other[:, -h_keep:] = hh[:, -h_keep:]
+            hh = torch.where((torch.rand(len(idx), generator=g) < h_shuffle)[:, None], other, hh)
+        return torch.cat([x[idx], torch.tanh(adapter(hh))], 1)
 
     groups = [{"params": head.parameters(), "lr": cfg.head_lr}]
     if adapter is not None:
@@ -327,7 +340,7 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
         nb = 0
         for i in range(0, n, cfg.head_batch):
             idx = perm[i : i + cfg.head_batch]
-            ce = label_loss(head(inputs(idx)), y[idx], None if sets is None else sets[idx])
+            ce = label_loss(head(inputs(idx, train=True)), y[idx], None if sets is None else sets[idx])
             use = cert is not None and cfg.head_spec_weight > 0 and ramp > 0
             spec = cert(head, ramp) if use else torch.zeros((), dtype=torch.float64)
             loss = ce + cfg.head_spec_weight * ramp * spec.float()

@@ -128,7 +128,7 @@ def test_a_forged_merge_that_overlaps_is_rejected():
     spec = load_spec(DATA / "tiny.spec")
     prop = spec.properties[0]
     pc = cert.properties[0]
-    with pytest.raises(VerificationError, match="lost part of its region|cover a measure"):
+    with pytest.raises(VerificationError, match="lost part of its region|cover a measure|outside the shard"):
         merge(prop, [pc, pc])  # every box twice: merge itself refuses it
     from fearl.certify.certificate import PropertyCertificate
     from fearl.certify.measure import measure_dim

@@ -146,3 +146,31 @@ def test_run_instance_script_writes_the_result(tmp_path):
             res, "inf")
     assert r.returncode == 2 and res.read_text() == "error\n"
     assert _sh(SCRIPTS / "run_instance.sh", "v1", "test", "a", "b", res).returncode == 1  # 5 arguments
+
+
+# twelfth pass: both failed on the code before (a quoted "#..." path was a silently skipped "comment";
+# a quoted field's line break was dropped, so "a\nb.onnx" named the existing ab.onnx, and lines shifted)
+def test_only_an_unquoted_hash_starts_a_comment(tmp_path):
+    bench = tmp_path / "bench"
+    shutil.copytree(VNN, bench)
+    shutil.copy(bench / "onnx" / "test_nano.onnx", bench / "#n.onnx")
+    p = bench / "instances.csv"
+    p.write_text('  # a comment, with a "quote\n'
+                 '"#n.onnx",vnnlib/test_nano.vnnlib,60\n'
+                 'onnx/test_nano.onnx,vnnlib/test_nano.vnnlib,60\n')
+    got = read_instances_csv(p)
+    assert [(i.line, i.onnx.name) for i in got] == [(2, "#n.onnx"), (3, "test_nano.onnx")]
+
+
+def test_a_field_with_a_line_break_is_an_error_and_lines_stay_physical(tmp_path):
+    bench = tmp_path / "bench"
+    shutil.copytree(VNN, bench)
+    shutil.copy(bench / "onnx" / "test_nano.onnx", bench / "onnx" / "ab.onnx")
+    p = bench / "instances.csv"
+    p.write_text('"onnx/a\nb.onnx",vnnlib/test_nano.vnnlib,60\n'
+                 'onnx/test_nano.onnx,vnnlib/test_nano.vnnlib,soon\n')
+    with pytest.raises(ErrorList) as ei:
+        read_instances_csv(p)
+    text = str(ei.value)
+    assert f"{p}:1:1: a field holds a line break" in text
+    assert f"{p}:3:" in text and "soon" in text  # the physical line of the second row

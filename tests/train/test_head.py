@@ -131,7 +131,7 @@ def test_last_proposal_head_run_grows_the_adapter_and_acts_with_it(train_tiny):
     from fearl.train.head import HeadConfig, train_head
 
     toml = TINY.replace("[certified]", 'init = "fresh"\nadapter = true\nadapter_lr = 1e-2\nlast_proposal = true\n'
-                                       '[certified]')
+                                       'feature_shuffle = 0.5\n[certified]')
     card, out = train_tiny(train_head, HeadConfig, "playground", toml, "lp")
     assert "previous proposal" in card["training"]["module_c_changed"]
     pol = DeployedPolicy(out)
@@ -144,6 +144,10 @@ def test_last_proposal_head_run_grows_the_adapter_and_acts_with_it(train_tiny):
     assert pol.memory._last == {"ep": int(np.argmax(sc[0]))}
     with pytest.raises(ConfigError, match="needs adapter"):
         HeadConfig(policy="x", last_proposal=True)
+    with pytest.raises(ConfigError, match="feature_shuffle"):
+        HeadConfig(policy="x", feature_shuffle=0.3)
+    with pytest.raises(ConfigError, match="feature_shuffle"):
+        HeadConfig(policy="x", adapter=True, feature_shuffle=1.0)
 
 
 def test_collecting_remembers_the_executed_action():

@@ -62,3 +62,36 @@ def test_playground_aux_labels_layout():
     assert lab[27:31] == pytest.approx(e.free_distance(FREE_CLIP) / FREE_CLIP)
     assert ((lab[27:31] >= 0) & (lab[27:31] <= 1)).all()
     assert lab[31:33] == pytest.approx(np.clip((g - st["pos"]) / 192, -1, 1))
+
+
+def _fit_shuffled(h_shuffle: float, h_keep: int) -> float:
+    """Accuracy on inputs whose features contradict their kept columns, after training on data where both
+    say the label (4 feature columns, the 2 kept last columns one-hot)."""
+    import time
+
+    import torch
+
+    from fearl.train.imitation import ImitationConfig, fit_head_cached
+
+    g = torch.Generator().manual_seed(0)
+    n = 1024
+    y = torch.randint(0, 2, (n,), generator=g)
+    onehot = torch.nn.functional.one_hot(y, 2).float()
+    h = torch.cat([onehot, onehot, onehot], 1)  # features (4 columns) and kept columns (2) agree
+    s = torch.zeros(n, 1)
+    torch.manual_seed(0)
+    adapter = torch.nn.Linear(6, 4)
+    head = torch.nn.Sequential(torch.nn.Linear(5, 16), torch.nn.ReLU(), torch.nn.Linear(16, 2))
+    cfg = ImitationConfig(labels="action", head_epochs=40, head_batch=128, head_lr=1e-2, head_spec_weight=0.0)
+    fit_head_cached(head, s, y, None, cfg=cfg, cert=None, g=g, log=lambda m: None, stage="t", history=[],
+                    t0=time.perf_counter(), adapter=adapter, h=h, adapter_lr=1e-2, h_shuffle=h_shuffle, h_keep=h_keep)
+    conflict = torch.cat([1 - onehot, 1 - onehot, onehot], 1)  # features say the other label
+    with torch.no_grad():
+        return float((head(torch.cat([s, torch.tanh(adapter(conflict))], 1)).argmax(1) == y).float().mean())
+
+
+def test_feature_shuffle_teaches_the_head_what_the_kept_columns_say_alone():
+    """``h_shuffle``: most samples carry another sample's features but their own kept (last) columns, so the
+    head learns to follow the kept columns where the features contradict them."""
+    assert _fit_shuffled(0.7, 2) > 0.95
+    assert _fit_shuffled(0.7, 0) < 0.8  # nothing kept: the shuffled samples teach nothing about the kept columns
