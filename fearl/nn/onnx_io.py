@@ -240,6 +240,30 @@ def _tensor_shape(vi) -> tuple[int, ...] | None:
     return tuple(int(d.dim_value) if d.HasField("dim_value") else 1 for d in t.shape.dim)
 
 
+def _check_const_fold(node, consts: dict) -> None:
+    """Refuse constant folds where ``onnx.reference`` and onnxruntime compute different tensors.
+
+    Found by an audit, each a false proof (the network proved was not the file's): a Dropout in training
+    mode on a constant (the reference draws its own random mask), a Cast of a STRING constant (Python's
+    ``float("1_000")`` is 1000, onnxruntime reads 1), a Slice with a negative step (the two clamp
+    ``end = INT64_MAX`` differently: an empty tensor against one element).
+    """
+    op, ins = node.op_type, list(node.input)
+    if op == "Dropout":
+        train = consts.get(ins[2]) if len(ins) > 2 and ins[2] else None
+        ratio = consts.get(ins[1]) if len(ins) > 1 and ins[1] else None
+        training = train is not None and bool(np.asarray(train).reshape(-1)[0])
+        if training and (ratio is None or float(np.asarray(ratio).reshape(-1)[0]) != 0.0):
+            raise _Unsupported("Dropout in training mode on a constant: onnxruntime draws its own random mask")
+    if op == "Cast" and ins and np.asarray(consts[ins[0]]).dtype.kind in "OSU":
+        raise _Unsupported("Cast of a string constant: onnxruntime and onnx.reference parse strings differently")
+    if op == "Slice":
+        steps = consts.get(ins[4]) if len(ins) > 4 and ins[4] else None
+        if steps is not None and np.any(np.asarray(steps) < 0):
+            raise _Unsupported("Slice of a constant with a negative step: onnxruntime and onnx.reference clamp "
+                               "its ends differently")
+
+
 def _fold(node, consts: dict, opset: int) -> list[np.ndarray]:
     """Evaluate a node whose inputs are all constants with the ONNX reference runtime."""
     from onnx import helper
@@ -395,19 +419,15 @@ def _const_fold_error(node, consts: dict, cerr: dict, res: list, opset: int) -> 
         A2 = A.reshape(1, -1) if A.ndim == 1 else (A.T if ta else A)
         B2 = B.reshape(-1, 1) if B.ndim == 1 else (B.T if tb else B)
         k = A2.shape[1]
-        if A2.shape[0] * k * B2.shape[1] <= _EXACT_LIMIT:
-            from fractions import Fraction
-
-            E = np.dot(_frac(A2.astype(np.float64)), _frac(B2.astype(np.float64))) * Fraction(alpha)
-            if C is not None:
-                E = E + _frac(C.astype(np.float64)) * Fraction(beta)
-            rnd = _none_if_zero(_dist_up(r, np.asarray(E, dtype=object).reshape(r.shape)))
-        else:
-            mag = abs(alpha) * (np.abs(A2.astype(np.float64)) @ np.abs(B2.astype(np.float64)))
-            if C is not None:
-                mag = mag + abs(beta) * np.abs(np.broadcast_to(C.astype(np.float64), mag.shape))
-            u, eta = _unit(r.dtype)
-            rnd = (2.0 * (k + 3) * u * mag.reshape(r.shape) + 2 * (k + 3) * eta + _loose(r)) * _INFL
+        # always the bound for ANY summation order, doubled: onnxruntime computes this product again when
+        # it runs the file, in its own order, so the exact distance of the reference's result from the real
+        # value (0 for [1, 2^25, -2^25] . [1, 1, 1]) says nothing of the weights that run (there 0, not 1,
+        # under a float32 "holds"); |ort - stored| <= |ort - real| + |real - stored|
+        mag = abs(alpha) * (np.abs(A2.astype(np.float64)) @ np.abs(B2.astype(np.float64)))
+        if C is not None:
+            mag = mag + abs(beta) * np.abs(np.broadcast_to(C.astype(np.float64), mag.shape))
+        u, eta = _unit(r.dtype)
+        rnd = 2.0 * (2.0 * (k + 3) * u * mag.reshape(r.shape) + 2 * (k + 3) * eta + _loose(r)) * _INFL
         prop = None
         if EA is not None or EB is not None:
             EA2 = np.zeros(A2.shape) if EA is None else (EA.reshape(1, -1) if A.ndim == 1 else (EA.T if ta else EA))
@@ -569,6 +589,7 @@ class _Converter:
                     raise KeyError(i)
             if any(i in self.batch_dependent for i in ins):
                 self.batch_dependent.update(o for o in node.output if o)
+            _check_const_fold(node, consts)
             try:
                 res = _fold(node, consts, self.opset)
             except _Unsupported:

@@ -205,6 +205,8 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
 
     LO, HI, D = [box.lo[None].copy()], [box.hi[None].copy()], [np.zeros(1, dtype=np.int64)]
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
+    m_s = np.zeros(1, dtype=np.int64)  # per box: splits made because its MILP answer lay within the margin
+    near_cfg = None  # the leaf MILP config without the exact re-check (a box that may still be split)
     per_node = 0.0  # seconds of bounding per node, from the last level of >= _PER_NODE_K nodes
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
     root_lbs = None  # neuron bounds of the root box (the raced MILP's big-M constants), once it is open
@@ -221,8 +223,8 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         if deadline is not None and per_node > 0:
             # keep one level's bounding well inside the remaining time (hard deadline)
             k = max(1, min(k, int(0.5 * (deadline - time.perf_counter()) / per_node)))
-        lo, hi, dep = lo_s[-k:], hi_s[-k:], d_s[-k:]
-        lo_s, hi_s, d_s = lo_s[:-k], hi_s[:-k], d_s[:-k]
+        lo, hi, dep, msp = lo_s[-k:], hi_s[-k:], d_s[-k:], m_s[-k:]
+        lo_s, hi_s, d_s, m_s = lo_s[:-k], hi_s[:-k], d_s[:-k], m_s[:-k]
         stats["nodes"] += k
         stats["max_depth"] = max(stats["max_depth"], int(dep.max()))
         # 1. bounds
@@ -243,7 +245,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         # lam is given for the boxes that reached the last cascade stage: all open ones
         pos = np.full(k, -1)
         pos[lam_idx] = np.arange(lam_idx.size)
-        lo, hi, dep, row = lo[open_], hi[open_], dep[open_], row[open_]
+        lo, hi, dep, row, msp = lo[open_], hi[open_], dep[open_], row[open_], msp[open_]
         lam = lam[pos[open_]] if lam is not None and np.all(pos[open_] >= 0) else None
         lbs = [(p[open_], q[open_]) for p, q in lbs]
         # 2. falsify: centres + samples per box, then short PGD on the best few
@@ -269,7 +271,8 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
-        leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1)
+        leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1) | (msp > 0)
+        resplit = np.zeros(leaf.shape, dtype=bool)
         # with a wide root attack to come, the race may wait for part of it (portfolio_wait_attack)
         late = cfg.portfolio_wait_attack > 0 and cfg.root_pgd_starts > 0
         if cfg.portfolio and stats["levels"] == 1 and not leaf[0]:
@@ -316,7 +319,13 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             lb_i = [(p[i], q[i]) for p, q in lbs]
             rr = row[i]
             disj = [j for j, s in enumerate(sl) if not (s.stop > s.start and rr[s].max() > 0)]
-            st, cex, why, ms = milp.decide_box(net, sub, cfg.milp, deadline, layer_bounds=lb_i, disjuncts=disj)
+            can_split = msp[i] < cfg.margin_splits and bool(np.any(hi[i] > lo[i]))
+            if can_split and near_cfg is None:
+                import dataclasses
+
+                near_cfg = dataclasses.replace(cfg.milp, recheck="none")
+            st, cex, why, ms = milp.decide_box(net, sub, near_cfg if can_split else cfg.milp, deadline,
+                                               layer_bounds=lb_i, disjuncts=disj)
             stats["t_milp"] += time.perf_counter() - t
             stats["milp_calls"] += 1
             stats["milp_nodes"] += ms.get("milp_nodes", 0)
@@ -331,11 +340,16 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             elif st is Status.TIMEOUT:
                 return Status.TIMEOUT, None, "deadline reached in a leaf MILP", _fin(stats, t_start)
             elif st is not Status.HOLDS:
-                unknown.append(why)
+                if can_split and why.startswith(milp.NEAR_MARGIN):
+                    resplit[i] = True  # smaller boxes, tighter bounds, a smaller margin: try again
+                    stats["margin_splits"] = stats.get("margin_splits", 0) + 1
+                else:
+                    unknown.append(why)
         # 4. split the rest
-        go = np.flatnonzero(~leaf)
+        go = np.flatnonzero(~leaf | resplit)
         if go.size == 0:
             continue
+        m_go = msp[go] + resplit[go]
         lo, hi, dep, row = lo[go], hi[go], dep[go], row[go]
         lam = lam[go] if lam is not None else None
         dims = _split_dims(lo, hi, lam, row, sl, cfg.split, net.weights[0], lbs[0][0][go], lbs[0][1][go], root_w, cfg.unstable_weight)
@@ -348,6 +362,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         lo_s = np.vstack([lo_s, lo, lo2])
         hi_s = np.vstack([hi_s, hi1, hi])
         d_s = np.concatenate([d_s, dep + 1, dep + 1])
+        m_s = np.concatenate([m_s, m_go, m_go])
     stats = _fin(stats, t_start)
     if unknown:
         return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats

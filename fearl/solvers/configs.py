@@ -214,6 +214,11 @@ class BabConfig:
             2-core machine a second busy core slowed it 1.6x (PGD took 20 ms
             alone, 33 ms beside a HiGHS thread: the vCPUs share a physical
             core's resources); docs/perf-solvers.md has the measurements.
+        margin_splits: a leaf whose MILP answer falls within the MILP's soundness margin (a
+            point that neither replays nor is ruled out) is split again, up to this many times,
+            before the exact re-check (``MilpConfig.recheck``) decides it: the sub-boxes' tighter
+            bounds shrink the margin.  (The margin grew in the eleventh soundness pass, and ACAS
+            Xu 3_3 prop 9, 5.5 s before, became UNKNOWN after the z3 re-check timed out.)
         milp: configuration of the leaf MILPs (and of the raced MILP).
     """
 
@@ -233,6 +238,7 @@ class BabConfig:
     portfolio_nice: int = 0
     portfolio_engine: str = "auto"
     portfolio_wait_attack: float = 0.01
+    margin_splits: int = 4
     milp: MilpConfig = MilpConfig()
 
     def __post_init__(self) -> None:

@@ -348,6 +348,10 @@ def _smallest_nonzero(arrays) -> float:
     return best
 
 
+#: How the reason of an UNKNOWN answer within the soundness margin begins (``recheck = "none"``).
+NEAR_MARGIN = "answer within the MILP soundness margin"
+
+
 def _recheck(net: Network, query: Query, cfg, deadline: float | None, stats: dict, why: str, cancel=None):
     """Re-decide a box whose MILP answer fell inside the soundness margin, exactly (z3) or UNKNOWN.
 
@@ -358,7 +362,7 @@ def _recheck(net: Network, query: Query, cfg, deadline: float | None, stats: dic
     if cancel is not None and cancel.is_set():
         return Status.UNKNOWN, None, "cancelled", stats
     if cfg.recheck == "none":
-        return Status.UNKNOWN, None, f"answer within the MILP soundness margin: {why}", stats
+        return Status.UNKNOWN, None, f"{NEAR_MARGIN}: {why}", stats
     from fearl.solvers import smt
 
     limit = cfg.recheck_timeout if deadline is None else min(cfg.recheck_timeout, deadline - time.perf_counter())

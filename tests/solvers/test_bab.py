@@ -202,3 +202,21 @@ def test_the_root_attack_runs_the_small_stage_first(monkeypatch):
     r = bab.decide(net, q, config={"portfolio": False, "pgd_steps": 0, "root_pgd_starts": 256})
     assert r.status is Status.VIOLATED
     assert seen == [8, 32]  # the first falsifier, then the small stage, which finds it: no 256-start attack
+
+
+@pytest.mark.slow
+def test_a_leaf_answer_within_the_margin_is_split_again_not_unknown():
+    """ACAS Xu 3_3 prop 9 (unsat): since the eleventh pass's larger MILP margin, a leaf MILP found points
+    within the margin that neither replay nor are ruled out; the z3 re-check timed out and the answer was
+    UNKNOWN at 116 s (5.5 s before).  Such a leaf is now split again (``BabConfig.margin_splits``)."""
+    import os
+    from pathlib import Path
+
+    from fearl.vnncomp import solve_instance
+
+    kit = Path(os.environ.get("FEARL_SHARED", Path(__file__).resolve().parents[3] / "shared")) / "bench" / "vnncomp"
+    onnx_p = kit / "acasxu" / "onnx" / "ACASXU_run2a_3_3_batch_2000.onnx"
+    if not onnx_p.is_file():
+        pytest.skip("the VNN-COMP kit (../shared/bench/vnncomp) is not here")
+    r = solve_instance(onnx_p, kit / "acasxu" / "vnnlib" / "prop_9.vnnlib", backend="exact", timeout=116)
+    assert r.word == "unsat", r.reason
