@@ -534,6 +534,7 @@ def _in_semantics(net: Network, q: Query, r: Result, semantics: str, runtime=Non
     if r.status is not Status.VIOLATED:
         return Result(r.status, r.guarantee, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed,
                       reason=r.reason, stats=stats, versions=r.versions)
+    from fearl.solvers.replay import unsafe_disjunct
     from fearl.solvers.semantics import forward_in
 
     x = r.counterexample.x
@@ -544,22 +545,23 @@ def _in_semantics(net: Network, q: Query, r: Result, semantics: str, runtime=Non
         except Exception:  # noqa: BLE001 -- the numpy evaluation below still decides
             pass
     evals.append(("numpy", forward_in(net, x, semantics)))
+    hit, why = None, "no evaluation has the property's output shape"
     for who, y in evals:
         if y.shape != (q.unsafe.n_outputs,):
             continue
-        margins = [float(p.margin(y)) for p in q.polytopes]
-        k = int(np.argmin(margins))
-        if margins[k] <= 0.0:
+        # exact membership: the rounded residual fl(A y - b) can put an output just outside onto a face
+        hit, why = unsafe_disjunct(q.polytopes, y)
+        if hit is not None:
             stats["witness_evaluated_by"] = who
             break
-    if not margins[k] <= 0.0:
+    if hit is None:
         return Result(Status.UNKNOWN, backend=r.backend, name=r.name, seconds=r.seconds, seed=r.seed, stats=stats,
                       reason=(f"a witness within the {semantics} rounding margin does not violate when evaluated "
-                              f"in {semantics} (best margin {margins[k]:.3g}); rounding could still hide or "
-                              "cause a violation"))
+                              f"in {semantics} ({why}); rounding could still hide or cause a violation"))
+    k, margin = hit
     action = int(np.argmax(y)) if q.unsafe.forbidden_actions is not None else None
     cex = Counterexample(x=np.asarray(x, dtype=np.float64), outputs=y, d_s=q.d_s, action=action, disjunct=k,
-                         margin=margins[k])
+                         margin=margin)
     return Result(Status.VIOLATED, backend=r.backend, counterexample=cex, name=r.name, seconds=r.seconds,
                   seed=r.seed, reason=r.reason, stats=stats, versions=r.versions)
 

@@ -214,3 +214,21 @@ def test_regression_point_precondition_is_decided_not_split_forever(tmp_path, ki
         if cert.status is Status.VIOLATED:
             w = p.counterexample
             assert w.s.tolist() == [v] and -1 <= w.z[0] <= 1
+
+
+@pytest.mark.parametrize("semantics", ["float32", "float64", "real"])
+@pytest.mark.parametrize("backend", ["exact", "milp"])
+def test_regression_a_float_semantics_witness_is_unsafe_exactly_not_by_its_rounded_residual(tmp_path, backend,
+                                                                                              semantics):
+    """The identity net on ``[1, 2] x [2^-60, 1]`` never reaches ``y0 + y1 <= 1``: its corner ``(1, 2^-60)``
+    has the float64 residual ``fl(1 + 2^-60 - 1) = 0``, which the float-semantics check read as "inside"
+    and reported VIOLATED (thirteenth pass; replay itself is fixed in ``fearl.solvers.replay``)."""
+    t = 2.0 ** -60
+    onnx_path = _model(tmp_path / "ident.onnx", [helper.make_node("Identity", ["x"], ["y"])], [], [1, 2], [1, 2],
+                       TensorProto.FLOAT)
+    vnnlib = tmp_path / "p.vnnlib"
+    vnnlib.write_text("".join(f"(declare-const {v} Real)\n" for v in ("X_0", "X_1", "Y_0", "Y_1"))
+                      + f"(assert (>= X_0 1.0))\n(assert (<= X_0 2.0))\n(assert (>= X_1 {t!r}))\n"
+                        "(assert (<= X_1 1.0))\n(assert (<= (+ Y_0 Y_1) 1.0))\n")
+    r = fearl.verify(str(onnx_path), str(vnnlib), backend=backend, timeout=30, semantics=semantics)
+    assert r.status is not Status.VIOLATED, r.properties[0].boxes[0].result.reason

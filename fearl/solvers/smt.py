@@ -106,10 +106,12 @@ _EPS = np.finfo(np.float64).eps
 def interval_bounds_outward(net: Network, lo, hi) -> list[tuple[np.ndarray, np.ndarray]]:
     """Pre-activation interval bounds per layer, rounded outward.
 
-    Each affine layer is evaluated with the centre/radius form and then widened
-    by the classical a-priori error bound of a float64 dot product
-    (``gamma_{n+2} * (|W| |x| + |b|)`` with ``gamma_k = k u / (1 - k u)``), so the
-    returned intervals contain the exact real values.
+    Each affine layer is evaluated in the corner form (``W+ lo + W- hi + b``; no
+    halving, which is inexact for subnormal corners) and then widened by the
+    classical a-priori error bound of a float64 dot product
+    (``gamma_{n+2} * (|W| |x| + |b|)`` with ``gamma_k = k u / (1 - k u)``) plus
+    the underflow allowance ``2 tiny``, so the returned intervals contain the
+    exact real values.
 
     Args:
         net: the network.
@@ -124,16 +126,17 @@ def interval_bounds_outward(net: Network, lo, hi) -> list[tuple[np.ndarray, np.n
     out = []
     last = net.n_layers - 1
     for i, (w, b) in enumerate(zip(net.weights, net.biases)):
-        c = (lo + hi) / 2.0
-        r = (hi - lo) / 2.0
-        mid = w @ c + b
-        rad = np.abs(w) @ r
+        # the corner form w+ lo + w- hi + b, not centre/radius: halving a subnormal corner ((lo + hi) / 2)
+        # rounds with an absolute error of 2^-1075 that |W| (up to 1e100) turns into far more than the
+        # relative slack below (a box [0, 5e-324], W = 1e20: a neuron active at hi was fixed inactive and
+        # z3 answered HOLDS on a violated query); the products' own underflow is at most n 2^-1075 < tiny
+        wp, wn = np.maximum(w, 0.0), np.minimum(w, 0.0)
         mag = np.abs(w) @ np.maximum(np.abs(lo), np.abs(hi)) + np.abs(b)
-        n = w.shape[1] + 4  # dot product, centre/radius split, bias and the final +/-
+        n = w.shape[1] + 4  # dot product, bias and the final +/-
         u = _EPS / 2.0
-        slack = (n * u / (1.0 - n * u)) * mag * 4.0 + np.finfo(np.float64).tiny
-        pl = mid - rad - slack
-        ph = mid + rad + slack
+        slack = (n * u / (1.0 - n * u)) * mag * 4.0 + 2.0 * np.finfo(np.float64).tiny
+        pl = (wp @ lo + wn @ hi + b) - slack
+        ph = (wp @ hi + wn @ lo + b) + slack
         out.append((pl, ph))
         if i < last:
             lo, hi = np.maximum(pl, 0.0), np.maximum(ph, 0.0)

@@ -176,3 +176,22 @@ def test_ctrl_c_inside_z3_stops_the_run():
             smt.decide(net, q, config={"presample": 0, "max_unstable": 10000})
     finally:
         timer.cancel()
+
+
+# --- thirteenth pass -------------------------------------------------------------------
+def test_regression_subnormal_box_is_not_halved_into_a_false_holds():
+    # A box of subnormal width: the centre/radius form rounded (lo + hi) / 2 and (hi - lo) / 2 to 0 (ties to
+    # even), so the neuron relu(1e20 sum x - 23.5e20 hi) -- active near the corner (hi, ..., hi) -- was fixed
+    # inactive and z3 answered HOLDS.  24 inputs: the presampling never hits the corner.
+    hi, d = 5e-324, 24
+    net = Network([np.full((1, d), 1e20), np.array([[1.0]])], [np.array([-(d - 0.5) * 1e20 * hi]), np.zeros(1)])
+    q = Query(Box(np.zeros(d), np.full(d, hi)), UnsafeSet((Polytope([[-1.0]], [-1e-306]),), 1))
+    assert net.forward(np.full(d, hi))[0] >= 1e-306  # violated, in float64 too
+    lo_b, hi_b = smt.interval_bounds_outward(net, q.box.lo, q.box.hi)[0]
+    exact_hi = Fraction(1e20) * d * Fraction(hi) + Fraction(float(net.biases[0][0]))
+    assert Fraction(float(hi_b[0])) >= exact_hi > 0
+    assert smt.decide(net, q).status is not Status.HOLDS
+    assert smt.decide(net, q, config={"presample": 0}).status is not Status.HOLDS
+    one = Network([np.array([[1e20]]), np.array([[1.0]])], [np.array([-1e-305]), np.zeros(1)])
+    q1 = Query(Box([0.0], [hi]), UnsafeSet((Polytope([[-1.0]], [-1e-305]),), 1))
+    assert smt.decide(one, q1, config={"presample": 0}).status is not Status.HOLDS
