@@ -27,13 +27,16 @@ from typing import Any, Mapping
 from fearl.pipeline import fmt_vector
 from fearl.result import Status, combine
 
-__all__ = ["EXIT_CODES", "EXIT_BAD_INPUT", "exit_code", "suite_exit_code", "witness_summary", "render_report",
+__all__ = ["EXIT_CODES", "EXIT_BAD_INPUT", "EXIT_INTERNAL", "exit_code", "suite_exit_code", "witness_summary", "render_report",
            "render_certificate", "render_suite", "conflict_label"]
 
 #: ``fearl verify`` exit code of each status; 2 (:data:`EXIT_BAD_INPUT`) is bad input or usage.
 EXIT_CODES: Mapping[Status, int] = {Status.HOLDS: 0, Status.VIOLATED: 1, Status.UNKNOWN: 3, Status.TIMEOUT: 4,
                                     Status.ERROR: 5}
 EXIT_BAD_INPUT = 2
+#: Every command's exit code for an internal error (an exception FEARL did not expect; sysexits'
+#: ``EX_SOFTWARE``): a crash must not read as 1, which ``fearl verify`` reserves for a replayed violation.
+EXIT_INTERNAL = 70
 
 _COLOUR = {Status.HOLDS: "green", Status.VIOLATED: "red", Status.UNKNOWN: "yellow", Status.TIMEOUT: "yellow",
            Status.ERROR: "magenta"}

@@ -226,6 +226,25 @@ def escape_help(app: "typer.Typer") -> "typer.Typer":
     return app
 
 
+def run_app(app: "typer.Typer") -> None:
+    """Run a command line; an unexpected exception exits :data:`fearl.report.EXIT_INTERNAL` (70), not 1.
+
+    Python's default for an uncaught exception is exit 1, which ``fearl verify`` documents as "a
+    violation was found" (and ``fearl regress`` as "a check failed"): a crash must say it is one.
+    """
+    import sys
+    import traceback
+
+    from fearl.report import EXIT_INTERNAL
+
+    try:
+        app()
+    except Exception:  # noqa: BLE001 -- SystemExit / KeyboardInterrupt are BaseException and pass through
+        traceback.print_exc()
+        print(f"internal error (exit {EXIT_INTERNAL}): this is a bug in FEARL, not a verdict", file=sys.stderr)
+        sys.exit(EXIT_INTERNAL)
+
+
 def standard_app(app: "typer.Typer", prog: str) -> "typer.Typer":
     """What every FEARL command line has: ``-h``, ``--version`` and help shown as written.
 

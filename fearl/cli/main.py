@@ -11,7 +11,7 @@ import importlib
 
 import typer
 
-from fearl.cli.common import standard_app
+from fearl.cli.common import run_app, standard_app
 
 app = typer.Typer(
     name="fearl",
@@ -51,7 +51,7 @@ standard_app(app, "fearl")
 
 
 def main() -> None:
-    app()
+    run_app(app)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from fearl.cli.common import check_usage, console, handle_errors, standard_app
+from fearl.cli.common import check_usage, console, handle_errors, run_app, standard_app
 from fearl.errors import FearlError
 from fearl.report import EXIT_BAD_INPUT
 
@@ -330,7 +330,7 @@ standard_app(app, "fearl-spec")
 
 
 def main() -> None:
-    app()
+    run_app(app)
 
 
 if __name__ == "__main__":

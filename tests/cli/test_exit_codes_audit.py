@@ -336,3 +336,23 @@ def test_certificate_check_catches_lying_sampler(tmp_path, files, monkeypatch):
         rep = json.loads(r.stdout)
         assert r.exit_code != 0 and rep["verdict"] != "accepted", (r.exit_code, rep["verdict"], rep["reasons"])
         assert rep["exit_code"] == r.exit_code
+
+
+@pytest.mark.parametrize("entry", ["fearl.cli.main", "fearl.cli.spec_cmd"])
+def test_regression_an_internal_crash_exits_70_not_1(entry, monkeypatch, capsys):
+    """Python exits 1 on an uncaught exception, and 1 is ``fearl verify``'s "a violation was found"
+    (``fearl regress``: "a check failed"): a bug must not read as a verdict (thirteenth pass)."""
+    import importlib
+
+    from fearl.report import EXIT_INTERNAL
+
+    mod = importlib.import_module(entry)
+
+    def crash(*a, **k):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(mod, "app", crash)
+    with pytest.raises(SystemExit) as e:
+        mod.main()
+    assert e.value.code == EXIT_INTERNAL == 70
+    assert "boom" in capsys.readouterr().err
