@@ -61,7 +61,8 @@ def eval(  # noqa: A001 - the command's name
     if guard is not None:
         sh = run_episodes(factory, pol.scores, cfg, shield=guard, instructions=instr)
     summary = summarise(unsh, sh, cfg=cfg, policy=str(policy), env_id=env_id, certificate=cert, spec=sp,
-                        instructions=str(instructions) if instructions else None)
+                        instructions=str(instructions) if instructions else None,
+                        module_s_digest=getattr(getattr(pol, "module_s", None), "digest", None))
     typer.echo(table_row(summary))
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)

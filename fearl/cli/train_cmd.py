@@ -201,25 +201,33 @@ def card(
 ) -> None:
     """Record measured evaluation and certificate summaries in FOLDER's model card (re-renders the .md)."""
     import json
+    from collections.abc import Mapping
 
     from fearl.certify.certificate import Certificate
     from fearl.train.model_card import update
 
     ev = None
     if eval_json is not None:
-        ev = _eval_summary(json.loads(eval_json.read_text()), eval_json)
+        ev = _eval_summary(json.loads(eval_json.read_text()), eval_json, folder)
     if heldout_json is not None:
         if ev is None:  # keep the recorded training-prompt evaluation (this flag alone was once ignored)
             ev = json.loads((Path(folder) / "model_card.json").read_text()).get("evaluation")
             if not ev:
                 raise ConfigError("--eval-heldout needs --eval (the card has no evaluation to add it to)")
-        ev["held_out"] = _eval_summary(json.loads(heldout_json.read_text()), heldout_json)
+        ev["held_out"] = _eval_summary(json.loads(heldout_json.read_text()), heldout_json, folder)
     certs = {}
+    want = _module_s_digest(Path(folder)) if cert else None
     for item in cert:
         if "=" not in item:
             raise ConfigError(f"--cert expects NAME=FILE, got {item!r}")
         name, path = item.split("=", 1)
         c = Certificate.load(path)
+        # the card states this certificate's status and share as THIS Module S's: it must be about it (another
+        # network's "holds, 100 %" was once recorded in any card)
+        got = dict(c.model).get("digest") if isinstance(c.model, Mapping) else None
+        if not isinstance(got, str) or got != want:
+            raise ConfigError(f"--cert {name}={path}: the certificate is for model digest {str(got)[:16]}..., "
+                              f"{folder}'s Module S has {want[:16]}... (certify this policy's module_s.onnx)")
         share, _, _ = c.weighted_shares()
         p = Path(path)
         file = p.name if p.resolve().parent == Path(folder).resolve() else (
@@ -232,7 +240,36 @@ def card(
     typer.echo(f"updated {folder / 'model_card.md'}")
 
 
-def _eval_summary(d: dict, path: Path) -> dict:
+def _module_s_digest(folder: Path) -> str:
+    """:attr:`~fearl.nn.network.Network.digest` of the policy folder's Module S (its ONNX file; the card's
+    record of it only when the file is not there)."""
+    import json
+
+    from fearl.nn.onnx_io import load_onnx
+
+    card = json.loads((folder / "model_card.json").read_text())
+    ms = card.get("module_s") if isinstance(card.get("module_s"), dict) else {}
+    onnx = folder / str(ms.get("file") or card.get("onnx") or "module_s.onnx")
+    if onnx.is_file():
+        return load_onnx(onnx).digest
+    d = ms.get("digest") or card.get("digest")
+    if not isinstance(d, str) or not d:
+        raise ConfigError(f"{folder}: no Module S file ({onnx.name}) and no recorded digest to bind the certificate or evaluation to")
+    return d
+
+
+def _eval_summary(d: dict, path: Path, folder: Path | None = None) -> dict:
+    got = d.get("module_s_digest")
+    pol = Path(str(d.get("policy", "")))
+    if got is None and str(d.get("policy", "")) and (pol / "module_s.onnx").is_file():
+        from fearl.nn.onnx_io import load_onnx  # a file from before the digest: the policy folder it names
+
+        got = load_onnx(pol / "module_s.onnx").digest
+    if got is not None and folder is not None:  # the figures are this Module S's, or refused
+        want = _module_s_digest(Path(folder))
+        if got != want:
+            raise ConfigError(f"{path}: these figures are of Module S digest {str(got)[:16]}... ({d.get('policy')}), "
+                              f"{folder}'s Module S has {want[:16]}... (evaluate this policy)")
     keep = ("success_rate", "success_se", "violation_rate", "violation_se", "collision_rate", "out_of_bounds_rate",
             "override_rate", "activation_rate", "per_seed", "mean_steps", "episodes")
     out = {"file": path.name, "episodes": d["episodes"], "seeds": d["seeds"], "seed_range": d["seed_range"],

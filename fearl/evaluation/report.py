@@ -24,8 +24,11 @@ def uncertified_volume(certificate, spec) -> dict:
 
 
 def summarise(unshielded: dict, shielded: dict | None, *, cfg, policy: str, env_id: str, certificate=None,
-              spec=None, instructions: str | None = None) -> dict[str, Any]:
-    """The JSON written by ``fearl eval --json`` (per-episode records included)."""
+              spec=None, instructions: str | None = None, module_s_digest: str | None = None) -> dict[str, Any]:
+    """The JSON written by ``fearl eval --json`` (per-episode records included).
+
+    ``module_s_digest`` (the evaluated Module S's :attr:`~fearl.nn.network.Network.digest`) binds the
+    figures to that network: ``fearl train card --eval`` refuses them for another policy folder."""
     from fearl.evaluation.episodes import occupancy_sup
 
     def strip(r: dict) -> dict:
@@ -35,6 +38,8 @@ def summarise(unshielded: dict, shielded: dict | None, *, cfg, policy: str, env_
         "schema": "fearl-eval/1",
         "env_id": env_id,
         "policy": policy,
+        "module_s_digest": module_s_digest,
+        "spec_digest": getattr(spec, "digest", None) if spec is not None else None,
         "episodes": cfg.episodes,
         "seeds": cfg.seeds,
         "seed_range": f"{cfg.seed0} + 10000 k + i, k < {cfg.seeds}, i < {cfg.episodes}",

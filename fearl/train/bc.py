@@ -492,7 +492,10 @@ def train_bc(env_id: str, expert_factory: Callable, out_dir: str | Path, *, cfg:
         from fearl.spec import load_spec
 
         spec = load_spec(spec_path)
-    env = gym.make(env_id, **(env_kwargs or {}))
+    kw = dict(env_kwargs or {})
+    if spec is not None:  # the env monitors the run's spec: its shipped one once gave the card's violation rates
+        kw.setdefault("spec", spec)
+    env = gym.make(env_id, **kw)
     expert = expert_factory(env)
     d_s = env.observation_space["safety"].shape[0]
     env.reset(seed=0)

@@ -1,6 +1,7 @@
 """`fearl eval`: JSON schema, shielded runs, Proposition 2 fields, instruction files."""
 
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -101,6 +102,10 @@ def test_cli_json_schema(tmp_path, policy_dir):
     assert r.exit_code == 0, r.output
     d = json.loads(out.read_text())
     assert d["schema"] == "fearl-eval/1" and "shielded" not in d
+    from fearl.nn.onnx_io import load_onnx
+
+    # the figures name the Module S they are of (`fearl train card --eval` binds them to a policy folder)
+    assert d["module_s_digest"] == load_onnx(Path(policy_dir) / "module_s.onnx").digest
     u = d["unshielded"]
     for k in ("success_rate", "violation_rate", "success_se", "violation_se", "records", "per_seed"):
         assert k in u

@@ -308,3 +308,31 @@ def test_bc_never_resets_on_evaluation_seeds(tmp_path, monkeypatch):
     assert {VAL_SEED0, VAL_SEED0 + 1, VAL_SEED0 + 2} <= seeds
     assert card["evaluation"]["seeds"].startswith(str(VAL_SEED0))
     assert "validation seeds" in (tmp_path / "model_card.md").read_text()
+
+
+def test_regression_train_bc_env_monitors_the_runs_spec(tmp_path, monkeypatch):
+    """Thirteenth pass: ``train_bc(spec_path=X)`` trained, padded and sample-checked against ``X`` but made
+    its env with ``gym.make(env_id)``, whose monitor counts the env's shipped spec: the card's
+    ``evaluation.student.violation_rate`` counted another spec's violations (the ppo/head/sft trainers
+    were fixed in an earlier pass)."""
+    import gymnasium as gym
+
+    from fearl.train.bc import train_bc
+
+    spec = tmp_path / "custom.spec"
+    spec.write_text(PLAYGROUND.read_text() + "\n(property custom_half_right\n  (when (in s_x 0.5 1))\n  (forbid Right))\n")
+    seen = []
+    real_make = gym.make
+
+    class _Made(Exception):
+        pass
+
+    def make(env_id, **kw):
+        seen.append(real_make(env_id, **kw).unwrapped.monitor.names)
+        raise _Made
+
+    monkeypatch.setattr(gym, "make", make)
+    with pytest.raises(_Made):
+        train_bc("fearl/Playground-v0", lambda env: (lambda e: 0), tmp_path / "out", cfg=BCConfig(),
+                 spec_path=str(spec), log=lambda *_: None)
+    assert "custom_half_right" in seen[0]

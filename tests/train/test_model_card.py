@@ -27,6 +27,7 @@ def test_card_command_records_eval_and_certificate(tmp_path):
     from fearl.cli.main import app
 
     folder = _card(tmp_path / "pol")
+    (folder / "module_s.onnx").write_bytes((ROOT / "tests/data/tiny_safe.onnx").read_bytes())  # what c.json is about
     cert = tmp_path / "c.json"
     r = subprocess.run([sys.executable, "-m", "fearl.cli.main", "verify", str(ROOT / "tests/data/tiny_safe.onnx"),
                         str(ROOT / "tests/data/tiny.spec"), "--backend", "enumerate", "--out", str(cert), "-q"],
@@ -75,3 +76,59 @@ def test_card_command_heldout_alone_adds_to_the_recorded_evaluation(tmp_path):
     assert card["evaluation"]["held_out"]["unshielded"]["success_rate"] == 0.8
     md = (folder / "model_card.md").read_text()
     assert "80.0 %" in md and "held-out paraphrases 50 episodes x 1 seed (k < 1)" in md
+
+
+def test_regression_card_refuses_a_certificate_of_another_module_s(tmp_path):
+    """Thirteenth pass: ``--cert`` recorded any certificate's status and share as the folder's own, so the
+    Indoor SFT card could be made to say "holds, 100 % certified" with the Playground network's certificate."""
+    from fearl.cli.main import app
+
+    folder = tmp_path / "indoor_sft"
+    folder.mkdir()
+    for f in ("model_card.json", "module_s.onnx"):
+        (folder / f).write_bytes((ROOT / "models/indoor_sft" / f).read_bytes())
+    before = (folder / "model_card.json").read_text()
+    other = ROOT / "models/playground/certificate.enumerate.json"
+    res = CliRunner().invoke(app, ["train", "card", str(folder), "--cert", f"enumerate={other}"])
+    assert res.exit_code == 2, res.output
+    assert "model digest" in res.output
+    assert (folder / "model_card.json").read_text() == before  # nothing recorded
+    # a policy's own certificate is still recorded
+    pg = tmp_path / "playground"
+    pg.mkdir()
+    for f in ("model_card.json", "module_s.onnx"):
+        (pg / f).write_bytes((ROOT / "models/playground" / f).read_bytes())
+    ok = CliRunner().invoke(app, ["train", "card", str(pg), "--cert", f"enumerate={other}"])
+    assert ok.exit_code == 0, ok.output
+    assert json.loads((pg / "model_card.json").read_text())["certificates"]["enumerate"]["status"] == "holds"
+
+
+def test_regression_card_refuses_the_evaluation_of_another_module_s(tmp_path, monkeypatch):
+    """Thirteenth pass: ``--eval`` recorded any ``fearl eval`` JSON as the folder's figures (the Indoor SFT card
+    took the Playground policy's success and violation rates).  A file from ``fearl eval`` now names the
+    evaluated Module S's digest; an older one is bound through the policy folder it names."""
+    from fearl.cli.main import app
+
+    monkeypatch.chdir(ROOT)  # the shipped eval.json files name their policy folder relative to the repository
+    folder = tmp_path / "indoor_sft"
+    folder.mkdir()
+    for f in ("model_card.json", "module_s.onnx"):
+        (folder / f).write_bytes((ROOT / "models/indoor_sft" / f).read_bytes())
+    before = (folder / "model_card.json").read_text()
+    legacy = ROOT / "models/playground/eval.json"
+    assert "module_s_digest" not in json.loads(legacy.read_text())
+    res = CliRunner().invoke(app, ["train", "card", str(folder), "--eval", str(legacy)])
+    assert res.exit_code == 2 and "digest" in res.output, res.output
+    ev = {"episodes": 1, "seeds": 1, "seed_range": "x", "policy": "elsewhere", "module_s_digest": "cd" * 32,
+          "unshielded": {"success_rate": 1.0, "violation_rate": 0.0}}
+    (tmp_path / "e.json").write_text(json.dumps(ev))
+    res = CliRunner().invoke(app, ["train", "card", str(folder), "--eval-heldout", str(tmp_path / "e.json")])
+    assert res.exit_code == 2 and "digest" in res.output, res.output
+    assert (folder / "model_card.json").read_text() == before
+    # the policy's own figures are recorded
+    pg = tmp_path / "playground"
+    pg.mkdir()
+    for f in ("model_card.json", "module_s.onnx"):
+        (pg / f).write_bytes((ROOT / "models/playground" / f).read_bytes())
+    assert CliRunner().invoke(app, ["train", "card", str(pg), "--eval", str(legacy)]).exit_code == 0
+
