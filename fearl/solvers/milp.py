@@ -274,7 +274,7 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
             # the margin must also cover how far HiGHS's own tolerances can move the unsafe rows through
             # the network: a violation thinner than that in some layer reads "infeasible" (measured: a
             # 2-1-1-5-4 net with weights 1.9e-6 .. 1.4e6, violated by 8e-17, HOLDS at margin 1e-6 and 1e-4)
-            reach = tolerance_reach(net, P.A, layer_bounds, lo, hi, tol)
+            reach = tolerance_reach(net, P.A, enc_bounds, lo, hi, tol)
             stats["tolerance_reach"] = max(stats.get("tolerance_reach", 0.0), float(np.max(reach / tau)))
             tau = np.maximum(tau, 2.0 * reach)
         if gap is not None and P.A.shape[0]:
@@ -320,20 +320,38 @@ def tolerance_reach(net: Network, A: np.ndarray, layer_bounds, lo: np.ndarray, h
     """How far solver tolerances can move each unsafe row ``A y`` (shape ``(m,)``).
 
     HiGHS's feasibility tolerances are absolute: a variable (an input, a hidden
-    pre-activation, an output) within ``tol`` of feasible counts as feasible.
-    A value of layer ``j`` moved by ``tol`` moves row ``i`` by up to
-    ``g_j = |A_i| |W_L| ... |W_{j+1}|`` (per neuron), so the unsafe set enlarged by
-    a margin ``tau`` is at least ``tau / g_j`` thick along that neuron's axis
-    around any violating point.  Returned: ``tol max_{j, neuron} g_j`` per row;
-    a margin of twice it keeps every axis at least ``2 tol`` thick.  Without it,
-    a violation in a hidden-layer sliver thinner than the tolerance read
-    "infeasible" (weights 1.9e-6 .. 1.4e6: ``tau / g`` was 1.8e-12).
+    value, an output) within ``tol`` of feasible counts as feasible, and a
+    binary within ``tol`` of 0 or 1 lets an unstable neuron's value move by up
+    to ``tol max(|l|, u)`` through its big-M rows.  A value of layer ``j``
+    moved by ``t`` moves row ``i`` by up to ``t g_j`` per neuron, with
+    ``g_j = |A_i| |W_L| K_{L-1} ... K_{j+1} |W_{j+1}|`` and ``K`` the 0/1 mask of
+    the neurons the encoding keeps (a stably inactive neuron, ``u <= 0`` in
+    ``layer_bounds``, has no column: nothing moves it, nothing passes through
+    it).  So the unsafe set enlarged by a margin ``tau`` is at least
+    ``tau / g_j`` thick along every encoded axis around any violating point.
+    Returned: ``max_{j, neuron} t g_j`` per row; a margin of twice it keeps
+    every axis at least ``2 tol`` thick.  Without it, a violation in a
+    hidden-layer sliver thinner than the tolerance read "infeasible" (weights
+    1.9e-6 .. 1.4e6: ``tau / g`` was 1.8e-12).
+
+    Args:
+        net: the network.
+        A: unsafe rows ``(m, n_out)``.
+        layer_bounds: the bounds the encoding used (``[(l_k, u_k)]``, hidden layers first).
+        lo, hi: the box (its inputs move by ``tol`` too).
+        tol: HiGHS's largest feasibility / integrality tolerance.
     """
     g = np.abs(A)
-    reach = np.zeros(A.shape[0])
-    for j in range(net.n_layers - 1, -1, -1):  # the outputs, then each hidden pre-activation
-        reach = np.maximum(reach, tol * g.max(axis=1, initial=0.0))
-        g = g @ np.abs(net.weights[j])
+    reach = tol * g.max(axis=1, initial=0.0)  # the outputs' own rows
+    for j in range(net.n_layers - 1, -1, -1):
+        g = g @ np.abs(net.weights[j])  # now with respect to layer j's input: h_{j-1}, or x for j = 0
+        if j == 0:
+            break
+        l, u = layer_bounds[j - 1]
+        kept = u > 0.0
+        g = g * kept[None, :]
+        move = tol * np.where((l < 0.0) & kept, np.maximum(1.0, np.maximum(-l, u)), 1.0)
+        reach = np.maximum(reach, (g * move[None, :]).max(axis=1, initial=0.0))
     return np.maximum(reach, tol * g.max(axis=1, initial=0.0))
 
 

@@ -113,3 +113,24 @@ def test_regression_float32_weight_overflow_is_refused():
     for backend in ("z3", "milp", "exact", "bounds"):
         assert fearl.verify(net, spec, backend, timeout=20, semantics="float32").status.value != "holds", backend
     assert fearl.verify(net, spec, "exact", timeout=20).status.value == "holds"  # in real arithmetic it holds
+
+
+def test_tolerance_reach_skips_stably_inactive_neurons_and_counts_big_m_moves():
+    """A stably inactive neuron has no MILP column, so HiGHS's tolerances neither move it nor pass
+    through it: its 1e6 outgoing weight must not inflate the margin (ACAS Xu 1_1 prop 5: a margin of
+    0.0135 on every box, whatever its size, turned a 48 s proof into a timeout). An unstable neuron's
+    value moves by up to tol * max(|l|, u) through its big-M rows when a binary is tol off 0 or 1."""
+    from fearl.nn.network import Network
+    from fearl.solvers.milp import tolerance_reach
+
+    W0 = np.array([[1.0], [1.0]])
+    W1 = np.array([[1e6, 1.0]])
+    net = Network([W0, W1], [np.zeros(2), np.zeros(1)])
+    A = np.array([[1.0]])
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    off = [(np.array([-3.0, 0.5]), np.array([-1.0, 2.0])), (np.array([-1.0]), np.array([1.0]))]
+    on = [(np.array([0.5, 0.5]), np.array([2.0, 2.0])), (np.array([-1.0]), np.array([1.0]))]
+    assert tolerance_reach(net, A, off, lo, hi, 1e-9)[0] == pytest.approx(1e-9 * 1.0)  # only the kept neuron
+    assert tolerance_reach(net, A, on, lo, hi, 1e-9)[0] == pytest.approx(1e-9 * (1e6 + 1.0))  # the input moves too
+    big = [(np.array([-50.0, 0.5]), np.array([40.0, 2.0])), (np.array([-1.0]), np.array([1.0]))]
+    assert tolerance_reach(net, A, big, lo, hi, 1e-9)[0] == pytest.approx(1e-9 * 1e6 * 50.0)  # binary tolerance
