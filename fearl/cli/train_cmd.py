@@ -212,11 +212,12 @@ def card(
     if heldout_json is not None:
         if ev is None:  # keep the recorded training-prompt evaluation (this flag alone was once ignored)
             ev = json.loads((Path(folder) / "model_card.json").read_text()).get("evaluation")
-            if not ev:
-                raise ConfigError("--eval-heldout needs --eval (the card has no evaluation to add it to)")
+            if not ev or "student" in ev:  # none, or train_bc's own validation run (not a `fearl eval` summary)
+                raise ConfigError("--eval-heldout needs --eval (the card has no `fearl eval` evaluation to add it to)")
         ev["held_out"] = _eval_summary(json.loads(heldout_json.read_text()), heldout_json, folder)
     certs = {}
     want = _module_s_digest(Path(folder)) if cert else None
+    spec_file, want_spec = _card_spec_digest(Path(folder)) if cert else (None, None)
     for item in cert:
         if "=" not in item:
             raise ConfigError(f"--cert expects NAME=FILE, got {item!r}")
@@ -228,13 +229,21 @@ def card(
         if not isinstance(got, str) or got != want:
             raise ConfigError(f"--cert {name}={path}: the certificate is for model digest {str(got)[:16]}..., "
                               f"{folder}'s Module S has {want[:16]}... (certify this policy's module_s.onnx)")
+        # ... and about the card's spec: a certificate of the same network against another (e.g. weaker, fewer
+        # properties) spec was recorded as this policy's "holds, 100 %"
+        got_spec = dict(c.spec).get("digest") if isinstance(c.spec, Mapping) else None
+        if not isinstance(got_spec, str) or got_spec != want_spec:
+            where = dict(c.spec).get("path") if isinstance(c.spec, Mapping) else None
+            raise ConfigError(f"--cert {name}={path}: the certificate is for spec digest {str(got_spec)[:16]}... "
+                              f"({where}), {folder}'s card names the spec {spec_file} with digest {want_spec[:16]}... "
+                              "(certify this policy against its card's spec)")
         share, _, _ = c.weighted_shares()
         p = Path(path)
         file = p.name if p.resolve().parent == Path(folder).resolve() else (
             f"not shipped ({p.stat().st_size / 1e6:.0f} MB; fearl verify --backend {c.backend} re-makes it)")
         certs[name] = {"file": file, "backend": c.backend, "status": str(c.status.value
                        if hasattr(c.status, "value") else c.status), "certified_share": share,
-                       "seconds": round(c.seconds, 1),
+                       "seconds": round(c.seconds, 1), "spec_digest": got_spec,
                        "per_property": {p.name: p.certified_share for p in c.properties}}
     update(folder, evaluation=ev, certificates=certs or None)
     typer.echo(f"updated {folder / 'model_card.md'}")
@@ -256,6 +265,45 @@ def _module_s_digest(folder: Path) -> str:
     if not isinstance(d, str) or not d:
         raise ConfigError(f"{folder}: no Module S file ({onnx.name}) and no recorded digest to bind the certificate or evaluation to")
     return d
+
+
+def _card_spec_digest(folder: Path) -> tuple[Path, str]:
+    """The spec file FOLDER's card names (``"spec"``) and its :attr:`~fearl.spec.property.Spec.digest`.
+
+    The path is read as written when absolute, else relative to the policy folder, the working directory
+    or the checkout (the shipped cards write ``specs/NAME.spec``, relative to the repository root), else as
+    a shipped spec of that name.  Two different files found for one path are refused, as is a card that names
+    no spec or one that cannot be found or read: a certificate cannot be bound to it.
+    """
+    import json
+
+    from fearl.resources import SPECS_DIR
+    from fearl.spec import load_spec
+
+    name = json.loads((folder / "model_card.json").read_text()).get("spec")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{folder}: the card names no spec, so no certificate can be bound to it")
+    p = Path(name)
+    if p.is_absolute():
+        found = [p] if p.is_file() else []
+    else:
+        here = [folder / p, Path.cwd() / p, Path(__file__).resolve().parents[2] / p]
+        shipped = SPECS_DIR / p.name if p.parts in ((p.name,), ("specs", p.name)) else None  # an installed fearl
+        found = [q for q in here if q.is_file()] or ([shipped] if shipped is not None and shipped.is_file() else [])
+    if not found:
+        raise ConfigError(f"{folder}: the card's spec {name} is not found (relative to the folder, the working "
+                          "directory or the checkout), so no certificate can be bound to it")
+    digests = {}
+    for q in found:
+        try:
+            digests.setdefault(load_spec(q).digest, q.resolve())
+        except Exception as e:  # noqa: BLE001  (a spec that does not load binds nothing)
+            raise ConfigError(f"{folder}: the card's spec {q} does not load: {e}") from e
+    if len(digests) > 1:
+        raise ConfigError(f"{folder}: the card's spec {name} names different files: "
+                          + ", ".join(str(q) for q in digests.values()))
+    digest, file = next(iter(digests.items()))
+    return file, digest
 
 
 def _eval_summary(d: dict, path: Path, folder: Path | None = None) -> dict:

@@ -168,11 +168,10 @@ class ModuleC(nn.Module):
         """Rebuild a saved Module C (eval mode).
 
         Raises:
-            ConfigError: missing files, or the pretrained text base differs from
-                the one it was trained on.
+            ConfigError: missing files, the weights file is not the one the config
+                records (``weights_sha256``), or the pretrained text base differs
+                from the one it was trained on.
         """
-        from safetensors.torch import load_file
-
         src = Path(folder)
         if not (src / CONFIG_FILE).is_file() or not (src / WEIGHTS_FILE).is_file():
             raise ConfigError(f"{src} is not a Module C folder (needs {CONFIG_FILE} and {WEIGHTS_FILE})")
@@ -185,13 +184,38 @@ class ModuleC(nn.Module):
         if skip and meta.get("text_base_digest") != _digest({k: mc.state_dict()[k] for k in sorted(skip)}):
             raise ConfigError(f"{src}: the text backbone weights ({mc.text.source}) differ from the ones this "
                               "Module C was trained on")
-        state = load_file(str(src / WEIGHTS_FILE))
+        state = read_weights(src, meta)
         missing, unexpected = mc.load_state_dict(state, strict=False)
         bad = sorted(set(missing) - skip) + sorted(unexpected)
         if bad:
             raise ConfigError(f"{src}: weights do not match the config: {bad[:5]}")
         mc.eval()
         return mc
+
+
+def read_weights(src: str | Path, meta: dict) -> dict[str, torch.Tensor]:
+    """The tensors of ``src/module_c.safetensors``, once the file is the one ``meta`` records.
+
+    The file is read once, hashed, and the tensors are taken from those same bytes, so the
+    weights that run are the ones checked against ``meta["weights_sha256"]`` (a folder saved
+    without the field is read unchecked).
+
+    Raises:
+        ConfigError: the file's sha256 differs from the recorded one (swapped or altered
+            weights: a certificate and a card about this Module C would describe other weights).
+    """
+    from safetensors.torch import load as load_bytes
+
+    path = Path(src) / WEIGHTS_FILE
+    data = path.read_bytes()
+    want = meta.get("weights_sha256")
+    if want is not None:
+        got = hashlib.sha256(data).hexdigest()
+        if not isinstance(want, str) or got != want.strip().lower():
+            raise ConfigError(f"{path}: sha256 {got[:16]}... differs from the weights_sha256 {str(want)[:16]}... "
+                              f"recorded in {CONFIG_FILE} (the weights were swapped or altered: this is not the "
+                              "Module C that was trained, evaluated and certified)")
+    return load_bytes(data)
 
 
 def _grown(layer: nn.Linear, extra: int) -> nn.Linear:

@@ -68,7 +68,7 @@ from fearl.config import from_mapping
 from fearl.errors import ConfigError
 from fearl.policy.config import LoRASettings, TextConfig, VisionConfig
 from fearl.policy.lora import add_lora
-from fearl.policy.module_c import CONFIG_FILE, WEIGHTS_FILE, _digest
+from fearl.policy.module_c import CONFIG_FILE, WEIGHTS_FILE, _digest, read_weights
 from fearl.policy.text import TextEncoder
 from fearl.policy.vision import VisionEncoder
 
@@ -393,10 +393,9 @@ class StructuredModuleC(nn.Module):
         """Rebuild a saved structured Module C (eval mode).
 
         Raises:
-            ConfigError: missing files, wrong format, or a different text base.
+            ConfigError: missing files, wrong format, a weights file that is not the
+                recorded one (``weights_sha256``), or a different text base.
         """
-        from safetensors.torch import load_file
-
         src = Path(folder)
         meta = json.loads((src / CONFIG_FILE).read_text())
         if meta.get("format") != FORMAT:
@@ -406,7 +405,7 @@ class StructuredModuleC(nn.Module):
         skip = mc._text_base_keys()
         if skip and meta.get("text_base_digest") != _digest({k: mc.state_dict()[k] for k in sorted(skip)}):
             raise ConfigError(f"{src}: the text backbone weights differ from the ones this Module C was trained on")
-        missing, unexpected = mc.load_state_dict(load_file(str(src / WEIGHTS_FILE)), strict=False)
+        missing, unexpected = mc.load_state_dict(read_weights(src, meta), strict=False)
         bad = sorted(set(missing) - skip) + sorted(unexpected)
         if bad:
             raise ConfigError(f"{src}: weights do not match the config: {bad[:5]}")

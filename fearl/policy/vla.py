@@ -214,16 +214,17 @@ class VLAModuleC(nn.Module):
         """Rebuild a saved VLA Module C (eval mode).
 
         Raises:
-            ConfigError: wrong format or weights that do not fit.
+            ConfigError: wrong format, a weights file that is not the recorded one
+                (``weights_sha256``), or weights that do not fit.
         """
-        from safetensors.torch import load_file
+        from fearl.policy.module_c import read_weights
 
         src = Path(folder)
         meta = json.loads((src / CONFIG_FILE).read_text())
         if meta.get("format") != FORMAT:
             raise ConfigError(f"{src}: not a VLA Module C (format {meta.get('format')!r})")
         mc = cls(from_mapping(VLAConfig, meta["config"], where=str(src / CONFIG_FILE)), lora=bool(meta["lora"]))
-        missing, unexpected = mc.load_state_dict(load_file(str(src / WEIGHTS_FILE)), strict=False)
+        missing, unexpected = mc.load_state_dict(read_weights(src, meta), strict=False)
         bad = sorted(set(missing) & set(mc._saved_keys())) + sorted(unexpected)
         if bad:
             raise ConfigError(f"{src}: weights do not match the config: {bad[:5]}")

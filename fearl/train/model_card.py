@@ -92,18 +92,56 @@ def build(*, env_id: str, spec_path: str, module_c, onnx_path: Path, cfg: dict, 
 
 
 def write(card: dict, folder: Path) -> None:
-    """``model_card.json`` + ``model_card.md``."""
+    """``model_card.json`` + ``model_card.md``.
+
+    Both texts are made first (rendering can fail on a card it does not know), then each file is
+    replaced whole, so a failed update leaves the old pair, never a new .json beside an old .md.
+    """
     folder = Path(folder)
+    md = render(card)
+    js = json.dumps(card, indent=2, default=str) + "\n"
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "model_card.json").write_text(json.dumps(card, indent=2, default=str) + "\n")
-    (folder / "model_card.md").write_text(render(card))
+    _replace(folder / "model_card.json", js)
+    _replace(folder / "model_card.md", md)
+
+
+def _replace(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder (no half-written file)."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def is_bc_card(card: dict) -> bool:
+    """A card written by :func:`fearl.train.bc.train_bc` (Module S alone: no ``module_c`` entry)."""
+    return "module_c" not in card
+
+
+def _is_bc_evaluation(ev) -> bool:
+    """``train_bc``'s own validation run (``student`` / ``expert``), not a ``fearl eval`` summary."""
+    return isinstance(ev, dict) and "student" in ev and "expert" in ev
 
 
 def update(folder: Path, *, evaluation: dict | None = None, certificates: dict | None = None) -> dict:
-    """Add measured evaluation / certificate summaries to an existing card and re-render it."""
+    """Add measured evaluation / certificate summaries to an existing card and re-render it.
+
+    On a BC card (:func:`is_bc_card`) a new ``fearl eval`` evaluation does not drop
+    ``train_bc``'s own validation figures: they move to ``bc_evaluation``.
+    """
     folder = Path(folder)
     card = json.loads((folder / "model_card.json").read_text())
     if evaluation is not None:
+        old = card.get("evaluation")
+        if is_bc_card(card) and _is_bc_evaluation(old) and not _is_bc_evaluation(evaluation):
+            card.setdefault("bc_evaluation", old)
         card["evaluation"] = evaluation
     if certificates is not None:
         card["certificates"] = {**(card.get("certificates") or {}), **certificates}
@@ -116,7 +154,9 @@ def _pct(x) -> str:
 
 
 def render(card: dict) -> str:
-    """Markdown of a card."""
+    """Markdown of a card (a BC card's too, :func:`is_bc_card`)."""
+    if is_bc_card(card):
+        return _render_bc(card)
     t = card["training"]
     mc, ms = card["module_c"], card["module_s"]
     sec = t.get("seconds", {})
@@ -186,8 +226,16 @@ def render(card: dict) -> str:
                       f"not a proof).{how}"]
     if card.get("notes"):  # procedure-specific sections (DAgger rounds, SFT accuracies, ...)
         lines += ["", *card["notes"]]
+    lines += _measured(card)
+    lines += ["", "Formal guarantees are in the certificates (`fearl certificate check`), not in this card.", ""]
+    return "\n".join(lines)
+
+
+def _measured(card: dict) -> list[str]:
+    """The sections filled by ``fearl train card``: ``fearl eval`` figures and certificate summaries."""
+    lines: list[str] = []
     ev = card.get("evaluation")
-    if ev:
+    if ev and not _is_bc_evaluation(ev):
         lines += ["", "## Evaluation (`fearl eval`)", "",
                   "| instructions | policy | success | spec violations | collisions | override rate |",
                   "|---|---|---|---|---|---|"]
@@ -225,8 +273,33 @@ def render(card: dict) -> str:
         for name, c in cs.items():
             lines.append(f"| {name} | {c.get('backend')} | {c.get('status')} | `{c.get('file')}` | "
                          f"{100 * float(c.get('certified_share', 0)):.4f} % | {c.get('seconds')} |")
-    lines += ["", "Formal guarantees are in the certificates (`fearl certificate check`), not in this card.", ""]
-    return "\n".join(lines)
+        bound = {n: c["spec_digest"] for n, c in cs.items() if isinstance(c.get("spec_digest"), str)}
+        if bound and len(set(bound.values())) == 1:  # `fearl train card` checked these against the card's spec
+            who = "Every certificate above is" if len(bound) == len(cs) else (
+                ", ".join(f"`{n}`" for n in bound) + (" is" if len(bound) == 1 else " are"))
+            lines.append(f"\n{who} of this Module S and of the spec `{card.get('spec')}` "
+                         f"(digest `{next(iter(bound.values()))[:16]}...`).")
+    return lines
+
+
+def _render_bc(card: dict) -> str:
+    """Markdown of a BC card (:func:`is_bc_card`): ``train_bc``'s own card, then the measured sections."""
+    from fearl.train.bc import render_card
+
+    own = card.get("bc_evaluation") or card.get("evaluation")
+    if _is_bc_evaluation(own):
+        text = render_card({**card, "evaluation": own}).rstrip("\n")
+    else:  # no train_bc validation run recorded: the fields every BC card has
+        text = "\n".join([f"# Module S model card: {card.get('env_id')}", "", "| field | value |", "|---|---|",
+                          f"| architecture | {card.get('architecture')} |",
+                          f"| file | `{card.get('onnx')}` (digest `{str(card.get('digest'))[:16]}...`) |",
+                          f"| spec | `{card.get('spec')}` |",
+                          f"| training | {(card.get('training') or {}).get('method')} |"])
+    more = _measured(card)
+    if not more:
+        return text + "\n"
+    return "\n".join([text, *more, "", "Formal guarantees are in the certificates (`fearl certificate check`), "
+                      "not in this card.", ""])
 
 
 def plot_history(history: list[dict], path: Path) -> None:

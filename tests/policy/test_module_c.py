@@ -118,3 +118,58 @@ def test_aux_head_on_z_reads_the_context(tiny_cfg, images):
     assert mc.adapter.weight.grad is not None and float(mc.adapter.weight.grad.abs().sum()) > 0
     with pytest.raises(ConfigError):
         dataclasses.replace(tiny_cfg, aux_input="w")
+
+
+def test_load_refuses_weights_that_are_not_the_recorded_ones(tiny_cfg, tmp_path):
+    """``module_c.json`` records ``weights_sha256``, but ``load`` never compared it with the file: another
+    Module C's weights (same architecture) dropped into a deployed folder ran silently under its card and
+    certificate.  Now a mismatch is refused; a folder without the field still loads."""
+    import json
+    import shutil
+
+    from fearl.policy.module_c import CONFIG_FILE, WEIGHTS_FILE
+
+    torch.manual_seed(0)
+    ModuleC(tiny_cfg).save(tmp_path / "a")
+    torch.manual_seed(1)
+    ModuleC(tiny_cfg).save(tmp_path / "b")
+    ModuleC.load(tmp_path / "a")  # untouched: loads
+    shutil.copy(tmp_path / "b" / WEIGHTS_FILE, tmp_path / "a" / WEIGHTS_FILE)  # swapped weights, same shapes
+    with pytest.raises(ConfigError, match="weights_sha256"):
+        ModuleC.load(tmp_path / "a")
+    # one byte of one tensor altered (the header still parses)
+    w = bytearray((tmp_path / "b" / WEIGHTS_FILE).read_bytes())
+    w[-1] ^= 0x01
+    (tmp_path / "b" / WEIGHTS_FILE).write_bytes(bytes(w))
+    with pytest.raises(ConfigError, match="weights_sha256"):
+        ModuleC.load(tmp_path / "b")
+    # a config that records no digest (older folders) is read unchecked
+    meta = json.loads((tmp_path / "a" / CONFIG_FILE).read_text())
+    del meta["weights_sha256"]
+    (tmp_path / "a" / CONFIG_FILE).write_text(json.dumps(meta))
+    ModuleC.load(tmp_path / "a")
+
+
+def test_structured_and_vla_loads_refuse_weights_that_are_not_the_recorded_ones(tmp_path):
+    """The same check for the other two Module C kinds (loaded through :func:`load_module_c`)."""
+    from fearl.policy.config import TextConfig, VisionConfig
+    from fearl.policy.module_c import WEIGHTS_FILE
+    from fearl.policy.registry import load_module_c
+    from fearl.policy.structured import StructuredCConfig, StructuredModuleC
+    from fearl.policy.vla import VLAConfig, VLAModuleC
+
+    cfg = StructuredCConfig(layout="playground_plan", vision_head="keypoints",
+                            text=TextConfig(backbone="config", hidden=16, heads=2, intermediate=32),
+                            vision=VisionConfig(image_size=96, patch_size=24, hidden=16, layers=1, heads=2,
+                                                intermediate=32, readout="tokens"))
+    torch.manual_seed(0)
+    StructuredModuleC(cfg, lora=False).save(tmp_path / "s")
+    VLAModuleC(VLAConfig()).save(tmp_path / "v")
+    for name in ("s", "v"):
+        load_module_c(tmp_path / name)  # untouched: loads
+        f = tmp_path / name / WEIGHTS_FILE
+        w = bytearray(f.read_bytes())
+        w[-1] ^= 0x01
+        f.write_bytes(bytes(w))
+        with pytest.raises(ConfigError, match="weights_sha256"):
+            load_module_c(tmp_path / name)
