@@ -35,6 +35,7 @@ import numpy as np
 from fearl.nn.network import Network
 from fearl.result import EXACT, Result, Status
 from fearl.solvers import bounds as bd
+from fearl.solvers.falsify import face_samples
 from fearl.solvers.margin import first_replayed, pgd, scores
 from fearl.solvers.query import Query
 
@@ -198,7 +199,8 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     t = time.perf_counter()
     from fearl.solvers.falsify import falsify
 
-    cex = falsify(net, query, rng=rng, n_samples=64, pgd_steps=cfg.pgd_steps, max_corners=16, pgd_starts=8)
+    cex = falsify(net, query, rng=rng, n_samples=64, pgd_steps=cfg.pgd_steps, max_corners=16, pgd_starts=8,
+                  face_pin=cfg.face_pin)
     stats["t_falsify"] += time.perf_counter() - t
     if cex is not None:
         return Status.VIOLATED, cex, "", _fin(stats, t_start)
@@ -210,6 +212,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     per_node = 0.0  # seconds of bounding per node, from the last level of >= _PER_NODE_K nodes
     root_w = np.where(box.hi > box.lo, box.hi - box.lo, 1.0)
     root_lbs = None  # neuron bounds of the root box (the raced MILP's big-M constants), once it is open
+    rate_u = 0.0  # uniform falsification samples scored per second (measured on the first batch)
     while lo_s.shape[0]:
         if race_due():
             start_race(root_lbs)
@@ -266,6 +269,12 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
                 Xp = pgd(net, X[top], lo[own[top]], hi[own[top]], A, b, sl, max(3, cfg.pgd_steps // 4))
                 Sp, _ = scores(net, Xp, A, b, sl)
                 cex = first_replayed(net, query, Xp, Sp)
+            if cex is None and cfg.falsify_share > 0:
+                owed = cfg.falsify_share * (t - t_start) - stats["t_falsify"]
+                if owed > 0:
+                    cex, rate_u, drawn = _sample_open(net, query, A, b, sl, np.vstack([lo, lo_s]),
+                                                      np.vstack([hi, hi_s]), owed, rate_u, root_w, rng, cfg.face_pin)
+                    stats["uniform_samples"] = stats.get("uniform_samples", 0) + drawn
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)
@@ -297,7 +306,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             stages = [(_side_stream(rng), few)] if few < cfg.root_pgd_starts else []
             for g, starts in stages + [(rng, cfg.root_pgd_starts)]:
                 cex = falsify(net, query, rng=g, n_samples=4 * starts, pgd_steps=cfg.root_pgd_steps,
-                              max_corners=starts, pgd_starts=starts, stop=stop)
+                              max_corners=starts, pgd_starts=starts, stop=stop, face_pin=cfg.face_pin)
                 if cex is not None or stop():
                     break
                 if late and race_due():
@@ -367,6 +376,36 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     if unknown:
         return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats
     return Status.HOLDS, None, "", stats
+
+
+def _sample_open(net, query, A, b, sl, lo, hi, seconds: float, rate: float, root_w, rng, face_pin: float):
+    """Samples over the union of the open boxes ``lo, hi`` (disjoint), for about ``seconds``.
+
+    Boxes are drawn by volume (over the root's non-degenerate axes), then a
+    point inside: half uniformly, half on the box's faces
+    (:func:`fearl.solvers.falsify.face_samples`).  ``rate`` (points per second; 0 before the first
+    batch) sizes the batch.  Returns ``(counterexample or None, rate, points drawn)``.
+    """
+    n_pts = 4096 if rate <= 0 else int(min(1 << 20, max(256, seconds * rate)))
+    t = time.perf_counter()
+    w = np.where(root_w > 0, np.maximum(hi - lo, 0.0) / root_w, 1.0)
+    with np.errstate(divide="ignore"):
+        logv = np.sum(np.log(w), axis=1)
+    if not np.any(np.isfinite(logv)):
+        return None, rate, 0
+    p = np.exp(logv - np.max(logv))
+    pick = rng.choice(lo.shape[0], size=n_pts, p=p / p.sum())
+    half = n_pts // 2 if face_pin > 0 else n_pts  # half uniform in the box, half on its faces (thin violations sit there)
+    X = np.vstack([lo[pick[:half]] + rng.random((half, lo.shape[1])) * (hi[pick[:half]] - lo[pick[:half]]),
+                   face_samples(lo[pick[half:]], hi[pick[half:]], n_pts - half, rng, face_pin)])
+    cex = None
+    for i in range(0, n_pts, 65536):
+        S, _ = scores(net, X[i:i + 65536], A, b, sl)
+        cex = first_replayed(net, query, X[i:i + 65536], S)
+        if cex is not None:
+            break
+    dt = time.perf_counter() - t
+    return cex, (n_pts / dt if dt > 0 else rate), n_pts
 
 
 def _fin(stats: dict, t0: float) -> dict:

@@ -135,6 +135,9 @@ class FalsifyConfig:
         pgd_steps: projected sign-gradient steps.
         pgd_starts: starting points (the best samples) refined by PGD.
         batch: points evaluated per vectorised batch.
+        face_pin: per coordinate, the chance that one of the ``n_samples``
+            extra face samples lies on the box's lower or upper face
+            (:func:`fearl.solvers.falsify.face_samples`; 0: no face samples).
     """
 
     n_samples: int = 256
@@ -142,6 +145,7 @@ class FalsifyConfig:
     pgd_steps: int = 30
     pgd_starts: int = 16
     batch: int = 4096
+    face_pin: float = 0.4
 
     def __post_init__(self) -> None:
         for k in ("n_samples", "max_corners", "pgd_steps", "pgd_starts"):
@@ -149,6 +153,8 @@ class FalsifyConfig:
                 raise ValueError(f"{k} must be >= 0")
         if self.batch < 1:
             raise ValueError("batch must be >= 1")
+        if not 0.0 <= self.face_pin <= 1.0:
+            raise ValueError("face_pin must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -165,6 +171,18 @@ class BabConfig:
         falsify_every: run the sampling falsifier on open nodes every this
             many levels (0: only at the root).
         samples_per_node: random points tried per open node when falsifying.
+        falsify_share: keep at least this share of the elapsed time on uniform
+            samples over the whole undecided region (every open box, drawn by
+            volume, so uniform over their union), topped up at each level
+            (0: off), half of them on the boxes' faces.  The per-node samples
+            follow the depth-first search: on ACAS Xu 1_9 prop 7, 3.6 M of them
+            in 116 s never reached the violation (which the root's face
+            samples now find at once).  Costs up to this share of the time
+            on a property that holds.
+        face_pin: per coordinate, the chance that a falsifier sample lies on
+            a face of its box (:func:`fearl.solvers.falsify.face_samples`): as
+            many face samples as uniform ones, at the root and in the
+            ``falsify_share`` top-ups (0: none).
         pgd_steps: PGD steps of the falsifier at the root.
         unstable_weight: weight of the "unstable first-layer neurons" score
             in ``"smart"`` splitting (0: only the CROWN-coefficient score).
@@ -228,6 +246,8 @@ class BabConfig:
     batch: int = 2048
     falsify_every: int = 1
     samples_per_node: int = 4
+    falsify_share: float = 0.05
+    face_pin: float = 0.4
     pgd_steps: int = 20
     unstable_weight: float = 1.0
     root_pgd_starts: int = 256
@@ -262,6 +282,10 @@ class BabConfig:
             raise ValueError("root_pgd_starts and root_pgd_steps must be >= 0")
         if self.falsify_every < 0 or self.samples_per_node < 0 or self.pgd_steps < 0:
             raise ValueError("falsify_every, samples_per_node and pgd_steps must be >= 0")
+        if not 0.0 <= self.falsify_share < 1.0:
+            raise ValueError("falsify_share must be in [0, 1)")
+        if not 0.0 <= self.face_pin <= 1.0:
+            raise ValueError("face_pin must be in [0, 1]")
 
     def sharing_cores(self) -> "BabConfig":
         """This config for one of several workers that together fill the machine's cores.

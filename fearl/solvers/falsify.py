@@ -1,6 +1,7 @@
 """Falsifier: search for a replayed counterexample (never a proof of anything).
 
-Candidates are the box centre, box corners, uniform samples, then a
+Candidates are the box centre, box corners, uniform samples, samples on the
+box's faces (:func:`face_samples`), then a
 projected sign-gradient attack (PGD) on the margin of the *most violated*
 unsafe polytope.  The margin of polytope ``k`` at ``x`` is
 ``max_i (A_k,i f(x) - b_k,i)`` (``<= 0``: ``f(x)`` is inside, i.e. unsafe);
@@ -20,7 +21,10 @@ from fearl.result import Counterexample
 from fearl.solvers.margin import first_replayed, gradients, pgd, scores
 from fearl.solvers.query import Query
 
-__all__ = ["falsify", "gradients", "pgd", "scores"]
+__all__ = ["face_samples", "falsify", "gradients", "pgd", "scores"]
+
+#: Default chance, per coordinate, that a face sample puts it on the box's lower or upper face.
+FACE_PIN = 0.4
 
 
 def _stack(query_or_unsafe):
@@ -28,6 +32,25 @@ def _stack(query_or_unsafe):
 
     unsafe = getattr(query_or_unsafe, "unsafe", query_or_unsafe)
     return unsafe_rows(unsafe)
+
+
+def face_samples(lo: np.ndarray, hi: np.ndarray, n: int, rng: np.random.Generator, pin: float = FACE_PIN) -> np.ndarray:
+    """``n`` points of the box ``[lo, hi]`` (``(n_in,)`` or per point ``(n, n_in)``) on random faces.
+
+    Each coordinate is, with probability ``pin``, put on its lower or upper
+    bound (even odds), else drawn uniformly.  A piecewise-linear margin takes
+    its minimum over each linear region at a vertex of the region, and thin
+    violations of ReLU networks sit on the box's faces far more often than
+    inside: on ACAS Xu 1_9 prop 7, 1 in 3.5 M uniform points violates and 1 in
+    1,400 of these (``pin = 0.4``); the box's corners (every coordinate on a
+    face) hold none.
+    """
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    d = lo.shape[-1]
+    u = rng.random((n, d))
+    on = rng.random((n, d)) < pin
+    u = np.where(on, (rng.random((n, d)) < 0.5).astype(np.float64), u)
+    return np.clip(lo + u * (hi - lo), lo, hi)
 
 
 def _corners(lo: np.ndarray, hi: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -51,6 +74,7 @@ def falsify(
     batch: int = 4096,
     max_corners: int = 64,
     pgd_starts: int = 16,
+    face_pin: float = 0.4,
     config=None,
     stop=None,
 ) -> Counterexample | None:
@@ -65,6 +89,8 @@ def falsify(
         batch: points evaluated per vectorised batch.
         max_corners: random corners (all corners when ``2**n_in <= max_corners``).
         pgd_starts: number of PGD starting points.
+        face_pin: ``n_samples`` more points on the box's faces, each coordinate on
+            a face with this chance (:func:`face_samples`; 0: none).
         config: a :class:`fearl.solvers.configs.FalsifyConfig` (or mapping);
             when given, its values replace the keyword arguments above.
         stop: optional callable, checked between PGD steps: true ends the
@@ -81,11 +107,12 @@ def falsify(
 
         c = resolve(FalsifyConfig, config, "falsify")
         n_samples, pgd_steps, batch, max_corners, pgd_starts = c.n_samples, c.pgd_steps, c.batch, c.max_corners, c.pgd_starts
+        face_pin = c.face_pin
     with single_blas():
-        return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop)
+        return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop, face_pin)
 
 
-def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None):
+def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None, face_pin=0.4):
     box = query.box
     lo, hi = box.lo, box.hi
     if box.is_empty or not query.polytopes:
@@ -94,6 +121,8 @@ def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_star
     cands = [0.5 * (lo + hi)[None], _corners(lo, hi, max_corners, rng)]
     if n_samples > 0:
         cands.append(lo + rng.random((n_samples, lo.size)) * (hi - lo))
+        if face_pin > 0:
+            cands.append(face_samples(lo, hi, n_samples, rng, face_pin))
     X = np.vstack(cands)
     S = np.concatenate([scores(net, X[i : i + batch], A, b, sl)[0] for i in range(0, X.shape[0], batch)])
     cex = first_replayed(net, query, X, S)

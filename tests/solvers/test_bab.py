@@ -199,7 +199,7 @@ def test_the_root_attack_runs_the_small_stage_first(monkeypatch):
         return real(net_, query, **kw)
 
     monkeypatch.setattr(fz, "falsify", spy)
-    r = bab.decide(net, q, config={"portfolio": False, "pgd_steps": 0, "root_pgd_starts": 256})
+    r = bab.decide(net, q, config={"portfolio": False, "pgd_steps": 0, "root_pgd_starts": 256, "face_pin": 0.0})
     assert r.status is Status.VIOLATED
     assert seen == [8, 32]  # the first falsifier, then the small stage, which finds it: no 256-start attack
 
@@ -220,3 +220,43 @@ def test_a_leaf_answer_within_the_margin_is_split_again_not_unknown():
         pytest.skip("the VNN-COMP kit (../shared/bench/vnncomp) is not here")
     r = solve_instance(onnx_p, kit / "acasxu" / "vnnlib" / "prop_9.vnnlib", backend="exact", timeout=116)
     assert r.word == "unsat", r.reason
+
+
+
+def test_top_up_samples_are_uniform_over_the_open_boxes_union(monkeypatch):
+    """``falsify_share``'s samples: boxes drawn by volume, so the union of the open boxes is sampled evenly
+    (a violation in a part the depth-first search has not reached yet is sampled as often as anywhere)."""
+    from fearl.solvers import bounds as bd
+
+    net = Network.random([2, 4, 2], 0)
+    q = Query(Box(np.zeros(2), np.array([3.0, 1.0])), UnsafeSet.from_forbidden_actions([0], 2))
+    A, b, sl = bd.unsafe_rows(q.unsafe)
+    lo, hi = np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[1.0, 1.0], [3.0, 1.0]])
+    seen = []
+    real = bab.scores
+
+    def spy(net_, X, *a):
+        seen.append(X.copy())
+        return real(net_, X, *a)
+
+    monkeypatch.setattr(bab, "scores", spy)
+    monkeypatch.setattr(bab, "first_replayed", lambda *a: None)  # count every sample, witness or not
+    cex, rate, drawn = bab._sample_open(net, q, A, b, sl, lo, hi, 1.0, 20000.0, np.array([3.0, 1.0]),
+                                        np.random.default_rng(0), 0.0)
+    X = np.vstack(seen)
+    assert cex is None and drawn == X.shape[0] == 20000 and rate > 0
+    assert abs(np.mean(X[:, 0] > 1.0) - 2 / 3) < 0.02  # the second box holds 2/3 of the union's volume
+    assert np.all((X >= 0) & (X <= [3.0, 1.0]))
+
+
+def test_falsify_share_finds_what_the_per_node_samples_miss():
+    """A violated query (the MILP's answer) that the per-node samples of a one-box-per-level search do not
+    find in seconds; the uniform top-ups over the open region find it at once."""
+    net = Network.random([6, 16, 16, 3], 0)
+    q = Query(Box(-np.ones(6), np.ones(6)), UnsafeSet.from_forbidden_actions([0], 3))
+    assert milp.decide(net, q).status is Status.VIOLATED
+    base = {"portfolio": False, "batch": 1, "root_pgd_starts": 0, "pgd_steps": 0, "face_pin": 0.0}
+    r = bab.decide(net, q, config=dict(base, falsify_share=0.5), deadline=time.perf_counter() + 20)
+    assert r.status is Status.VIOLATED and r.stats["uniform_samples"] > 0
+    r0 = bab.decide(net, q, config=dict(base, falsify_share=0.0), deadline=time.perf_counter() + 1.5)
+    assert r0.status is Status.TIMEOUT and "uniform_samples" not in r0.stats

@@ -106,3 +106,40 @@ def test_pgd_until_unsafe_stops_at_the_first_unsafe_trajectory(monkeypatch):
     assert s_early.min() < 0.0  # it still returns an unsafe point ...
     assert len(calls) < n_full  # ... after fewer steps
     assert margin.scores(net, full, A, b, sl)[0].min() < 0.0
+
+
+def _face_strip_net():
+    """Forbidden action 0 wins iff ``1e6 x0 + |x1 - 0.5| <= 0.1`` on ``[0, 1]^4``: a slab ``x0 <= 1e-7`` on the
+    face ``x0 = 0``, away from every corner (``|x1 - 0.5| = 0.5`` there) and far too thin for uniform samples."""
+    W0 = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, -1.0, 0, 0]])
+    b0 = np.array([0.0, -0.5, 0.5])
+    W1 = np.array([[-1e6, -1.0, -1.0], [0.0, 0.0, 0.0]])
+    b1 = np.array([0.1, 0.0])
+    net = Network([W0, W1], [b0, b1])
+    return net, Query(Box(np.zeros(4), np.ones(4)), UnsafeSet.from_forbidden_actions([0], 2))
+
+
+def test_face_samples_lie_in_the_box_and_on_faces_as_asked():
+    from fearl.solvers.falsify import face_samples
+
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 2.0])
+    rng = np.random.default_rng(0)
+    X = face_samples(lo, hi, 4000, rng, pin=0.4)
+    assert X.shape == (4000, 3) and np.all(X >= lo) and np.all(X <= hi)
+    on = (X == lo) | (X == hi)
+    assert 0.35 < on[:, :2].mean() < 0.45  # each coordinate on a face with chance 0.4
+    assert np.all(np.isin(face_samples(lo, hi, 50, rng, pin=1.0)[:, 0], [-1.0, 1.0]))
+    per = face_samples(np.zeros((5, 2)), np.arange(1.0, 11.0).reshape(5, 2), 5, rng)  # one box per point
+    assert np.all(per >= 0) and np.all(per <= np.arange(1.0, 11.0).reshape(5, 2))
+    a = face_samples(lo, hi, 7, np.random.default_rng(3))
+    assert a.tobytes() == face_samples(lo, hi, 7, np.random.default_rng(3)).tobytes()  # same seed, same bytes
+
+
+def test_a_violation_only_on_a_face_is_found_by_the_falsifier():
+    """ACAS Xu 1_9 prop 7 in miniature: 1 in 3.5 M uniform points violated there, the corners none; the
+    falsifier's face samples find such a witness at once (before: none, whatever the sample count)."""
+    net, q = _face_strip_net()
+    cex = falsify(net, q, rng=np.random.default_rng(0), n_samples=256, pgd_steps=0)
+    assert cex is not None and cex.x[0] == 0.0 and abs(cex.x[1] - 0.5) <= 0.1
+    assert falsify(net, q, rng=np.random.default_rng(0), n_samples=256, pgd_steps=0, face_pin=0.0) is None
+
