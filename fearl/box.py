@@ -65,7 +65,7 @@ class Box:
         return isinstance(other, Box) and np.array_equal(self.lo, other.lo) and np.array_equal(self.hi, other.hi)
 
     def __hash__(self) -> int:
-        return hash((self.lo.tobytes(), self.hi.tobytes()))
+        return hash(((self.lo + 0.0).tobytes(), (self.hi + 0.0).tobytes()))  # -0.0 == 0.0: one hash
 
     def __repr__(self) -> str:
         pairs = ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(self.lo, self.hi))

@@ -108,7 +108,9 @@ def union_measure(boxes: Sequence[Box], k: int | None = None, max_steps: int = 1
                 return math.inf
             continue
         free = b.widths > 0
-        key = (free.tobytes(), b.lo[~free].tobytes())
+        # the flat is keyed by the pinned VALUES: ``+ 0.0`` maps -0.0 to 0.0, so the flats s_j = -0.0 and
+        # s_j = 0 (one set, with different bytes) are measured together, not each in full
+        key = (free.tobytes(), (b.lo[~free] + 0.0).tobytes())
         groups.setdefault(key, []).append(Box(b.lo[free], b.hi[free]))
     return math.fsum(union_volume(g, max_steps=max_steps) for g in groups.values())
 

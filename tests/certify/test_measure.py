@@ -1,3 +1,4 @@
+import math
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -128,3 +129,26 @@ def test_batched_measures_are_the_same_floats_as_one_by_one():
     assert measures_in([], 3) == []
     mixed = [Box([0.0], [0.5]), Box([0.0, 0.0], [0.5, 0.5])]
     assert measures_in(mixed, 1) == [measure_in(b, 1) for b in mixed]
+
+
+def test_regression_flats_pinned_at_minus_zero_and_zero_are_one_flat():
+    """Fourteenth pass: ``union_measure`` keyed each flat by the bytes of its pinned coordinates, so
+    ``s_2 = -0.0`` and ``s_2 = 0`` (the same set) were measured apart: a union of measure 1.0 measured
+    1.2, and certifying a spec that wrote the pinned value both ways (``(option allow-vacuous)``, or a
+    Property built in Python) raised "a shard lost part of its region"."""
+    from fearl.certify import certify
+    from fearl.nn.network import Network
+    from fearl.spec.property import Property, UnsafeSet
+
+    a, b = Box([0.0, 0.0], [0.6, 0.0]), Box([0.4, -0.0], [1.0, -0.0])
+    assert union_measure([a, b]) == pytest.approx(1.0)
+    assert union_measure([a, Box([0.0, -0.0], [0.6, -0.0])]) == pytest.approx(0.6)
+    net = Network.from_layers([(np.array([[1.0, 0.0], [0.0, 1.0]]), np.array([0.0, 0.1])),
+                               (np.array([[1.0, -1.0], [0.0, 0.0]]), np.array([0.0, 5.0]))])
+    from certify_nets import spec_of
+
+    prop = Property("p", (a, b), Box(np.zeros(0), np.zeros(0)), UnsafeSet.from_forbidden_actions([0], 2))
+    cert = certify(net, spec_of(net, prop), "enumerate", config={"max_depth": 3}, timeout=20)
+    pc = cert.properties[0]
+    assert pc.region_volume == pytest.approx(1.0)
+    assert math.isclose(pc.certified_share + pc.refuted_share + pc.undecided_share, 1.0)
