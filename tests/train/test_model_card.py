@@ -81,15 +81,21 @@ def test_card_command_heldout_alone_adds_to_the_recorded_evaluation(tmp_path):
     assert "80.0 %" in md and "held-out paraphrases 50 episodes x 1 seed (k < 1)" in md
 
 
+def _copy_policy(tmp_path, name: str):
+    """A copy of ``models/NAME``'s card and Module S (never modify the shipped folders)."""
+    folder = tmp_path / name
+    folder.mkdir()
+    for f in ("model_card.json", "module_s.onnx"):
+        (folder / f).write_bytes((ROOT / "models" / name / f).read_bytes())
+    return folder
+
+
 def test_regression_card_refuses_a_certificate_of_another_module_s(tmp_path):
     """Thirteenth pass: ``--cert`` recorded any certificate's status and share as the folder's own, so the
     Indoor SFT card could be made to say "holds, 100 % certified" with the Playground network's certificate."""
     from fearl.cli.main import app
 
-    folder = tmp_path / "indoor_sft"
-    folder.mkdir()
-    for f in ("model_card.json", "module_s.onnx"):
-        (folder / f).write_bytes((ROOT / "models/indoor_sft" / f).read_bytes())
+    folder = _copy_policy(tmp_path, "indoor_sft")
     before = (folder / "model_card.json").read_text()
     other = ROOT / "models/playground/certificate.enumerate.json"
     res = CliRunner().invoke(app, ["train", "card", str(folder), "--cert", f"enumerate={other}"])
@@ -97,10 +103,7 @@ def test_regression_card_refuses_a_certificate_of_another_module_s(tmp_path):
     assert "model digest" in res.output
     assert (folder / "model_card.json").read_text() == before  # nothing recorded
     # a policy's own certificate is still recorded
-    pg = tmp_path / "playground"
-    pg.mkdir()
-    for f in ("model_card.json", "module_s.onnx"):
-        (pg / f).write_bytes((ROOT / "models/playground" / f).read_bytes())
+    pg = _copy_policy(tmp_path, "playground")
     ok = CliRunner().invoke(app, ["train", "card", str(pg), "--cert", f"enumerate={other}"])
     assert ok.exit_code == 0, ok.output
     assert json.loads((pg / "model_card.json").read_text())["certificates"]["enumerate"]["status"] == "holds"
@@ -113,10 +116,7 @@ def test_regression_card_refuses_the_evaluation_of_another_module_s(tmp_path, mo
     from fearl.cli.main import app
 
     monkeypatch.chdir(ROOT)  # the shipped eval.json files name their policy folder relative to the repository
-    folder = tmp_path / "indoor_sft"
-    folder.mkdir()
-    for f in ("model_card.json", "module_s.onnx"):
-        (folder / f).write_bytes((ROOT / "models/indoor_sft" / f).read_bytes())
+    folder = _copy_policy(tmp_path, "indoor_sft")
     before = (folder / "model_card.json").read_text()
     legacy = ROOT / "models/playground/eval.json"
     assert "module_s_digest" not in json.loads(legacy.read_text())
@@ -129,10 +129,7 @@ def test_regression_card_refuses_the_evaluation_of_another_module_s(tmp_path, mo
     assert res.exit_code == 2 and "digest" in res.output, res.output
     assert (folder / "model_card.json").read_text() == before
     # the policy's own figures are recorded
-    pg = tmp_path / "playground"
-    pg.mkdir()
-    for f in ("model_card.json", "module_s.onnx"):
-        (pg / f).write_bytes((ROOT / "models/playground" / f).read_bytes())
+    pg = _copy_policy(tmp_path, "playground")
     assert CliRunner().invoke(app, ["train", "card", str(pg), "--eval", str(legacy)]).exit_code == 0
 
 
