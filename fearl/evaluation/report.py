@@ -13,12 +13,22 @@ def uncertified_volume(certificate, spec) -> dict:
     * ``of_preconditions``: 1 - the volume-weighted certified share (Table 3's complement);
     * ``of_domain``: union bound ``sum_p region_p (1 - certified_p) / |S|``, the measure
       ``mu(X_uncertified)`` of Proposition 2 for a for-all-z certificate (``z`` integrates out).
+
+    A property of ``spec`` that the certificate does not cover counts as uncertified in full.
     """
     from fearl.certify.certificate import measure
+    from fearl.certify.eprove import region_volume
 
     dom = float(measure(spec.sensor_domain))
     unc = sum(p.region_volume * (1.0 - p.certified_share) for p in certificate.properties)
     tot = sum(p.region_volume for p in certificate.properties)
+    # a spec property the certificate does not cover is uncertified in full (a certificate with one dropped
+    # understated mu(X_uncertified), the Proposition 2 bound)
+    covered = {p.name for p in certificate.properties}
+    for prop in spec.properties:
+        if prop.name not in covered:
+            v = float(region_volume(prop))
+            unc, tot = unc + v, tot + v
     return {"of_preconditions": unc / tot if tot else 0.0, "of_domain": min(1.0, unc / dom) if dom else 0.0,
             "backend": certificate.backend}
 

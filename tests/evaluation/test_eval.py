@@ -81,8 +81,13 @@ def test_uncertified_volume_and_occupancy():
     from fearl.spec import load_spec
 
     spec = load_spec("specs/playground.spec")
-    props = [SimpleNamespace(region_volume=0.1, certified_share=c) for c in (1.0, 1.0, 0.5, 0.0)]
+    props = [SimpleNamespace(name=q.name, region_volume=0.1, certified_share=c)
+             for q, c in zip(spec.properties, (1.0, 1.0, 0.5, 0.0))]
     mu = uncertified_volume(SimpleNamespace(properties=props, backend="enumerate"), spec)
+    assert mu["of_domain"] == pytest.approx(0.15)
+    assert mu["of_preconditions"] == pytest.approx(0.375)
+    # regression: a certificate without the last property (uncertified in full) reported 0.1, not 0.15
+    mu = uncertified_volume(SimpleNamespace(properties=props[:3], backend="enumerate"), spec)
     assert mu["of_domain"] == pytest.approx(0.15)
     assert mu["of_preconditions"] == pytest.approx(0.375)
     # uniform visits -> density ~1; all in one bin -> bins^d
