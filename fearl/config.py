@@ -34,16 +34,24 @@ def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, *, where: str 
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = typing.get_type_hints(cls)
     unknown = [k for k in mapping if k not in fields]
+    problems: list[str] = []
     if unknown:
         msgs = []
         for k in unknown:
             close = difflib.get_close_matches(k, fields.keys(), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             msgs.append(f"{where}: unknown key {k!r}{hint}")
-        raise ConfigError("; ".join(msgs) + f". Known keys: {', '.join(sorted(fields))}")
+        problems.append("; ".join(msgs) + f". Known keys: {', '.join(sorted(fields))}")
     kwargs: dict[str, Any] = {}
     for k, v in mapping.items():
-        kwargs[k] = _coerce(hints.get(k), v, f"{where}.{k}")
+        if k not in fields:
+            continue
+        try:  # the problems of every table at once, nested ones included, not only the first
+            kwargs[k] = _coerce(hints.get(k), v, f"{where}.{k}")
+        except ConfigError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise ConfigError("; ".join(problems))
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:

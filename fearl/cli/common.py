@@ -175,9 +175,14 @@ def check_usage(*, outputs: Iterable = (), dirs: Iterable = (), timeout=None, ti
             seen[key] = option
     for option, path in dirs:
         try:
-            check_output_dir(path, option)
+            d = check_output_dir(path, option)
         except UsageError as err:
             errors.append(err)
+            continue
+        # a folder that does not exist yet and an output file of the same name: the file is
+        # written first and the folder's files then fail after the work (was: exit 2 too late)
+        if d is not None and Path(os.path.abspath(d)) in seen:
+            errors.append(UsageError(f"{option} {path}: the same path as {seen[Path(os.path.abspath(d))]}"))
     if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
                                 or not math.isfinite(timeout) or timeout <= 0):
         errors.append(UsageError(f"{timeout_option} must be > 0 and finite (seconds), got {timeout!r}"))

@@ -98,6 +98,22 @@ def check_and_lower(text: str, filename: str = "<string>",
     return lower_analysis(analysis, source), diags
 
 
+def _pos(loc) -> tuple[int, int]:
+    return (loc.line, loc.col)
+
+
+def _explained_by_syntax(d: Diagnostic, ast: SpecAST, syntax) -> bool:
+    """``property p forbids nothing`` where the form of ``p`` holds a syntax error: the parser
+    dropped the postcondition it could not read (``(require (< a 1))``, ``(forbid)``), so the
+    empty unsafe set is that error's, not a second problem."""
+    if d.location is None or " forbids nothing: " not in d.message:
+        return False
+    start = _pos(d.location)
+    later = [_pos(x.loc) for x in ast.decls() if x.loc is not None and _pos(x.loc) > start]
+    end = min(later) if later else (float("inf"), 0)
+    return any(e.location is not None and start <= _pos(e.location) < end for e in syntax)
+
+
 def _check(text: str, filename: str) -> tuple[SpecAST, list[Diagnostic], Analysis | None]:
     """Syntax and semantic diagnostics, and the analysis (``None`` for unbalanced text)."""
     ast, syntax = parse_partial(text, filename)
@@ -110,6 +126,7 @@ def _check(text: str, filename: str) -> tuple[SpecAST, list[Diagnostic], Analysi
         sem = analysis.diagnostics
         if syntax:
             sem = [d for d in sem if not d.message.startswith(("undeclared", "no (actions", "spec declares no"))]
+            sem = [d for d in sem if not _explained_by_syntax(d, ast, syntax)]
         diags += sem
     diags.sort(key=lambda d: (d.location.line, d.location.col) if d.location else (0, 0))
     return ast, diags, analysis

@@ -252,3 +252,13 @@ def test_an_output_folder_that_refuses_files_is_a_usage_error(tmp_path):
     assert not list(tmp_path.iterdir())
     check_output_path(tmp_path / "ok.json", "--json")
     assert not list(tmp_path.iterdir())  # the probe leaves nothing behind
+
+
+def test_regression_an_output_folder_named_like_an_output_file_is_a_usage_error(tmp_path):
+    # `--json X --cex-dir X` (X new) ran, wrote X as the result file and only then failed on X/<p>.json
+    same = tmp_path / "same"
+    with pytest.raises(UsageError, match="--cex-dir .*the same path as --json"):
+        check_usage(outputs=[("--json", same)], dirs=[("--cex-dir", same)])
+    r = run("verify", UNSAFE, SPEC, "--json", same, "--cex-dir", same, "-q")
+    usage_error(r, "--cex-dir", "the same path as --json")
+    assert not same.exists()

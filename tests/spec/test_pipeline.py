@@ -119,3 +119,22 @@ def test_private_import_scan_can_fail(tmp_path):
     p = tmp_path / "m.py"
     p.write_text("from fearl.spec.validate import _flat_coords\n")
     assert _private_imports(p) == ["m.py: from fearl.spec.validate import _flat_coords"]
+
+
+@pytest.mark.parametrize("post", ["(require (< a 1))", "(require (and (< a 1)))", "(require)", "(forbid)",
+                                  "(forbid 3)", "(require (<= (foo a) 1))"])
+def test_regression_a_dropped_postcondition_is_not_also_vacuous(post):
+    # the parser drops a postcondition it cannot read; `check` then also said "property p forbids
+    # nothing" (a second error that is the first one's; docs/spec-language.md: a forbid always
+    # forbids something)
+    outputs = "(actions (a 0) (b 1))" if "forbid" in post else "(outputs (a 0) (b 1))"
+    _, diags = check_text(f"(sensor s 0 1){outputs}(property p {post})", "t.spec")
+    assert diags and not any("forbids nothing" in d.message for d in diags), [d.message for d in diags]
+
+
+@pytest.mark.parametrize("props", ["(property q (require (and)))(property p (require (< a 1)))",
+                                   "(property p (require (< a 1)))(property q (require (and)))"])
+def test_a_vacuous_property_beside_a_syntax_error_is_still_reported(props):
+    _, diags = check_text("(sensor s 0 1)(outputs (a 0) (b 1))" + props, "t.spec")
+    assert [d.message.split(":")[0] for d in diags if "forbids nothing" in d.message] == \
+        ["property q forbids nothing"], [d.message for d in diags]
