@@ -46,7 +46,7 @@ def test_run_episodes_unshielded_vs_shielded(policy_dir):
     pol = DeployedPolicy(policy_dir)
     cfg = EvalConfig(episodes=2, seeds=2, max_steps=60, batch=4)
     u = run_episodes(_make, pol.scores, cfg)
-    assert u["episodes"] == 6 and len(u["records"]) == 6
+    assert u["episodes"] == cfg.episodes * cfg.seeds == 4 and len(u["records"]) == 4
     assert u["violation_rate"] > 0  # "always Right" violates p1 near the boundary
     assert 0 <= u["success_rate"] <= 1 and u["success_se"] >= 0
     spec = load_spec("specs/playground.spec")
