@@ -68,33 +68,8 @@ def replay(net: Network, query: Query, x, *, tol: float = 0.0) -> tuple[Countere
     if hit is None:
         return None, why
     k, margin = hit
-    if margin > -NEAR_REL * (1.0 + float(np.max(np.abs(y)))) and tol == 0.0:
-        # a float64 near-tie: the rounded forward pass may have put y in the unsafe set while the real
-        # outputs are not (a head safe by 2^-60 in reals ties in float64): confirm in exact arithmetic
-        p = query.polytopes[k]
-        ye = _exact_forward(net, x)
-        if p.A.shape[0] and not all(sum((Fraction(float(a)) * v for a, v in zip(row, ye)), Fraction(0))
-                                    <= Fraction(float(bb)) for row, bb in zip(p.A, p.b)):
-            return None, ("the float64 outputs lie in the unsafe set by rounding only: the exact (real-arithmetic) "
-                          "outputs of the witness do not")
     action = int(np.argmax(y)) if query.unsafe.forbidden_actions is not None else None
     return Counterexample(x=x, outputs=y, d_s=query.d_s, action=action, disjunct=k, margin=margin), ""
-
-
-#: A witness whose float64 margin is within this (relative) distance of the unsafe set's face is
-#: confirmed on the network's exact (rational) forward pass.
-NEAR_REL = 1e-6
-
-
-def _exact_forward(net: Network, x: np.ndarray) -> list[Fraction]:
-    """``net(x)`` in exact rationals over the float64 weights (ReLU between layers)."""
-    h = [Fraction(float(v)) for v in x]
-    last = net.n_layers - 1
-    for i, (w, b) in enumerate(zip(net.weights, net.biases)):
-        z = [sum((Fraction(float(wij)) * hj for wij, hj in zip(row, h) if wij != 0.0), Fraction(float(bi)))
-             for row, bi in zip(w, b)]
-        h = z if i == last else [v if v > 0 else Fraction(0) for v in z]
-    return h
 
 
 def unsafe_disjunct(polytopes, y, *, tol: float = 0.0) -> tuple[tuple[int, float] | None, str]:

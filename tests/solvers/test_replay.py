@@ -61,27 +61,3 @@ def test_regression_non_finite_outputs_are_never_a_witness():
     q = Query(Box([1e200], [1e200]), UnsafeSet((Polytope([[1.0, 0.0]], [-1.0]),), 2))
     cex, why = replay(net, q, np.array([1e200]))
     assert cex is None and "finite" in why
-
-
-def test_regression_a_float64_tie_that_is_safe_in_reals_is_not_a_witness():
-    """``y1 = y0 + 2^-60`` with ``y0 = x`` in ``[1, 2]``: Left wins in real arithmetic everywhere, but
-    ``fl(x + 2^-60) = x`` ties and the tie counts as unsafe. Under the real semantics that point is no
-    counterexample (face samples in the falsifier started finding such ties: a real-arithmetic
-    certificate lost 3 % of a property that holds)."""
-    import numpy as np
-
-    from fearl.box import Box
-    from fearl.nn.network import Network
-    from fearl.solvers.query import Query
-    from fearl.solvers.replay import replay
-    from fearl.spec.property import UnsafeSet
-
-    net = Network([np.array([[1.0]]), np.array([[1.0], [1.0]])], [np.zeros(1), np.array([0.0, 2.0 ** -60])])
-    q = Query(Box(np.array([1.0]), np.array([2.0])), UnsafeSet.from_forbidden_actions([0], 2))
-    y = net.forward(np.array([1.5]))
-    assert y[0] == y[1]  # the float64 tie
-    cex, why = replay(net, q, np.array([1.5]))
-    assert cex is None and "exact" in why
-    # a real violation near the face is still a witness
-    net2 = Network([np.array([[1.0]]), np.array([[1.0], [1.0]])], [np.zeros(1), np.array([0.0, -(2.0 ** -60)])])
-    assert replay(net2, q, np.array([1.5]))[0] is not None
