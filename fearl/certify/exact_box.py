@@ -18,11 +18,15 @@ def per_box_bab():
     The race (:mod:`fearl.solvers.portfolio`) answers with whichever engine finishes
     first, so its witness depends on timing; certification splits boxes along
     witnesses, and the same seed must give the same certificate.  Certification runs
-    the two engines one after the other instead (:func:`decide_exactly`).
+    the two engines one after the other instead (:func:`decide_exactly`).  For the
+    same reason no ``falsify_share`` (its top-ups are sized by elapsed time), and no
+    face samples: they find float64 ties of heads that are safe in real arithmetic
+    (a head safe by ``2^-60`` lost 3 % of a proved property to float-tie witnesses,
+    ``tests/shield/test_shield_trust_audit.py``).
     """
     from fearl.solvers.configs import BabConfig
 
-    return BabConfig(portfolio=False)
+    return BabConfig(portfolio=False, falsify_share=0.0, face_pin=0.0)
 
 
 def decide_exactly(net, query, *, deadline: float, seed: int):
