@@ -200,23 +200,27 @@ def card(
     cert: list[str] = typer.Option([], "--cert", help="NAME=certificate.json (repeatable)"),
 ) -> None:
     """Record measured evaluation and certificate summaries in FOLDER's model card (re-renders the .md)."""
+    import functools
     import json
     from collections.abc import Mapping
 
     from fearl.certify.certificate import Certificate
     from fearl.train.model_card import update
 
+    # the folder's Module S digest, computed once when first needed: every recorded figure and certificate
+    # must be about it
+    digest = functools.cache(lambda: _module_s_digest(Path(folder)))
     ev = None
     if eval_json is not None:
-        ev = _eval_summary(json.loads(eval_json.read_text()), eval_json, folder)
+        ev = _eval_summary(json.loads(eval_json.read_text()), eval_json, folder, digest)
     if heldout_json is not None:
         if ev is None:  # keep the recorded training-prompt evaluation (this flag alone was once ignored)
             ev = json.loads((Path(folder) / "model_card.json").read_text()).get("evaluation")
             if not ev or "student" in ev:  # none, or train_bc's own validation run (not a `fearl eval` summary)
                 raise ConfigError("--eval-heldout needs --eval (the card has no `fearl eval` evaluation to add it to)")
-        ev["held_out"] = _eval_summary(json.loads(heldout_json.read_text()), heldout_json, folder)
+        ev["held_out"] = _eval_summary(json.loads(heldout_json.read_text()), heldout_json, folder, digest)
     certs = {}
-    want = _module_s_digest(Path(folder)) if cert else None
+    want = digest() if cert else None
     spec_file, want_spec = _card_spec_digest(Path(folder)) if cert else (None, None)
     for item in cert:
         if "=" not in item:
@@ -306,15 +310,16 @@ def _card_spec_digest(folder: Path) -> tuple[Path, str]:
     return file, digest
 
 
-def _eval_summary(d: dict, path: Path, folder: Path | None = None) -> dict:
+def _eval_summary(d: dict, path: Path, folder: Path | None = None, digest=None) -> dict:
+    """The card's record of a ``fearl eval --json`` file; ``digest()`` gives FOLDER's Module S digest."""
     got = d.get("module_s_digest")
     pol = Path(str(d.get("policy", "")))
     if got is None and str(d.get("policy", "")) and (pol / "module_s.onnx").is_file():
         from fearl.nn.onnx_io import load_onnx  # a file from before the digest: the policy folder it names
 
         got = load_onnx(pol / "module_s.onnx").digest
-    if got is not None and folder is not None:  # the figures are this Module S's, or refused
-        want = _module_s_digest(Path(folder))
+    if got is not None and digest is not None:  # the figures are this Module S's, or refused
+        want = digest()
         if got != want:
             raise ConfigError(f"{path}: these figures are of Module S digest {str(got)[:16]}... ({d.get('policy')}), "
                               f"{folder}'s Module S has {want[:16]}... (evaluate this policy)")

@@ -74,7 +74,7 @@ def falsify(
     batch: int = 4096,
     max_corners: int = 64,
     pgd_starts: int = 16,
-    face_pin: float = 0.4,
+    face_pin: float = FACE_PIN,
     config=None,
     stop=None,
 ) -> Counterexample | None:
@@ -112,7 +112,7 @@ def falsify(
         return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop, face_pin)
 
 
-def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None, face_pin=0.4):
+def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None, face_pin=FACE_PIN):
     box = query.box
     lo, hi = box.lo, box.hi
     if box.is_empty or not query.polytopes:

@@ -62,8 +62,6 @@ def replay(net: Network, query: Query, x, *, tol: float = 0.0) -> tuple[Countere
     x = np.clip(x, box.lo, box.hi)
     with np.errstate(over="ignore", invalid="ignore"):
         y = net.forward(x)
-    if not np.all(np.isfinite(y)):
-        return None, "replayed output is not finite"
     hit, why = unsafe_disjunct(query.polytopes, y, tol=tol)
     if hit is None:
         return None, why
