@@ -45,12 +45,23 @@ from fearl.solvers.replay import replay
 _INF = np.inf
 
 
-def _highs(cfg, time_limit: float | None, n_binaries: int = 0):
+#: The integrality tolerance of the second HiGHS solve that must confirm every "infeasible" (HiGHS's default).
+#: Fifteenth pass: at ``mip_feasibility_tolerance = 1e-9`` HiGHS 1.16's MIP search (cuts, conflicts and
+#: domain propagation judged against that absolute tolerance) declared a well-scaled 19-binary model
+#: infeasible although a real point satisfies it with slack 5.5e-5 (the margin), and still did with the
+#: margin raised tenfold (3 of 8 random seeds; every seed finds a point at 3e-9 and above). HiGHS's maintainers call 1e-9 "asking for trouble"
+#: (ERGO-Code/HiGHS#2033, #3258). A looser tolerance only makes HiGHS accept more points (each still
+#: replayed), so a disjunct counts as infeasible only when both solves say so.
+CONFIRM_MIP_TOLERANCE = 1e-6
+
+
+def _highs(cfg, time_limit: float | None, n_binaries: int = 0, mip_tol: float | None = None):
     h = new_highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", int(cfg.threads) if cfg is not None else 1)
     if cfg is not None:
-        h.setOptionValue("mip_feasibility_tolerance", float(cfg.mip_feasibility_tolerance))
+        h.setOptionValue("mip_feasibility_tolerance",
+                         float(cfg.mip_feasibility_tolerance if mip_tol is None else mip_tol))
         h.setOptionValue("primal_feasibility_tolerance", float(cfg.primal_feasibility_tolerance))
         pre = cfg.presolve if cfg.presolve != "auto" else ("on" if n_binaries > 24 else "off")
         h.setOptionValue("presolve", pre)
@@ -76,10 +87,11 @@ def _on_cancel(h, cancel) -> None:
     h.startCallback(highspy.cb.HighsCallbackType.kCallbackMipInterrupt)
 
 
-def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_limit, cancel=None):
+def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_limit, cancel=None, mip_tol=None):
     """Add ``A y <= b`` to a copy of the encoding and solve; ``(status, x or None, nodes)``.
 
     ``cancel``: a ``threading.Event``; once set, the solve stops (``"cancelled"``).
+    ``mip_tol``: HiGHS's integrality tolerance for this solve (default ``cfg``'s).
     """
     import highspy
 
@@ -95,7 +107,7 @@ def _solve_disjunct(net, bld_args, xc, last_cols, last_keep, A, b, cfg, time_lim
         v = np.concatenate([v, G[rr, cc]])
         rlo = np.concatenate([rlo, np.full(A.shape[0], -_INF)])
         rup = np.concatenate([rup, b - A @ bL])
-    h = _highs(cfg, time_limit, int(cint.sum()))
+    h = _highs(cfg, time_limit, int(cint.sum()), mip_tol)
     pass_model(h, np.zeros(clo.size), clo, cup, rlo, rup, r, c, v, cint)
     if cancel is not None:
         if cancel.is_set():
@@ -282,6 +294,20 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl, cancel)
         stats["milps"] += 1
         stats["milp_nodes"] += nodes
+        has_binaries = bool(args[7].any())  # args[7]: the integrality flags of the encoding's columns
+        if res == "infeasible" and has_binaries and cfg.mip_feasibility_tolerance < CONFIRM_MIP_TOLERANCE:
+            # HiGHS's "infeasible" at a tight integrality tolerance is confirmed by a second solve at its default
+            # one (CONFIRM_MIP_TOLERANCE): a model with a real point inside it by 10x the margin read "infeasible" at 1e-9
+            # (tests/solvers/test_fifteenth_pass.py); a point the looser solve finds goes to replay as usual
+            tl = None if deadline is None else deadline - time.perf_counter()
+            if tl is not None and tl <= 0:
+                return Status.TIMEOUT, None, "deadline reached in the MILP", stats
+            res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl,
+                                            cancel, mip_tol=CONFIRM_MIP_TOLERANCE)
+            stats["confirm_milps"] = stats.get("confirm_milps", 0) + 1
+            stats["milp_nodes"] += nodes
+            if res != "infeasible":
+                stats["confirm_disagreed"] = stats.get("confirm_disagreed", 0) + 1
         if res == "cancelled":
             return Status.UNKNOWN, None, "cancelled", stats
         if res == "infeasible":
