@@ -184,6 +184,10 @@ def render(card: dict) -> str:
               f"| validation (seeds 900000+) | success {_pct(t.get('final_validation', {}).get('val_success'))} |"]
     if (t.get("sft_vision") or {}).get("from"):
         lines.append(f"| Module C | reused from `{t['sft_vision']['from']}` (its SFT figures below) |")
+    if t.get("module_s_from"):
+        hf = t["module_s_from"]
+        lines.append(f"| Module S start | the head of `{hf['folder']}/module_s.onnx` (digest "
+                     f"`{hf['module_s_digest'][:16]}...`), fine-tuned by PPO |")
     w = t.get("warm_start")
     if w:
         lines += ["", "## Warm start", "",

@@ -101,13 +101,25 @@ class VisionSFT:
 class FrozenPPO(PPOHyper):
     """PPO of Module S on the frozen Module C (SB3 ``MlpPolicy`` on ``[s; z]``).
 
-    The fields are :class:`~fearl.train.common.PPOHyper`'s; the defaults that differ are re-declared here.
+    The fields are :class:`~fearl.train.common.PPOHyper`'s (the defaults that differ are re-declared
+    here), plus:
+
+    Attributes:
+        val_every: with ``> 0``, the head PPO starts from and the head after every ``val_every``-th
+            update (and the last) are validated greedily (``val_episodes``, seeds ``900_000 + i``) and
+            the best one is kept (ties keep the earlier: PPO must beat its start to replace it);
+            ``0``: the last head is kept, unvalidated until the end.
     """
 
     total_timesteps: int = 100_000
     n_envs: int = 4
     n_steps: int = 256
     lr: float = 3e-4
+    val_every: int = 0
+
+    def __post_init__(self) -> None:
+        if self.val_every < 0:
+            raise ConfigError(f"ppo.val_every must be >= 0, got {self.val_every}")
 
 
 def _warm() -> ImitationConfig:
@@ -157,6 +169,10 @@ class SFTConfig:
             carrying out any plan the planner can emit, also at ``(s, z)`` pairs no episode visits.
         module_c_layout: with ``module_c_from``: read the reused Module C out in this layout
             (same weights, same vision labels: ``"indoor_bearing"`` on an ``"indoor"`` Module C).
+        module_s_from: a policy folder whose ``module_s.onnx`` is the head Module S starts from
+            (its sizes must be ``d_s + d_c``, ``pi`` and the spec's actions); needs ``module_c_from``
+            (a head is only meaningful on the Module C it was trained on) and ``warm.episodes = 0``.
+            For PPO fine-tuning of a head trained by imitation / DAgger (SFT -> DAgger -> PPO).
     """
 
     seed: int = 0
@@ -178,9 +194,14 @@ class SFTConfig:
     teacher_path: str | None = None
     region_states: int = 0
     plan_rows: int = 0
+    module_s_from: str | None = None
 
     def __post_init__(self) -> None:
         problems = []
+        if self.module_s_from is not None and (self.module_c_from is None or self.warm.episodes > 0):
+            problems.append("module_s_from needs module_c_from (the Module C its head was trained on) and "
+                            f"warm.episodes = 0, got module_c_from = {self.module_c_from!r}, "
+                            f"warm.episodes = {self.warm.episodes}")
         if (self.ppo.n_envs * self.ppo.n_steps) % self.ppo.batch_size:
             problems.append(f"ppo.batch_size {self.ppo.batch_size} must divide n_envs * n_steps")
         if self.labeller not in LABELLERS:
@@ -523,6 +544,10 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     module_c.eval()
     module_c.save(out / "module_c")
     head = ModuleS(spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
+    head_from = None
+    if cfg.module_s_from is not None:
+        head, head_from = start_head(cfg.module_s_from, spec.d_s + module_c.d_c, cfg.pi, spec.n_outputs)
+        log(f"[sft] Module S starts from {cfg.module_s_from}/module_s.onnx")
     cert = certified_term(cfg.certified, spec, module_c.d_c, seed=cfg.seed)
     t_sft = time.perf_counter() - t0
 
@@ -583,11 +608,19 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     sb3_head = module_s_of(model.policy)
     if cert is not None:
         attach_certified(model, cert, cfg.certified)
+    val_env = small_env()
+    keeper = None
+    if p.val_every and p.total_timesteps > 0:
+        keeper = BestHead(model, lambda: validate(val_env, module_c, sb3_head, cfg.val_episodes,
+                                                  max_steps=cfg.max_steps),
+                          every=p.val_every, total=p.total_timesteps, history=history, t0=t0, log=log,
+                          share=(lambda: cert.share(sb3_head, n=2048)) if cert is not None else None)
     t_ppo0 = time.perf_counter()
     if p.total_timesteps > 0:
-        model.learn(total_timesteps=p.total_timesteps)
+        model.learn(total_timesteps=p.total_timesteps, callback=keeper.callback() if keeper else None)
+        if keeper is not None:
+            keeper.restore()
     t_ppo = time.perf_counter() - t_ppo0
-    val_env = small_env()
     final_val = validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)
     share = cert.share(sb3_head, n=2048) if cert is not None else None
     history.append({"stage": "final", "wall_s": round(time.perf_counter() - t0, 1), **final_val,
@@ -602,10 +635,12 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     card = model_card.build(
         env_id=env_id, spec_path=spec_path, module_c=module_c, onnx_path=out / "module_s.onnx", cfg=to_dict(cfg),
         training={"procedure": sft_card.procedure_name(None if warm is None else cfg.warm.rounds,
-                                                       int(model.num_timesteps)),
+                                                       int(model.num_timesteps), cfg.module_s_from),
                   "sft_text": text_res, "sft_vision": vision_res,
                   "module_s_warm_start": warm, "lora_parameters": {"text": module_c.lora_params},
                   "ppo_timesteps": int(model.num_timesteps), "final_validation": final_val,
+                  **({"module_s_from": head_from} if head_from is not None else {}),
+                  **({"best_checkpoint_step": keeper.best["step"]} if keeper is not None else {}),
                   "certified_share_sampled": share,
                   "seconds": {"sft": round(t_sft, 1), "ppo": round(t_ppo, 1), "total": round(wall, 1)},
                   "env_steps_per_s": round(model.num_timesteps / t_ppo, 2) if t_ppo > 0 and model.num_timesteps else None,
@@ -616,6 +651,93 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     model_card.write(card, out)
     log(f"done in {wall:.0f} s -> {out}")
     return card
+
+
+def start_head(folder: str | Path, d_in: int, pi: tuple[int, ...], n_actions: int):
+    """``(ModuleS, card entry)``: the head of ``folder/module_s.onnx`` (``module_s_from``), checked against
+    the sizes this run needs; the entry records the folder and the network's digest."""
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.policy.module_s import from_network
+
+    path = Path(folder) / "module_s.onnx"
+    if not path.is_file():
+        raise ConfigError(f"module_s_from: {path} does not exist")
+    net = load_onnx(path)
+    want = (d_in, tuple(pi), n_actions)
+    got = (net.input_dim, tuple(net.hidden_sizes), net.output_dim)
+    if got != want:
+        raise ConfigError(f"module_s_from: {path} has sizes (inputs, hidden, actions) = {got}, this run needs {want}")
+    return from_network(net), {"folder": str(folder), "module_s_digest": net.digest}
+
+
+class BestHead:
+    """Greedy validation of Module S during PPO (``ppo.val_every``); keeps the best head.
+
+    The head PPO starts from is validated first and competes: ties keep the earlier head, so PPO
+    replaces its start only by doing better on the validation episodes.
+
+    Args:
+        model: the SB3 PPO model (its policy's state is snapshotted and restored).
+        validate: ``() -> {"val_success": ..., ...}`` on the current head.
+        every: updates between validations (the last update is always validated).
+        total: PPO's ``total_timesteps``.
+        history: the run's training curve (one row per validation is appended).
+        t0: the run's start (``time.perf_counter()``).
+        log: progress lines.
+        share: optional ``() -> float``, the sampled certified share of the current head.
+    """
+
+    def __init__(self, model, validate: Callable[[], dict], *, every: int, total: int, history: list, t0: float,
+                 log: Callable[[str], None], share: Callable[[], float] | None = None):
+        self.model, self.validate, self.every, self.total = model, validate, every, total
+        self.history, self.t0, self.log, self.share = history, t0, log, share
+        self.best = {"val_success": -1.0, "step": 0, "state": None}
+        self._check(0)
+
+    def _snapshot(self) -> dict:
+        return {k: v.detach().clone() for k, v in self.model.policy.state_dict().items()}
+
+    def _check(self, step: int) -> None:
+        row = {"stage": "ppo", "timesteps": step, "wall_s": round(time.perf_counter() - self.t0, 1), **self.validate()}
+        if self.share is not None:
+            row["certified_share_sampled"] = self.share()
+        self.history.append(row)
+        self.log(f"[ppo] {step} steps: validation success {row['val_success']:.2f}, "
+                 f"sampled certified share {row.get('certified_share_sampled')}")
+        if row["val_success"] > self.best["val_success"]:
+            self.best = {"val_success": row["val_success"], "step": step, "state": self._snapshot()}
+
+    def callback(self):
+        """The SB3 callback that validates after every ``every``-th rollout (and the last)."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        keeper = self
+
+        class Validate(BaseCallback):
+            def __init__(self):
+                super().__init__()
+                self.updates = 0
+
+            def _on_step(self) -> bool:
+                return True
+
+            def _on_rollout_end(self) -> None:
+                # SB3 calls this before the update on the rollout, so the head validated here is the one
+                # the previous updates made; the head after the last update is validated in restore()
+                self.updates += 1
+                if self.updates > 1 and (self.updates - 1) % keeper.every == 0:
+                    keeper._check(int(self.num_timesteps) - keeper.model.n_steps * keeper.model.n_envs)
+
+        return Validate()
+
+    def restore(self) -> None:
+        """Validate the final head, then load the best one into the policy (if it is not the final one)."""
+        step = int(self.model.num_timesteps)
+        self._check(step)
+        if self.best["step"] != step:
+            self.model.policy.load_state_dict(self.best["state"])
+            self.log(f"[ppo] keeping the best validation checkpoint (step {self.best['step']}, "
+                     f"success {self.best['val_success']:.2f})")
 
 
 def add_region_states(env, spec, n: int, act: Callable, buf, rng: np.random.Generator,

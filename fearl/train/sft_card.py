@@ -15,10 +15,12 @@ def _accuracy(acc: float | None) -> str:
     return "-" if acc is None else f"{100 * acc:.1f} %"
 
 
-def procedure_name(dagger_rounds: int | None, ppo_steps: int) -> str:
-    """What ran on Module S after the SFT stages (``dagger_rounds``: ``None`` = no warm stage),
-    e.g. ``"sft -> dagger (frozen Module C)"``."""
+def procedure_name(dagger_rounds: int | None, ppo_steps: int, head_from: str | None = None) -> str:
+    """What ran on Module S after the SFT stages (``dagger_rounds``: ``None`` = no warm stage;
+    ``head_from``: the folder whose Module S it started from), e.g. ``"sft -> dagger (frozen Module C)"``."""
     parts = ["sft"]
+    if head_from is not None:
+        parts.append(f"Module S of {head_from}")
     if dagger_rounds is not None:
         parts.append("dagger" if dagger_rounds > 0 else "imitation")
     if ppo_steps:

@@ -665,3 +665,44 @@ def test_plan_labeller_never_labels_a_move_the_spec_forbids():
     env = LastObservation(PlaygroundEnv())
     env.reset(seed=0, options={"start": (50, 50)})  # in the bottom-left corner: Left and Down forbidden
     assert PlanLabeller(Blocked()).action_set(env).tolist() == [True, False, True, False]
+
+
+def test_ppo_fine_tunes_an_earlier_head_and_keeps_it_unless_validation_improves(train_tiny):
+    """``module_s_from`` + ``ppo.val_every``: PPO starts from the earlier run's head; the start is validated
+    first and competes, so with a learning rate of 0 (PPO cannot change the head) the start is kept."""
+    from fearl.nn.onnx_io import load_onnx
+    from fearl.train.sft import SFTConfig, train_sft
+
+    _, out1 = train_tiny(train_sft, SFTConfig, "indoor", TINY, out_name="first")
+    toml = (f'module_c_from = "{out1}"\nmodule_s_from = "{out1}"\n'
+            + TINY.replace("[warm]\nepisodes = 1", "[warm]\nepisodes = 0")
+                  .replace("[ppo]\ntotal_timesteps = 32", "[ppo]\ntotal_timesteps = 64\nval_every = 1\nlr = 0.0")
+                  .replace("[certified]\nsamples = 8", "[certified]\nweight = 0.0\nsamples = 8"))
+    card, out2 = train_tiny(train_sft, SFTConfig, "indoor", toml, out_name="second")
+    t = card["training"]
+    assert t["module_s_from"] == {"folder": str(out1), "module_s_digest": load_onnx(out1 / "module_s.onnx").digest}
+    assert t["procedure"] == f"sft -> Module S of {out1} -> ppo (frozen Module C)"
+    assert t["ppo_timesteps"] >= 64 and t["best_checkpoint_step"] == 0
+    rows = [r for r in card_history(out2) if r.get("stage") == "ppo"]
+    assert [r["timesteps"] for r in rows][:2] == [0, 32] and rows[-1]["timesteps"] == t["ppo_timesteps"]
+    assert load_onnx(out2 / "module_s.onnx").digest == load_onnx(out1 / "module_s.onnx").digest
+    assert "Module S start" in (out2 / "model_card.md").read_text()
+
+
+def card_history(out: Path) -> list[dict]:
+    import json
+
+    return json.loads((out / "training_history.json").read_text())
+
+
+def test_module_s_from_needs_module_c_from_and_no_warm_start(tmp_path):
+    from fearl.errors import ConfigError
+    from fearl.train.sft import SFTConfig, FrozenPPO
+    from fearl.train.imitation import ImitationConfig
+
+    with pytest.raises(ConfigError, match="module_s_from needs module_c_from"):
+        SFTConfig(module_s_from=str(tmp_path))
+    with pytest.raises(ConfigError, match="module_s_from needs module_c_from"):
+        SFTConfig(module_s_from=str(tmp_path), module_c_from=str(tmp_path), warm=ImitationConfig(episodes=3))
+    with pytest.raises(ConfigError, match="val_every"):
+        FrozenPPO(val_every=-1)
