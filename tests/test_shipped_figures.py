@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 
 #: Folders with an evaluation (eval.json, eval_heldout.json) and shipped certificates.
-EVALUATED = ("playground", "playground_plan", "outdoor_sft", "indoor_sft")
+EVALUATED = ("playground", "playground_plan", "outdoor_sft", "indoor_sft", "indoor_sft_ppo")
 #: Behaviour-cloned models on privileged z: a card and an ONNX file, no eval.json or certificate.
 BC_MODELS = ("playground-bc", "outdoor", "indoor")
 SHIPPED = EVALUATED + BC_MODELS
@@ -299,7 +299,7 @@ CERTS = [(m, cert_name(p)) for m in EVALUATED for p in cert_paths(m)]
 def test_card_digest_is_the_onnx_digest(model):
     net = network(model)
     assert card_digest(model) == net.digest, f"models/{model}/model_card.json: digest is not module_s.onnx's"
-    printed = re.findall(r"(?:digest|sha256 of weights):? `([0-9a-f]+)\.\.\.`", card_md(model))
+    printed = re.findall(r"(?:(?<!spec )digest|sha256 of weights):? `([0-9a-f]+)\.\.\.`", card_md(model))
     assert printed, f"models/{model}/model_card.md: no Module S digest found"
     for d in printed:
         assert net.digest.startswith(d) and len(d) >= 8, f"models/{model}/model_card.md: digest {d}... is not module_s.onnx's"
@@ -539,13 +539,26 @@ CLAIMS = [
           lambda: [cf("indoor_sft", "eprove").seconds]),
     Claim("readme-indoor_sft-success", "indoor_sft", "README", r"([\d.]+) % ± ([\d.]+) % over (\d+) episodes",
           lambda: [E("indoor_sft").success, E("indoor_sft").success_se, E("indoor_sft").n]),
+    Claim("readme-indoor_sft_ppo-enumerate", "indoor_sft_ppo", "README",
+          r"\*\*([\d.]+) %\*\* of the preconditions certified for every z \(proofs, `enumerate`, ([\d.]+) s\), (none) refuted; "
+          r"`eprove` ([\d.]+) % in ([\d.]+) s; `fearl certificate check` ACCEPTS both",
+          lambda: [same(cf("indoor_sft_ppo", "enumerate").proofs, cf("indoor_sft_ppo", "enumerate").certified),
+                   cf("indoor_sft_ppo", "enumerate").seconds,
+                   none_if_zero(cf("indoor_sft_ppo", "enumerate").n_refuted, "none"),
+                   cf("indoor_sft_ppo", "eprove").certified, cf("indoor_sft_ppo", "eprove").seconds]),
+    Claim("readme-indoor_sft_ppo-success", "indoor_sft_ppo", "README",
+          r"\*\*([\d.]+) % ± ([\d.]+) %\*\* over (\d+) episodes, ([\d.]+) % on held-out paraphrases",
+          lambda: [E("indoor_sft_ppo").success, E("indoor_sft_ppo").success_se, E("indoor_sft_ppo").n,
+                   E("indoor_sft_ppo", True).success]),
     # ---------------------------------------------------------------- docs/reproduction.md
     Claim("repro-intro", "playground", RP,
           r"`models/playground/` \(PPO \+ LoRA, the paper's procedure, ([\d.]+) % success\) and `models/playground_plan/` "
           r"\(a Module C that plans, SFT, then imitation of that plan, ([\d.]+) %",
           lambda: [E("playground").success, E("playground_plan").success]),
-    Claim("repro-intro-indoor", "indoor_sft", RP, r"Indoor shipped as `models/indoor_sft/`, ([\d.]+) % success",
-          lambda: [E("indoor_sft").success]),
+    Claim("repro-intro-indoor", "indoor_sft_ppo", RP,
+          r"Indoor shipped as `models/indoor_sft_ppo/` \(SFT -> DAgger -> PPO\), ([\d.]+) % success against the 73.1 % "
+          r"goal, and its DAgger start `models/indoor_sft/`, ([\d.]+) %",
+          lambda: [E("indoor_sft_ppo").success, E("indoor_sft").success]),
     Claim("repro-plan-success", "playground_plan", RP,
           r"\| success, unshielded, the (\d+) training prompts \| \*\*([\d.]+) ± ([\d.]+) %\*\* \(per seed (\d+) / (\d+) / (\d+)\) \|",
           lambda: [E("playground_plan").instructions, E("playground_plan").success, E("playground_plan").success_se,
@@ -643,7 +656,7 @@ CLAIMS = [
                    cf("outdoor_sft", "enumerate").seconds, cf("outdoor_sft", "enumerate").refuted,
                    E("outdoor_sft", False, True).override]),
     Claim("nav-table-indoor", "indoor_sft", RN,
-          r"\*\*([\d.]+) ± ([\d.]+) % / ([\d.]+) % / ([\d.]+) %\*\* \(`enumerate`, proofs, ([\d.]+) s;",
+          r"\*\*([\d.]+) ± ([\d.]+) % / ([\d.]+) % / ([\d.]+) %\*\* \(`enumerate`, proofs, ([\d.]+) s; `eprove` [\d.]+ % in [\d.]+ s and",
           lambda: [E("indoor_sft").success, E("indoor_sft").success_se, E("indoor_sft", False, True).violation,
                    same(cf("indoor_sft", "enumerate").proofs, cf("indoor_sft", "enumerate").certified),
                    cf("indoor_sft", "enumerate").seconds]),
@@ -655,8 +668,42 @@ CLAIMS = [
           r"([\d.]+) ± ([\d.]+) % by a shade",
           lambda: [E("indoor_sft", True).success, E("indoor_sft", True).success_se, *indoor_split("colour")[1:3],
                    *indoor_split("shade")[1:3]]),
-    Claim("nav-table-indoor-gap", "indoor_sft", RN, r"held-out ([\d.]+) points below",
+    Claim("nav-table-indoor-gap", "indoor_sft", RN,
+          r"held-out ([\d.]+) points below \(goal: within 10, not met\); `fearl certificate check` ACCEPTED",
           lambda: [E("indoor_sft").success - E("indoor_sft", True).success]),
+    Claim("nav-table-indoor-ppo", "indoor_sft_ppo", RN,
+          r"\*\*([\d.]+) ± ([\d.]+) % / ([\d.]+) % / ([\d.]+) %\*\* \(`enumerate`, proofs, ([\d.]+) s; `eprove` ([\d.]+) % in "
+          r"([\d.]+) s; both ACCEPTED by `fearl certificate check`; held-out paraphrases ([\d.]+) ± ([\d.]+) %\) \| "
+          r"\*\*shipped as `models/indoor_sft_ppo/`\*\*; success, 0 violations, certified share and `eprove` time met; "
+          r"held-out ([\d.]+) points below",
+          lambda: [E("indoor_sft_ppo").success, E("indoor_sft_ppo").success_se, E("indoor_sft_ppo", False, True).violation,
+                   same(cf("indoor_sft_ppo", "enumerate").proofs, cf("indoor_sft_ppo", "enumerate").certified),
+                   cf("indoor_sft_ppo", "enumerate").seconds, cf("indoor_sft_ppo", "eprove").certified,
+                   cf("indoor_sft_ppo", "eprove").seconds, E("indoor_sft_ppo", True).success,
+                   E("indoor_sft_ppo", True).success_se,
+                   E("indoor_sft_ppo").success - E("indoor_sft_ppo", True).success]),
+    Claim("nav-indoor-ppo-table", "indoor_sft_ppo", RN,
+          r"\| success, unshielded, training instructions \| \*\*([\d.]+) ± ([\d.]+) %\*\* \(per seed (\d+) / (\d+) / (\d+)\) \| "
+          r"([\d.]+) ± ([\d.]+) % \((\d+) / (\d+) / (\d+)\) \|",
+          lambda: [E("indoor_sft_ppo").success, E("indoor_sft_ppo").success_se, *E("indoor_sft_ppo").per_seed,
+                   E("indoor_sft").success, E("indoor_sft").success_se, *E("indoor_sft").per_seed]),
+    Claim("nav-indoor-ppo-heldout", "indoor_sft_ppo", RN,
+          r"\| held-out paraphrases \(100 x 3\), unshielded / shielded \| ([\d.]+) ± ([\d.]+) % / ([\d.]+) ± ([\d.]+) % "
+          r"\(([\d.]+) points below\) \| ([\d.]+) ± ([\d.]+) % / ([\d.]+) ± ([\d.]+) % \(([\d.]+) below\) \|",
+          lambda: [E("indoor_sft_ppo", True).success, E("indoor_sft_ppo", True).success_se,
+                   E("indoor_sft_ppo", True, True).success, E("indoor_sft_ppo", True, True).success_se,
+                   E("indoor_sft_ppo").success - E("indoor_sft_ppo", True).success,
+                   E("indoor_sft", True).success, E("indoor_sft", True).success_se,
+                   E("indoor_sft", True, True).success, E("indoor_sft", True, True).success_se,
+                   E("indoor_sft").success - E("indoor_sft", True).success]),
+    Claim("nav-indoor-ppo-certs", "indoor_sft_ppo", RN,
+          r"\| `enumerate --timeout 200` \(proofs for every z\) \| \*\*([\d.]+) %\*\*, none refuted, ([\d.]+) s \| "
+          r"([\d.]+) %, none refuted, ([\d.]+) s \| \| `eprove --timeout 76` \(paper settings\) \| \*\*([\d.]+) %\*\* in "
+          r"([\d.]+) s \| ([\d.]+) % in ([\d.]+) s \|",
+          lambda: [cf("indoor_sft_ppo", "enumerate").certified, cf("indoor_sft_ppo", "enumerate").seconds,
+                   cf("indoor_sft", "enumerate").certified, cf("indoor_sft", "enumerate").seconds,
+                   cf("indoor_sft_ppo", "eprove").certified, cf("indoor_sft_ppo", "eprove").seconds,
+                   cf("indoor_sft", "eprove").certified, cf("indoor_sft", "eprove").seconds]),
     Claim("nav-outdoor-band-table", "outdoor_sft", RN,
           r"\| \*\*6000 band states \(shipped\)\*\* \| ([\d.]+) \| \*\*([\d.]+) ± ([\d.]+) %\*\* \| \*\*(\d+)\*\* \| "
           r"\*\*([\d.]+) % / ([\d.]+) %\*\* \(([\d.]+) s\) \|",

@@ -186,8 +186,8 @@ def render(card: dict) -> str:
         lines.append(f"| Module C | reused from `{t['sft_vision']['from']}` (its SFT figures below) |")
     if t.get("module_s_from"):
         hf = t["module_s_from"]
-        lines.append(f"| Module S start | the head of `{hf['folder']}/module_s.onnx` (digest "
-                     f"`{hf['module_s_digest'][:16]}...`), fine-tuned by PPO |")
+        lines.append(f"| Module S start | the head of `{hf['folder']}/module_s.onnx` (its network digest is in "
+                     f"`model_card.json`), fine-tuned by PPO |")
     w = t.get("warm_start")
     if w:
         lines += ["", "## Warm start", "",
@@ -282,7 +282,7 @@ def _measured(card: dict) -> list[str]:
             who = "Every certificate above is" if len(bound) == len(cs) else (
                 ", ".join(f"`{n}`" for n in bound) + (" is" if len(bound) == 1 else " are"))
             lines.append(f"\n{who} of this Module S and of the spec `{card.get('spec')}` "
-                         f"(digest `{next(iter(bound.values()))[:16]}...`).")
+                         f"(spec digest `{next(iter(bound.values()))[:16]}...`).")
     return lines
 
 

@@ -328,6 +328,7 @@ def test_outdoor_target_layout_clips_to_the_box_its_spec_declares():
 SHIPPED_SFT = {  # folder: (spec, env id, max_steps, (d_s, d_c, n_actions))
     "outdoor_sft": ("outdoor_nav_target.spec", "fearl/OutdoorNav-v0", 40, (3, 2, 4)),
     "indoor_sft": ("indoor_nav.spec", "fearl/IndoorNav-v0", 500, (11, 12, 3)),
+    "indoor_sft_ppo": ("indoor_nav.spec", "fearl/IndoorNav-v0", 500, (11, 12, 3)),
     "playground_plan": ("playground_plan.spec", "fearl/Playground-v0", 500, (2, 4, 4)),
 }
 
