@@ -263,6 +263,8 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
     enc_bounds = [(l - 10.0 * tol * (1.0 + np.abs(l)), u + 10.0 * tol * (1.0 + np.abs(u))) for l, u in enc_bounds]
     bld, xc, last_cols, st = encode_network(net, lo, hi, enc_bounds)
     args = bld.arrays()
+    # a HiGHS "infeasible" of a model with binaries at a tight integrality tolerance needs a second opinion
+    second_opinion = bool(args[7].any()) and cfg.mip_feasibility_tolerance < CONFIRM_MIP_TOLERANCE  # args[7]: integrality
     stats = {"unstable": st["unstable"], "milps": 0, "milp_nodes": 0}
     if tight is not None:
         stats["lp_tighten"] = tight
@@ -294,11 +296,8 @@ def decide_box(net: Network, query: Query, cfg, deadline: float | None, layer_bo
         res, x, nodes = _solve_disjunct(net, args, xc, last_cols, st["last_keep"], P.A, P.b + tau, cfg, tl, cancel)
         stats["milps"] += 1
         stats["milp_nodes"] += nodes
-        has_binaries = bool(args[7].any())  # args[7]: the integrality flags of the encoding's columns
-        if res == "infeasible" and has_binaries and cfg.mip_feasibility_tolerance < CONFIRM_MIP_TOLERANCE:
-            # HiGHS's "infeasible" at a tight integrality tolerance is confirmed by a second solve at its default
-            # one (CONFIRM_MIP_TOLERANCE): a model with a real point inside it by 10x the margin read "infeasible" at 1e-9
-            # (tests/solvers/test_fifteenth_pass.py); a point the looser solve finds goes to replay as usual
+        if res == "infeasible" and second_opinion:
+            # confirmed at HiGHS's default tolerance (CONFIRM_MIP_TOLERANCE); a point it finds is replayed as usual
             tl = None if deadline is None else deadline - time.perf_counter()
             if tl is not None and tl <= 0:
                 return Status.TIMEOUT, None, "deadline reached in the MILP", stats

@@ -613,7 +613,7 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
     if p.val_every and p.total_timesteps > 0:
         keeper = BestHead(model, lambda: validate(val_env, module_c, sb3_head, cfg.val_episodes,
                                                   max_steps=cfg.max_steps),
-                          every=p.val_every, total=p.total_timesteps, history=history, t0=t0, log=log,
+                          every=p.val_every, history=history, t0=t0, log=log,
                           share=(lambda: cert.share(sb3_head, n=2048)) if cert is not None else None)
     t_ppo0 = time.perf_counter()
     if p.total_timesteps > 0:
@@ -621,7 +621,8 @@ def train_sft(env: str, cfg: SFTConfig, out: str | Path, *, log: Callable[[str],
         if keeper is not None:
             keeper.restore()
     t_ppo = time.perf_counter() - t_ppo0
-    final_val = validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps)
+    final_val = (keeper.best["figures"] if keeper is not None
+                 else validate(val_env, module_c, sb3_head, cfg.val_episodes, max_steps=cfg.max_steps))
     share = cert.share(sb3_head, n=2048) if cert is not None else None
     history.append({"stage": "final", "wall_s": round(time.perf_counter() - t0, 1), **final_val,
                     **({"certified_share_sampled": share} if share is not None else {})})
@@ -680,32 +681,33 @@ class BestHead:
         model: the SB3 PPO model (its policy's state is snapshotted and restored).
         validate: ``() -> {"val_success": ..., ...}`` on the current head.
         every: updates between validations (the last update is always validated).
-        total: PPO's ``total_timesteps``.
         history: the run's training curve (one row per validation is appended).
         t0: the run's start (``time.perf_counter()``).
         log: progress lines.
         share: optional ``() -> float``, the sampled certified share of the current head.
     """
 
-    def __init__(self, model, validate: Callable[[], dict], *, every: int, total: int, history: list, t0: float,
+    def __init__(self, model, validate: Callable[[], dict], *, every: int, history: list, t0: float,
                  log: Callable[[str], None], share: Callable[[], float] | None = None):
-        self.model, self.validate, self.every, self.total = model, validate, every, total
+        self.model, self.validate, self.every = model, validate, every
         self.history, self.t0, self.log, self.share = history, t0, log, share
-        self.best = {"val_success": -1.0, "step": 0, "state": None}
+        # "figures": the kept head's validation (greedy on fixed seeds, so validating it again gives the same)
+        self.best = {"val_success": -1.0, "step": 0, "state": None, "figures": None}
         self._check(0)
 
     def _snapshot(self) -> dict:
         return {k: v.detach().clone() for k, v in self.model.policy.state_dict().items()}
 
     def _check(self, step: int) -> None:
-        row = {"stage": "ppo", "timesteps": step, "wall_s": round(time.perf_counter() - self.t0, 1), **self.validate()}
+        figures = self.validate()
+        row = {"stage": "ppo", "timesteps": step, "wall_s": round(time.perf_counter() - self.t0, 1), **figures}
         if self.share is not None:
             row["certified_share_sampled"] = self.share()
         self.history.append(row)
         self.log(f"[ppo] {step} steps: validation success {row['val_success']:.2f}, "
                  f"sampled certified share {row.get('certified_share_sampled')}")
         if row["val_success"] > self.best["val_success"]:
-            self.best = {"val_success": row["val_success"], "step": step, "state": self._snapshot()}
+            self.best = {"val_success": row["val_success"], "step": step, "state": self._snapshot(), "figures": figures}
 
     def callback(self):
         """The SB3 callback that validates after every ``every``-th rollout (and the last)."""
