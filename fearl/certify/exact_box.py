@@ -22,11 +22,13 @@ def per_box_bab():
     same reason no ``falsify_share`` (its top-ups are sized by elapsed time), and no
     face samples: they find float64 ties of heads that are safe in real arithmetic
     (a head safe by ``2^-60`` lost 3 % of a proved property to float-tie witnesses,
-    ``tests/shield/test_shield_trust_audit.py``).
+    ``tests/shield/test_shield_trust_audit.py``).  No linear-region walk either
+    (:mod:`fearl.solvers.regions`): its LP optima are the regions' vertices, where
+    such ties sit, as the faces' points do.
     """
     from fearl.solvers.configs import BabConfig
 
-    return BabConfig(portfolio=False, falsify_share=0.0, face_pin=0.0)
+    return BabConfig(portfolio=False, falsify_share=0.0, face_pin=0.0, region_lps=0)
 
 
 def decide_exactly(net, query, *, deadline: float, seed: int):

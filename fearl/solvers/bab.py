@@ -199,8 +199,13 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     t = time.perf_counter()
     from fearl.solvers.falsify import falsify
 
+    walk = None
+    if cfg.region_lps > 0 and A.shape[0]:
+        from fearl.solvers.regions import RegionWalk
+
+        walk = RegionWalk(net, box.lo, box.hi, A, b, sl, max_lps=cfg.region_lps)
     cex = falsify(net, query, rng=rng, n_samples=64, pgd_steps=cfg.pgd_steps, max_corners=16, pgd_starts=8,
-                  face_pin=cfg.face_pin)
+                  face_pin=cfg.face_pin, offer=None if walk is None else walk.offer)
     stats["t_falsify"] += time.perf_counter() - t
     if cex is not None:
         return Status.VIOLATED, cex, "", _fin(stats, t_start)
@@ -269,6 +274,10 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
                 Xp = pgd(net, X[top], lo[own[top]], hi[own[top]], A, b, sl, max(3, cfg.pgd_steps // 4))
                 Sp, _ = scores(net, Xp, A, b, sl)
                 cex = first_replayed(net, query, Xp, Sp)
+                if walk is not None:
+                    walk.offer(Xp, Sp, 1)
+            if walk is not None:
+                walk.offer(X, S, 1)
             if cex is None and cfg.falsify_share > 0:
                 owed = cfg.falsify_share * (t - t_start) - stats["t_falsify"]
                 if owed > 0:
@@ -278,6 +287,15 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             stats["t_falsify"] += time.perf_counter() - t
             if cex is not None:
                 return Status.VIOLATED, cex, "", _fin(stats, t_start)
+        # 2b. linear-region walk from the best points so far (one LP per activation pattern)
+        if walk is not None and not walk.spent:
+            # counted in nodes, not seconds (deterministic); logarithmic: a walk that works needs few LPs
+            owed = 1 + int(2.0 * np.log2(1.0 + stats["nodes"] / cfg.region_nodes)) - walk.lps
+            if owed > 0:
+                cex = _walked(net, query, walk, owed, deadline, A, b, sl)
+                stats["region_lps"], stats["t_region"] = walk.lps, round(walk.seconds, 6)
+                if cex is not None:
+                    return Status.VIOLATED, cex, "", _fin(stats, t_start)
         # 3. MILP leaves
         nun = _unstable_counts(lbs)
         leaf = (nun <= cfg.milp_unstable) | (dep >= cfg.max_depth) | np.all(hi - lo <= 0, axis=1) | (msp > 0)
@@ -306,7 +324,8 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             stages = [(_side_stream(rng), few)] if few < cfg.root_pgd_starts else []
             for g, starts in stages + [(rng, cfg.root_pgd_starts)]:
                 cex = falsify(net, query, rng=g, n_samples=4 * starts, pgd_steps=cfg.root_pgd_steps,
-                              max_corners=starts, pgd_starts=starts, stop=stop, face_pin=cfg.face_pin)
+                              max_corners=starts, pgd_starts=starts, stop=stop, face_pin=cfg.face_pin,
+                              offer=None if walk is None else walk.offer)
                 if cex is not None or stop():
                     break
                 if late and race_due():
@@ -376,6 +395,15 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     if unknown:
         return Status.UNKNOWN, None, "; ".join(sorted(set(unknown)))[:2000], stats
     return Status.HOLDS, None, "", stats
+
+
+def _walked(net, query, walk, lps: int, deadline, A, b, sl):
+    """Up to ``lps`` LPs of the region walk; its first point whose replay is unsafe, or ``None``."""
+    P = walk.run(lps, deadline)
+    if P.shape[0] == 0:
+        return None
+    S, _ = scores(net, P, A, b, sl)
+    return first_replayed(net, query, P, S)
 
 
 def _sample_open(net, query, A, b, sl, lo, hi, seconds: float, rate: float, root_w, rng, face_pin: float):

@@ -232,6 +232,19 @@ class BabConfig:
             2-core machine a second busy core slowed it 1.6x (PGD took 20 ms
             alone, 33 ms beside a HiGHS thread: the vCPUs share a physical
             core's resources); docs/perf-solvers.md has the measurements.
+        region_lps: LPs of the linear-region walk over the whole query
+            (:mod:`fearl.solvers.regions`: from the falsifier's best points, one
+            LP per activation pattern finds the most unsafe point of that
+            linear region; a falsifier only, its points are replayed).  0: off.
+            Measured on ``bench_fearl_hard.py``: the thin violations over the
+            whole context box that took the search 7-8 s were found in 2-5 LPs.
+        region_nodes: after ``N`` nodes bounded the walk may have solved
+            ``1 + floor(2 log2(1 + N / region_nodes))`` LPs (the first at the
+            first open level; counted in nodes, not seconds, so that the same
+            seed gives the same witness; logarithmic, because a walk that
+            finds a violation needs a few LPs, and on a property that holds
+            every LP is spent in vain: 4 % of ``bench_fearl_hard.py``'s slowest
+            holding query).
         margin_splits: a leaf whose MILP answer falls within the MILP's soundness margin (a
             point that neither replays nor is ruled out) is split again, up to this many times,
             before the exact re-check (``MilpConfig.recheck``) decides it: the sub-boxes' tighter
@@ -258,6 +271,8 @@ class BabConfig:
     portfolio_nice: int = 0
     portfolio_engine: str = "auto"
     portfolio_wait_attack: float = 0.01
+    region_lps: int = 32
+    region_nodes: int = 64
     margin_splits: int = 4
     milp: MilpConfig = MilpConfig()
 
@@ -268,6 +283,8 @@ class BabConfig:
             raise ValueError("milp_unstable >= 0, max_depth >= 1 and batch >= 1 are required")
         if self.unstable_weight < 0:
             raise ValueError("unstable_weight must be >= 0")
+        if self.region_lps < 0 or self.region_nodes < 1:
+            raise ValueError("region_lps must be >= 0 and region_nodes >= 1")
         if not self.portfolio_after >= 0:
             raise ValueError("portfolio_after must be >= 0")
         if self.portfolio_share is not None and not 0.0 < self.portfolio_share < 1.0:

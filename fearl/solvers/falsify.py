@@ -77,6 +77,7 @@ def falsify(
     face_pin: float = FACE_PIN,
     config=None,
     stop=None,
+    offer=None,
 ) -> Counterexample | None:
     """Look for an input of ``query.box`` whose output is unsafe.
 
@@ -95,6 +96,10 @@ def falsify(
             when given, its values replace the keyword arguments above.
         stop: optional callable, checked between PGD steps: true ends the
             search early (another engine has answered).
+        offer: optional callable ``offer(X, S)``, given the scored candidates
+            and the PGD attack's end points when no witness was found among
+            them (e.g. :meth:`fearl.solvers.regions.RegionWalk.offer`: starts
+            for a later stage).
 
     Returns:
         A replayed :class:`~fearl.result.Counterexample`, or ``None`` (which
@@ -109,10 +114,11 @@ def falsify(
         n_samples, pgd_steps, batch, max_corners, pgd_starts = c.n_samples, c.pgd_steps, c.batch, c.max_corners, c.pgd_starts
         face_pin = c.face_pin
     with single_blas():
-        return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop, face_pin)
+        return _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop, face_pin, offer)
 
 
-def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None, face_pin=FACE_PIN):
+def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_starts, stop=None, face_pin=FACE_PIN,
+              offer=None):
     box = query.box
     lo, hi = box.lo, box.hi
     if box.is_empty or not query.polytopes:
@@ -126,6 +132,8 @@ def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_star
     X = np.vstack(cands)
     S = np.concatenate([scores(net, X[i : i + batch], A, b, sl)[0] for i in range(0, X.shape[0], batch)])
     cex = first_replayed(net, query, X, S)
+    if cex is None and offer is not None:
+        offer(X, S)
     if cex is not None or pgd_steps <= 0 or pgd_starts <= 0:
         return cex
     start = X[np.argsort(S, kind="stable")[:pgd_starts]]
@@ -137,4 +145,6 @@ def _falsify(net, query, rng, n_samples, pgd_steps, batch, max_corners, pgd_star
         Xp = pgd(net, start, lo, hi, A, b, sl, pgd_steps, stop=stop)
         Sp, _ = scores(net, Xp, A, b, sl)
         cex = first_replayed(net, query, Xp, Sp)
+    if cex is None and offer is not None:
+        offer(Xp, Sp)
     return cex

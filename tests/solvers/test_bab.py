@@ -199,7 +199,8 @@ def test_the_root_attack_runs_the_small_stage_first(monkeypatch):
         return real(net_, query, **kw)
 
     monkeypatch.setattr(fz, "falsify", spy)
-    r = bab.decide(net, q, config={"portfolio": False, "pgd_steps": 0, "root_pgd_starts": 256, "face_pin": 0.0})
+    r = bab.decide(net, q, config={"portfolio": False, "pgd_steps": 0, "root_pgd_starts": 256, "face_pin": 0.0,
+                                   "region_lps": 0})  # the region walk would find it first
     assert r.status is Status.VIOLATED
     assert seen == [8, 32]  # the first falsifier, then the small stage, which finds it: no 256-start attack
 
@@ -255,7 +256,7 @@ def test_falsify_share_finds_what_the_per_node_samples_miss():
     net = Network.random([6, 16, 16, 3], 0)
     q = Query(Box(-np.ones(6), np.ones(6)), UnsafeSet.from_forbidden_actions([0], 3))
     assert milp.decide(net, q).status is Status.VIOLATED
-    base = {"portfolio": False, "batch": 1, "root_pgd_starts": 0, "pgd_steps": 0, "face_pin": 0.0}
+    base = {"portfolio": False, "batch": 1, "root_pgd_starts": 0, "pgd_steps": 0, "face_pin": 0.0, "region_lps": 0}
     r = bab.decide(net, q, config=dict(base, falsify_share=0.5), deadline=time.perf_counter() + 20)
     assert r.status is Status.VIOLATED and r.stats["uniform_samples"] > 0
     r0 = bab.decide(net, q, config=dict(base, falsify_share=0.0), deadline=time.perf_counter() + 1.5)

@@ -21,7 +21,8 @@ from fearl.spec.property import UnsafeSet
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="the race needs os.fork")
 
 # no falsifier anywhere: the search proves or splits only
-QUIET = {"root_pgd_starts": 0, "pgd_steps": 0, "falsify_every": 0, "samples_per_node": 0, "face_pin": 0.0}
+QUIET = {"root_pgd_starts": 0, "pgd_steps": 0, "falsify_every": 0, "samples_per_node": 0, "face_pin": 0.0,
+         "region_lps": 0}  # no falsifier: the search alone stalls, so the race must answer
 
 
 def _wide(seed, forbid):
