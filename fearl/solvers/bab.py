@@ -41,6 +41,7 @@ from fearl.solvers.query import Query
 
 
 _PER_NODE_K = 64  # levels of at least this many nodes measure the bounding time per node
+_PAIR_TRIAL = 4096  # pair bounds that completed no box of this many are turned off for the query
 _GUARD = 16.0  # never split a side already split ~log2(_GUARD) more times than the least-split one
 
 
@@ -237,7 +238,9 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         stats["max_depth"] = max(stats["max_depth"], int(dep.max()))
         # 1. bounds
         t = time.perf_counter()
-        marg, lbs, lam_idx, lam, row = bd._margins_chunk(net, lo, hi, A, b, sl, "crown")
+        # pair bounds until they have been tried on _PAIR_TRIAL boxes without completing one
+        pairs = cfg.pair_bounds and (stats.get("pair_proved", 0) > 0 or stats.get("pair_tried", 0) < _PAIR_TRIAL)
+        marg, lbs, lam_idx, lam, row = bd._margins_chunk(net, lo, hi, A, b, sl, "crown", pairs=stats if pairs else False)
         ok = np.all(marg > 0, axis=1)
         dt = time.perf_counter() - t
         stats["t_bounds"] += dt
@@ -253,7 +256,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
         # lam is given for the boxes that reached the last cascade stage: all open ones
         pos = np.full(k, -1)
         pos[lam_idx] = np.arange(lam_idx.size)
-        lo, hi, dep, row, msp = lo[open_], hi[open_], dep[open_], row[open_], msp[open_]
+        lo, hi, dep, row, msp, mg = lo[open_], hi[open_], dep[open_], row[open_], msp[open_], marg[open_]
         lam = lam[pos[open_]] if lam is not None and np.all(pos[open_] >= 0) else None
         lbs = [(p[open_], q[open_]) for p, q in lbs]
         # 2. falsify: centres + samples per box, then short PGD on the best few
@@ -345,8 +348,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             t = time.perf_counter()
             sub = Query(box.__class__(lo[i], hi[i]), query.unsafe, name=query.name, d_s=query.d_s)
             lb_i = [(p[i], q[i]) for p, q in lbs]
-            rr = row[i]
-            disj = [j for j, s in enumerate(sl) if not (s.stop > s.start and rr[s].max() > 0)]
+            disj = [j for j in range(len(sl)) if not mg[i, j] > 0]  # the polytopes the bounds did not exclude
             can_split = msp[i] < cfg.margin_splits and bool(np.any(hi[i] > lo[i]))
             if can_split and near_cfg is None:
                 import dataclasses

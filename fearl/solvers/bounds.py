@@ -422,13 +422,84 @@ def _interval_row_lb(A: np.ndarray, yl: np.ndarray, yu: np.ndarray) -> np.ndarra
     return np.where(np.isfinite(lb), lb, -np.inf)
 
 
-def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str):
+#: Relative allowance of :func:`pair_margins` for its own float operations (a few ulps of the
+#: magnitudes involved: 1e-9 is far above them, and far below any margin that matters).
+PAIR_REL = 1e-9
+
+#: The weights ``t`` of :func:`pair_margins` (each gives a sound bound; on ACAS Xu 1_1 prop 3 these
+#: three reached 18,941 nodes, a ternary search for the best ``t`` 18,445, none 22,931).
+PAIR_WEIGHTS = (0.25, 0.5, 0.75)
+
+
+def pair_margins(lam: np.ndarray, lb: np.ndarray, lo: np.ndarray, hi: np.ndarray, b: np.ndarray,
+                 sl: list[slice], weights=PAIR_WEIGHTS) -> np.ndarray:
+    """Sound per-polytope margins from convex combinations of two rows' linear lower bounds.
+
+    A polytope ``A_k y <= b_k`` is unreachable from a box if, for some
+    ``mu >= 0`` summing to 1, ``sum_r mu_r (A_r y - b_r) > 0`` on the whole
+    box: then some row is positive everywhere, whichever it is.  CROWN gives
+    each row a linear lower bound ``A_r y >= lam_r . (x - c) + lb_r + |lam_r| . rad``
+    on the box (centre ``c``, radius ``rad``), so the combination's minimum
+    over the box is at least ``sum_r mu_r (lb_r + |lam_r| . rad - b_r) -
+    |sum_r mu_r lam_r| . rad``.  Proving row by row needs one row positive on
+    the whole box; a box where two actions take turns being the better one is
+    proved by the pair without being split at the boundary between them.
+    Each pair of rows is tried with the weights ``t`` of ``weights``
+    (``mu = (t, 1 - t)``); any ``t`` gives a sound bound, evaluated with an
+    outward allowance of :data:`PAIR_REL` times the magnitudes involved.
+
+    Args:
+        lam: ``(N, M, n_in)`` input coefficients of the rows' lower bounds.
+        lb: ``(N, M)`` their sound lower bounds of ``A_r y`` over each box
+            (the same stage as ``lam``).
+        lo, hi: ``(N, n_in)`` box corners.
+        b: ``(M,)`` right-hand sides; ``sl``: rows of each polytope.
+
+    Returns:
+        ``(N, K)``: ``> 0`` where polytope ``k`` is proved unreachable by a
+        pair; ``-inf`` for polytopes of fewer than two rows.
+    """
+    N = lam.shape[0]
+    out = np.full((N, len(sl)), -np.inf)
+    if N == 0:
+        return out
+    r = 0.5 * (hi - lo)
+    rad = np.einsum("nmi,ni->nm", np.abs(lam), r)
+    m = lb + rad - b[None, :]
+    mag = np.abs(lb) + rad + np.abs(b)[None, :]
+    for k, s in enumerate(sl):
+        rows = range(s.start, s.stop)
+        for ia in rows:
+            for ic in rows:
+                if ic <= ia:
+                    continue
+                la, lc = lam[:, ia], lam[:, ic]
+
+                def h(t):
+                    g = np.abs(t[:, None] * la + (1.0 - t)[:, None] * lc)
+                    gr = np.einsum("ni,ni->n", g, r)
+                    v = t * m[:, ia] + (1.0 - t) * m[:, ic] - gr
+                    return v, gr
+
+                for tv in weights:
+                    t = np.full(N, tv)
+                    v, gr = h(t)
+                    v = v - PAIR_REL * (1.0 + t * mag[:, ia] + (1.0 - t) * mag[:, ic] + gr)
+                    v = np.where(np.isfinite(v), v, -np.inf)
+                    out[:, k] = np.maximum(out[:, k], v)
+    return out
+
+
+def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str, pairs: bool | dict = False):
     """Per-polytope margins (``> 0``: that disjunct is proved infeasible), cascaded.
 
     Returns ``(marg (B, K), layer_bounds, lam_idx, lam, row)``: the tightest
     layer bounds computed per box, the boxes that reached the last stage run
     and their output-row input coefficients ``lam (len(lam_idx), M, n_in)``
     (used for split heuristics), and the per-row margins ``(B, M)``.
+    ``pairs``: after each linear stage, also try :func:`pair_margins` on the
+    boxes that stage left unproved; a dict is counted into (``"pair_tried"``:
+    boxes tried, ``"pair_proved"``: boxes it completed), ``True`` counts nowhere.
     """
     ibp = _ibp(net, lo, hi)
     row = _interval_row_lb(A, *ibp[-1]) - b
@@ -442,6 +513,8 @@ def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str):
     lb, lam = _backward(net, [(p[idx], q[idx]) for p, q in ibp], net.n_layers - 1, A, lo[idx], hi[idx])
     row[idx] = np.maximum(row[idx], lb - b)
     marg = _group(row, sl)
+    if pairs is not False:
+        _pairs_into(marg, idx, lam, lb, lo, hi, b, sl, pairs)
     if method == "crown-ibp" or net.n_layers <= 2:  # one hidden layer: CROWN == CROWN-IBP
         return marg, ibp, idx, lam, row
     idx2 = idx[~np.all(marg[idx] > 0, axis=1)]
@@ -450,11 +523,26 @@ def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str):
     cb = _crown_chunk(net, lo[idx2], hi[idx2], [(p[idx2], q[idx2]) for p, q in ibp], output=False)
     lb2, lam2 = _backward(net, cb, net.n_layers - 1, A, lo[idx2], hi[idx2])
     row[idx2] = np.maximum(row[idx2], lb2 - b)
-    marg = _group(row, sl)
+    keep = marg  # polytopes proved by pairs at the CROWN-IBP stage stay proved
+    marg = np.maximum(_group(row, sl), keep)
+    if pairs is not False:
+        _pairs_into(marg, idx2, lam2, lb2, lo, hi, b, sl, pairs)
     for k in range(net.n_layers):
         ibp[k][0][idx2] = cb[k][0]
         ibp[k][1][idx2] = cb[k][1]
     return marg, ibp, idx2, lam2, row
+
+
+def _pairs_into(marg, idx, lam, lb, lo, hi, b, sl, count) -> None:
+    """``marg[idx] = max(marg[idx], pair_margins(...))`` on the boxes of ``idx`` still unproved."""
+    open_ = np.flatnonzero(~np.all(marg[idx] > 0, axis=1))
+    if open_.size == 0 or not any(s.stop - s.start >= 2 for s in sl):
+        return
+    j = idx[open_]
+    marg[j] = np.maximum(marg[j], pair_margins(lam[open_], lb[open_], lo[j], hi[j], b, sl))
+    if isinstance(count, dict):
+        count["pair_tried"] = count.get("pair_tried", 0) + int(j.size)
+        count["pair_proved"] = count.get("pair_proved", 0) + int(np.all(marg[j] > 0, axis=1).sum())
 
 
 def margins(net: Network, lo, hi, unsafe: UnsafeSet, *, method: Method = "crown", chunk: int = 4096) -> np.ndarray:

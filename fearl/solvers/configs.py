@@ -232,6 +232,14 @@ class BabConfig:
             2-core machine a second busy core slowed it 1.6x (PGD took 20 ms
             alone, 33 ms beside a HiGHS thread: the vCPUs share a physical
             core's resources); docs/perf-solvers.md has the measurements.
+        pair_bounds: also prove an unsafe polytope by a convex combination of
+            two of its rows' CROWN lower bounds
+            (:func:`fearl.solvers.bounds.pair_margins`): a box on the boundary
+            between two better actions is proved without being split there.
+            Turned off for the rest of a query once 4,096 boxes were tried
+            without one completed (FEARL's 2x32 heads: no node saved, 2-11 %
+            more time; ACAS Xu 1_1 prop 3: 22,931 -> 18,941 nodes, 54 -> 1
+            leaf MILPs, 14.7 -> 10.7 s).
         region_lps: LPs of the linear-region walk over the whole query
             (:mod:`fearl.solvers.regions`: from the falsifier's best points, one
             LP per activation pattern finds the most unsafe point of that
@@ -271,6 +279,7 @@ class BabConfig:
     portfolio_nice: int = 0
     portfolio_engine: str = "auto"
     portfolio_wait_attack: float = 0.01
+    pair_bounds: bool = True
     region_lps: int = 32
     region_nodes: int = 64
     margin_splits: int = 4
