@@ -1,6 +1,6 @@
 """Helpers for comparing result documents across runs (shared by the parallel tests)."""
 
-TIMING_KEYS = ("seconds", "timings", "t_bounds", "t_falsify", "t_milp", "t_lp", "t_z3", "versions")
+TIMING_KEYS = ("seconds", "timings", "t_bounds", "t_falsify", "t_milp", "t_region", "t_lp", "t_z3", "versions")
 
 
 def strip_timing(doc):

@@ -210,6 +210,13 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     stats["t_falsify"] += time.perf_counter() - t
     if cex is not None:
         return Status.VIOLATED, cex, "", _fin(stats, t_start)
+    if walk is not None and not walk.spent:
+        # the walk's first LP before the root is bounded: a witness there saves the bounding (the
+        # FEARL-shaped queries' thin violations); a root the bounds prove pays one LP (~1 ms)
+        cex = _walked(net, query, walk, 1, deadline, A, b, sl)
+        stats["region_lps"], stats["t_region"] = walk.lps, round(walk.seconds, 6)
+        if cex is not None:
+            return Status.VIOLATED, cex, "", _fin(stats, t_start)
 
     LO, HI, D = [box.lo[None].copy()], [box.hi[None].copy()], [np.zeros(1, dtype=np.int64)]
     lo_s, hi_s, d_s = np.vstack(LO), np.vstack(HI), np.concatenate(D)
@@ -441,7 +448,9 @@ def _sample_open(net, query, A, b, sl, lo, hi, seconds: float, rate: float, root
 def _fin(stats: dict, t0: float) -> dict:
     stats = dict(stats)
     stats["seconds"] = time.perf_counter() - t0
-    for k in ("t_bounds", "t_falsify", "t_milp", "seconds"):
+    for k in ("t_bounds", "t_falsify", "t_milp", "t_region", "seconds"):
+        if k not in stats:
+            continue
         stats[k] = round(stats[k], 6)
     return stats
 
@@ -460,7 +469,9 @@ def decide(net: Network, query: Query, *, config=None, deadline: float | None = 
     Returns:
         HOLDS (EXACT) / VIOLATED (replayed witness) / UNKNOWN / TIMEOUT / ERROR,
         with stats ``nodes, proved, max_depth, milp_calls, milp_nodes, levels,
-        t_bounds, t_falsify, t_milp, seconds``.
+        t_bounds, t_falsify, t_milp, seconds`` and, where those stages ran,
+        ``region_lps, t_region`` (the linear-region walk) and ``pair_tried,
+        pair_proved`` (boxes the pair bounds were tried on / completed).
     """
     from fearl.errors import FearlError
     from fearl.result import NO_GUARANTEE

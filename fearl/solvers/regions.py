@@ -202,7 +202,7 @@ class RegionWalk:
         """The region LP (module docstring): ``(x*, t*)``, or ``(None, None)`` if HiGHS did not solve it."""
         import highspy
 
-        from fearl.solvers.encoding import new_highs, pass_model
+        from fearl.solvers.encoding import new_highs
 
         net, n = self.net, self.net.input_dim
         maps = _affine(net, pat)
@@ -221,16 +221,28 @@ class RegionWalk:
         ub = np.concatenate(rup)
         if not (np.all(np.isfinite(M)) and np.all(np.isfinite(ub))):
             return None, None
-        r, c = np.nonzero(M)
         cost = np.zeros(n + 1)
         cost[-1] = 1.0
         if self._h is None:
             self._h = new_highs()
             self._h.setOptionValue("output_flag", False)
             self._h.setOptionValue("threads", 1)
+            self._h.setOptionValue("presolve", "off")  # a small dense LP: presolve cost 0.3-1 ms of 0.6-2.4
         h = self._h
-        pass_model(h, cost, np.append(self.lo, -np.inf), np.append(self.hi, np.inf),
-                   np.full(ub.size, -np.inf), ub, r, c, M[r, c], None)
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = n + 1, ub.size
+        lp.col_cost_ = cost
+        lp.col_lower_ = np.append(self.lo, -np.inf)
+        lp.col_upper_ = np.append(self.hi, np.inf)
+        lp.row_lower_ = np.full(ub.size, -np.inf)
+        lp.row_upper_ = ub
+        c, r = np.nonzero(M.T)  # column-major nonzeros, as HiGHS stores them (no scipy.sparse round trip)
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = np.searchsorted(c, np.arange(n + 2)).astype(np.int32)
+        lp.a_matrix_.index_ = r.astype(np.int32)
+        lp.a_matrix_.value_ = M[r, c]
+        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, ub.size
+        h.passModel(lp)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None, None

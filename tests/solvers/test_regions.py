@@ -111,12 +111,12 @@ def _same_region(net, x, y) -> bool:
 def test_exact_finds_a_thin_violation_at_the_root_by_the_walk():
     """Before the walk, ``exact`` needed 43,003 nodes (6.6 s, the raced MILP answered) for this query of
     ``bench_fearl_hard.py``; the search alone took 11.6 s.  The walk from the root attack's points finds
-    the violation in one LP, at the root."""
+    the violation in one LP, at the root, before the root is bounded."""
     net, q = thin()
     off = bab.decide(net, q, config={"portfolio": False, "region_lps": 0}, deadline=time.perf_counter() + 1.0)
     assert off.status is not Status.VIOLATED  # the search alone does not find it in a second
     r = bab.decide(net, q, config={"portfolio": False}, deadline=time.perf_counter() + 30)
-    assert r.status is Status.VIOLATED and r.stats["nodes"] == 1 and r.stats["region_lps"] >= 1
+    assert r.status is Status.VIOLATED and r.stats["nodes"] == 0 and r.stats["region_lps"] == 1  # before any bounding
     assert replay(net, q, r.counterexample.x)[0] is not None
     again = bab.decide(net, q, config={"portfolio": False}, deadline=time.perf_counter() + 30)
     assert again.counterexample.x.tobytes() == r.counterexample.x.tobytes()  # same seed, same witness
