@@ -467,26 +467,20 @@ def pair_margins(lam: np.ndarray, lb: np.ndarray, lo: np.ndarray, hi: np.ndarray
     rad = np.einsum("nmi,ni->nm", np.abs(lam), r)
     m = lb + rad - b[None, :]
     mag = np.abs(lb) + rad + np.abs(b)[None, :]
+    w = np.asarray(weights, dtype=np.float64)
     for k, s in enumerate(sl):
-        rows = range(s.start, s.stop)
-        for ia in rows:
-            for ic in rows:
-                if ic <= ia:
-                    continue
-                la, lc = lam[:, ia], lam[:, ic]
-
-                def h(t):
-                    g = np.abs(t[:, None] * la + (1.0 - t)[:, None] * lc)
-                    gr = np.einsum("ni,ni->n", g, r)
-                    v = t * m[:, ia] + (1.0 - t) * m[:, ic] - gr
-                    return v, gr
-
-                for tv in weights:
-                    t = np.full(N, tv)
-                    v, gr = h(t)
-                    v = v - PAIR_REL * (1.0 + t * mag[:, ia] + (1.0 - t) * mag[:, ic] + gr)
-                    v = np.where(np.isfinite(v), v, -np.inf)
-                    out[:, k] = np.maximum(out[:, k], v)
+        ia, ic = np.triu_indices(s.stop - s.start, 1)
+        if ia.size == 0:
+            continue
+        ia, ic = ia + s.start, ic + s.start
+        # every pair and weight at once: (N, pairs, weights, n_in); numpy's per-call cost dominates here
+        t = w[None, None, :]
+        g = np.abs(t[..., None] * lam[:, ia, None, :] + (1.0 - t)[..., None] * lam[:, ic, None, :])
+        gr = np.einsum("npwi,ni->npw", g, r)
+        v = t * m[:, ia, None] + (1.0 - t) * m[:, ic, None] - gr
+        v = v - PAIR_REL * (1.0 + t * mag[:, ia, None] + (1.0 - t) * mag[:, ic, None] + gr)
+        v = np.where(np.isfinite(v), v, -np.inf)
+        out[:, k] = v.reshape(N, -1).max(axis=1)
     return out
 
 
