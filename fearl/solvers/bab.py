@@ -213,8 +213,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     if walk is not None and not walk.spent:
         # the walk's first LP before the root is bounded: a witness there saves the bounding (the
         # FEARL-shaped queries' thin violations); a root the bounds prove pays one LP (~1 ms)
-        cex = _walked(net, query, walk, 1, deadline, A, b, sl)
-        stats["region_lps"], stats["t_region"] = walk.lps, round(walk.seconds, 6)
+        cex = _walked(net, query, walk, 1, deadline, A, b, sl, stats)
         if cex is not None:
             return Status.VIOLATED, cex, "", _fin(stats, t_start)
 
@@ -302,8 +301,7 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
             # counted in nodes, not seconds (deterministic); logarithmic: a walk that works needs few LPs
             owed = 1 + int(2.0 * np.log2(1.0 + stats["nodes"] / cfg.region_nodes)) - walk.lps
             if owed > 0:
-                cex = _walked(net, query, walk, owed, deadline, A, b, sl)
-                stats["region_lps"], stats["t_region"] = walk.lps, round(walk.seconds, 6)
+                cex = _walked(net, query, walk, owed, deadline, A, b, sl, stats)
                 if cex is not None:
                     return Status.VIOLATED, cex, "", _fin(stats, t_start)
         # 3. MILP leaves
@@ -406,9 +404,10 @@ def _search(net: Network, query: Query, cfg, deadline: float | None, rng: np.ran
     return Status.HOLDS, None, "", stats
 
 
-def _walked(net, query, walk, lps: int, deadline, A, b, sl):
-    """Up to ``lps`` LPs of the region walk; its first point whose replay is unsafe, or ``None``."""
+def _walked(net, query, walk, lps: int, deadline, A, b, sl, stats: dict):
+    """Up to ``lps`` LPs of the region walk (counted into ``stats``); its first point whose replay is unsafe, or ``None``."""
     P = walk.run(lps, deadline)
+    stats["region_lps"], stats["t_region"] = walk.lps, walk.seconds
     if P.shape[0] == 0:
         return None
     S, _ = scores(net, P, A, b, sl)

@@ -517,8 +517,7 @@ def _margins_chunk(net: Network, lo, hi, A, b, sl, method: str, pairs: bool | di
     cb = _crown_chunk(net, lo[idx2], hi[idx2], [(p[idx2], q[idx2]) for p, q in ibp], output=False)
     lb2, lam2 = _backward(net, cb, net.n_layers - 1, A, lo[idx2], hi[idx2])
     row[idx2] = np.maximum(row[idx2], lb2 - b)
-    keep = marg  # polytopes proved by pairs at the CROWN-IBP stage stay proved
-    marg = np.maximum(_group(row, sl), keep)
+    marg = np.maximum(_group(row, sl), marg)  # a polytope proved by pairs at the CROWN-IBP stage stays proved
     if pairs is not False:
         _pairs_into(marg, idx2, lam2, lb2, lo, hi, b, sl, pairs)
     for k in range(net.n_layers):

@@ -52,12 +52,25 @@ def pass_model(h, cost, clo, cup, rlo, rup, rows, cols, vals, integer):
         rows, cols, vals: the COO triplets of ``M`` (duplicates summed).
         integer: ``(n,)`` flags of the integer columns, or ``None`` (an LP).
     """
-    import highspy
     import scipy.sparse as sp
 
-    ncol, nrow = len(clo), len(rlo)
-    M = sp.csc_matrix((vals, (rows, cols)), shape=(nrow, ncol))
+    M = sp.csc_matrix((vals, (rows, cols)), shape=(len(rlo), len(clo)))
     M.sum_duplicates()
+    _pass_colwise(h, cost, clo, cup, rlo, rup, M.indptr, M.indices, M.data, integer)
+
+
+def pass_dense_lp(h, cost, clo, cup, rlo, rup, M: np.ndarray):
+    """:func:`pass_model` for an LP given as a dense ``M`` ``(m, n)``: its nonzeros column by column,
+    without the ``scipy.sparse`` round trip (about 0.4 ms of a 1 ms region LP, :mod:`fearl.solvers.regions`)."""
+    c, r = np.nonzero(M.T)  # column-major order, as HiGHS stores the matrix
+    start = np.searchsorted(c, np.arange(M.shape[1] + 1))
+    _pass_colwise(h, cost, clo, cup, rlo, rup, start, r, M[r, c], None)
+
+
+def _pass_colwise(h, cost, clo, cup, rlo, rup, start, index, value, integer):
+    import highspy
+
+    ncol, nrow = len(clo), len(rlo)
     lp = highspy.HighsLp()
     lp.num_col_, lp.num_row_ = ncol, nrow
     lp.col_cost_ = np.asarray(cost, dtype=np.float64)
@@ -66,9 +79,9 @@ def pass_model(h, cost, clo, cup, rlo, rup, rows, cols, vals, integer):
     lp.row_lower_ = np.asarray(rlo, dtype=np.float64)
     lp.row_upper_ = np.asarray(rup, dtype=np.float64)
     lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-    lp.a_matrix_.start_ = M.indptr.astype(np.int32)
-    lp.a_matrix_.index_ = M.indices.astype(np.int32)
-    lp.a_matrix_.value_ = M.data.astype(np.float64)
+    lp.a_matrix_.start_ = np.asarray(start).astype(np.int32)
+    lp.a_matrix_.index_ = np.asarray(index).astype(np.int32)
+    lp.a_matrix_.value_ = np.asarray(value, dtype=np.float64)
     lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = ncol, nrow
     if integer is not None and np.any(integer):
         lp.integrality_ = [highspy.HighsVarType.kInteger if f else highspy.HighsVarType.kContinuous for f in integer]

@@ -98,7 +98,7 @@ class RegionWalk:
         self._seen: set[bytes] = set()
         self._pool: list[tuple[float, int, np.ndarray]] = []  # (score, order, point): starts not walked yet
         self._order = 0
-        self._walker = None  # (x, polytope, best t, regions without improvement)
+        self._walker = None  # (x, its pattern, polytope, best t, regions without improvement)
         self._diag = float(np.linalg.norm(self.hi - self.lo))
         self._h = None
 
@@ -133,7 +133,7 @@ class RegionWalk:
                 break
             if self._walker is None:
                 _, _, x = self._pool.pop(0)
-                self._walker = (x, None, np.inf, 0)
+                self._walker = (x, pattern(self.net, x), None, np.inf, 0)
             x = self._step()
             if x is not None:
                 found.append(x)
@@ -143,8 +143,7 @@ class RegionWalk:
 
     # ------------------------------------------------------------------ one region
     def _step(self) -> np.ndarray | None:
-        x, poly, best_t, stale = self._walker
-        pat = pattern(self.net, x)
+        x, pat, poly, best_t, stale = self._walker
         key = _key(pat)
         if key in self._seen:
             self._walker = None
@@ -168,33 +167,28 @@ class RegionWalk:
         if stale >= self.patience:
             self._walker = None
             return None
-        nxt = self._past(x, xs, pat)
-        self._walker = None if nxt is None else (nxt, poly, min(best_t, t), stale)
+        nxt = self._past(x, xs, key)
+        self._walker = None if nxt is None else (*nxt, poly, min(best_t, t), stale)
         return None
 
     def _closest_polytope(self, x: np.ndarray) -> int | None:
-        y = self.net.forward(x[None])[0]
-        best, arg = np.inf, None
-        for k, s in enumerate(self.sl):
-            if s.stop > s.start:
-                m = float(np.max(self.A[s] @ y - self.b[s]))
-                if m < best:
-                    best, arg = m, k
-        return arg
+        """The polytope ``x`` is least far from (:func:`scores`' minimising one); ``None`` if it has no rows."""
+        _, row = scores(self.net, x[None], self.A, self.b, self.sl)
+        return next((k for k, s in enumerate(self.sl) if s.start <= row[0] < s.stop), None)
 
-    def _past(self, x: np.ndarray, xs: np.ndarray, pat) -> np.ndarray | None:
-        """A point just past ``xs``, in the direction the walker came from ``x``, in another region."""
+    def _past(self, x: np.ndarray, xs: np.ndarray, key: bytes):
+        """``(point, its pattern)`` just past ``xs``, going on from ``x``, in another region (or ``None``)."""
         d = xs - x
         n = float(np.linalg.norm(d))
         if not n > 0.0:
             return None
         d /= n
         step = STEP * self._diag
-        key = _key(pat)
         for _ in range(4):  # grow the step until the point leaves the region (or give up)
             y = np.clip(xs + step * d, self.lo, self.hi)
-            if _key(pattern(self.net, y)) != key:
-                return y
+            pat = pattern(self.net, y)
+            if _key(pat) != key:
+                return y, pat
             step *= 4.0
         return None
 
@@ -202,7 +196,7 @@ class RegionWalk:
         """The region LP (module docstring): ``(x*, t*)``, or ``(None, None)`` if HiGHS did not solve it."""
         import highspy
 
-        from fearl.solvers.encoding import new_highs
+        from fearl.solvers.encoding import new_highs, pass_dense_lp
 
         net, n = self.net, self.net.input_dim
         maps = _affine(net, pat)
@@ -229,20 +223,7 @@ class RegionWalk:
             self._h.setOptionValue("threads", 1)
             self._h.setOptionValue("presolve", "off")  # a small dense LP: presolve cost 0.3-1 ms of 0.6-2.4
         h = self._h
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = n + 1, ub.size
-        lp.col_cost_ = cost
-        lp.col_lower_ = np.append(self.lo, -np.inf)
-        lp.col_upper_ = np.append(self.hi, np.inf)
-        lp.row_lower_ = np.full(ub.size, -np.inf)
-        lp.row_upper_ = ub
-        c, r = np.nonzero(M.T)  # column-major nonzeros, as HiGHS stores them (no scipy.sparse round trip)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = np.searchsorted(c, np.arange(n + 2)).astype(np.int32)
-        lp.a_matrix_.index_ = r.astype(np.int32)
-        lp.a_matrix_.value_ = M[r, c]
-        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, ub.size
-        h.passModel(lp)
+        pass_dense_lp(h, cost, np.append(self.lo, -np.inf), np.append(self.hi, np.inf), np.full(ub.size, -np.inf), ub, M)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None, None
