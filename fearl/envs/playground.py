@@ -54,6 +54,8 @@ ACTIONS = ("Right", "Left", "Up", "Down")
 # (dx, dy) per action, px, y up.
 MOVES = np.array([[STEP, 0], [-STEP, 0], [0, STEP], [0, -STEP]], dtype=np.int64)
 _MOVES_PY = tuple((int(dx), int(dy)) for dx, dy in MOVES)
+#: per action, the action that undoes it (Right <-> Left, Up <-> Down)
+REVERSE_ACTIONS = tuple(int(np.flatnonzero((MOVES == -m).all(1))[0]) for m in MOVES)
 
 BG = (235, 235, 228)
 WALL = (60, 60, 60)

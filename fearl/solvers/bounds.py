@@ -181,6 +181,9 @@ def _relax(l: np.ndarray, u: np.ndarray):
 
 _U = np.finfo(np.float64).eps / 2.0
 _TCACHE: dict = {}
+#: floats per sub-batch of a layer's back-substitution tensor: 1M (8 MB) keeps it near the cache
+#: (measured: chunks of 512 boxes ran 1.6x faster than 4096 on the 27-32-32-3 bench net)
+_LAM_FLOATS = 1 << 18
 _GEMM_FIRST = True
 
 
@@ -210,7 +213,37 @@ def _first_step_tensor(C: np.ndarray, net: Network, k: int):
     return T, Tb, np.abs(Tb), ln
 
 
-def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+def _pm_tensors(net: Network, k: int, rows: np.ndarray):
+    """``(T_W, T_A)`` for the first step of ``C = [E; -E]`` (``E`` = identity rows ``rows`` of layer ``k``).
+
+    The lower lines of rows ``E`` and ``-E`` over layer ``k-1`` are ``P = W+ a + W- s`` and
+    ``Q = -(W- a + W+ s)`` (``W`` = layer ``k``'s rows), so ``P = H + D`` and ``Q = D - H`` with
+    ``H = W (a+s)/2`` and ``D = |W| (a-s)/2``: two products with ``T_W[j, (i, p)] = W[i, j] W_{k-1}[j, p]``
+    and ``T_A[j, (i, p)] = |W[i, j]| W_{k-1}[j, p]`` instead of one twice their size.
+    """
+    key = (id(net), "pm", k, rows.tobytes())
+    hit = _TCACHE.get(key)
+    if hit is not None and hit[0] is net:
+        return hit[1:]
+    W, Wp = net.weights[k][rows], net.weights[k - 1]
+    T_W = (W.T[:, :, None] * Wp[:, None, :]).reshape(W.shape[1], -1)
+    T_A = (np.abs(W).T[:, :, None] * Wp[:, None, :]).reshape(W.shape[1], -1)
+    if len(_TCACHE) > 64:
+        _TCACHE.clear()
+    _TCACHE[key] = (net, T_W, T_A)
+    return T_W, T_A
+
+
+def _lin_terms(lam: np.ndarray, c: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(lam @ c, |lam| @ r, |lam| @ |c|)`` per box, ``(B, m)`` each (batched matrix-vector
+    products: faster than ``einsum`` or one product with the vectors stacked, measured)."""
+    la = np.abs(lam)
+    return (np.matmul(lam, c[:, :, None])[:, :, 0], np.matmul(la, r[:, :, None])[:, :, 0],
+            np.matmul(la, np.abs(c)[:, :, None])[:, :, 0])
+
+
+def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              pm_rows: np.ndarray | None = None):
     """Sound lower bounds of ``C @ z_k`` over each box, by back-substitution.
 
     ``z_k`` is layer ``k``'s pre-activation; ``bounds[j]`` for ``j < k`` gives
@@ -220,6 +253,10 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
 
     Round-off: ``cabs`` accumulates the absolute values of every term added
     into the constant; the final allowance is ``ROUND_REL * (1 + S)``.
+
+    ``pm_rows``: ``C`` is ``[E; -E]`` for these rows of layer ``k`` (both bounds of those neurons);
+    the first step then takes half the multiplications (:func:`_pm_tensors`), with the same
+    round-off allowance (the coefficients it sums are bounded by ``|C W_k|`` as before).
     """
     B = lo.shape[0]
     w, b = net.weights[k], net.biases[k]
@@ -234,7 +271,16 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
         T, Tb, Tbabs, ln = _first_step_tensor(C, net, k)
         a, s, t = _relax(*bounds[k - 1])
         As = np.hstack([a, s])
-        lam = (As @ T).reshape(B, m, -1)
+        if pm_rows is not None and k >= 1:
+            T_W, T_A = _pm_tensors(net, k, pm_rows)
+            r_ = pm_rows.size
+            H = (0.5 * (a + s) @ T_W).reshape(B, r_, -1)
+            D = (0.5 * (a - s) @ T_A).reshape(B, r_, -1)
+            lam = np.empty((B, m, H.shape[2]))
+            np.add(D, H, out=lam[:, :r_])
+            np.subtract(D, H, out=lam[:, r_:])
+        else:
+            lam = (As @ T).reshape(B, m, -1)
         const = (C @ b)[None, :] + t @ ln.T + As @ Tb
         cabs = (np.abs(C) @ np.abs(b))[None, :] + np.abs(t) @ np.abs(ln).T + As @ Tbabs
         err = err + M[k - 1] @ np.abs(C @ net.weights[k]).T  # |lam| over layer k-1, before cancellation in As @ T
@@ -264,10 +310,8 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
         lam = (lam.reshape(B * m, -1) @ w).reshape(B, m, -1)
     c = 0.5 * (lo + hi)
     r = 0.5 * (hi - lo)
-    la = np.abs(lam)
-    lin = np.einsum("bmn,bn->bm", lam, c)
-    rad = np.einsum("bmn,bn->bm", la, r)
-    mag = cabs + np.abs(const) + np.einsum("bmn,bn->bm", la, np.abs(c)) + rad + err
+    lin, rad, spread = _lin_terms(lam, c, r)
+    mag = cabs + np.abs(const) + spread + rad + err
     lb = const + lin - rad - round_rel(net) * (1.0 + mag)
     lb = np.where(np.isfinite(lb), lb, -np.inf)  # a non-finite bound proves nothing
     return lb, lam
@@ -326,7 +370,12 @@ def _crown_chunk(net: Network, lo: np.ndarray, hi: np.ndarray, ibp: Bounds | Non
         if rows.size:
             n = net.weights[k].shape[0]
             E = np.eye(n)[rows]
-            lb, _ = _backward(net, out, k, np.vstack([E, -E]), lo, hi)
+            C = np.vstack([E, -E])
+            # sub-batches whose coefficient tensor (boxes x 2 rows x inputs) stays in cache
+            step = max(16, _LAM_FLOATS // (2 * rows.size * lo.shape[1]))
+            lb = np.concatenate([_backward(net, [(p[i : i + step], q[i : i + step]) for p, q in out], k, C,
+                                           lo[i : i + step], hi[i : i + step], pm_rows=rows)[0]
+                                 for i in range(0, lo.shape[0], step)])
             l = l.copy()
             u = u.copy()
             l[:, rows] = np.maximum(l[:, rows], lb[:, : rows.size])

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import json
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -79,6 +80,10 @@ class HeadConfig:
         feature_shuffle: with ``adapter = true``, the probability that a sample's backbone features are
             another sample's in a head-stage batch (its ``s`` and remembered action kept), so the head
             also learns what ``s`` and the previous action say without them (0 = off).
+        shuffle_labels: the label set of such a shuffled sample: ``"own"`` (its expert's set: the
+            head learns to repeat the previous action, the copycat trap) or ``"not_reverse"`` (every
+            action but the one that undoes the remembered one; needs ``last_proposal`` and an env
+            whose module defines ``REVERSE_ACTIONS``).
         time_budget_s: no new round starts once the run's wall time passes this (0 = none).
     """
 
@@ -109,6 +114,7 @@ class HeadConfig:
     adapter_lr: float = 1e-4
     last_proposal: bool = False
     feature_shuffle: float = 0.0
+    shuffle_labels: str = "own"
     time_budget_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -126,6 +132,12 @@ class HeadConfig:
             problems.append("episode counts, rounds and epochs must be >= 0, max_steps >= 1")
         if not 0.0 <= self.feature_shuffle < 1.0 or (self.feature_shuffle and not self.adapter):
             problems.append("feature_shuffle must lie in [0, 1) and needs adapter = true")
+        if self.shuffle_labels not in ("own", "not_reverse"):
+            problems.append(f"shuffle_labels must be 'own' or 'not_reverse', got {self.shuffle_labels!r}")
+        elif self.shuffle_labels == "not_reverse" and not (self.feature_shuffle and self.last_proposal
+                                                           and self.labels == "set"):
+            problems.append("shuffle_labels = 'not_reverse' needs feature_shuffle > 0, last_proposal = true "
+                            "and labels = 'set'")
         if self.last_proposal and not self.adapter:
             problems.append("last_proposal = true needs adapter = true (the adapter reads the proposal)")
         if problems:
@@ -256,6 +268,13 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
         raise ConfigError(f"{src}/module_s.onnx has {net0.input_dim} inputs, the spec d_s + d_c = "
                           f"{spec.d_s + module_c.d_c}")
     env_ = run.make_env(max_steps=cfg.val_max_steps)
+    allowed = None
+    if cfg.shuffle_labels == "not_reverse":
+        reverse = getattr(sys.modules[type(env_.unwrapped).__module__], "REVERSE_ACTIONS", None)
+        if reverse is None or len(reverse) != module_c.cfg.last_proposal:
+            raise ConfigError(f"shuffle_labels = 'not_reverse': {env} defines no REVERSE_ACTIONS for its "
+                              f"{module_c.cfg.last_proposal} actions")
+        allowed = ~torch.eye(len(reverse), dtype=torch.bool)[list(reverse)]
     expert = expert_for(env_, clearance=cfg.expert_clearance)
     act = lambda e: int(expert.act(e.unwrapped))  # noqa: E731
     if cfg.labels == "set":
@@ -311,7 +330,8 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
             if cfg.adapter:
                 fit_head_cached(head, s_, y, sets, cfg=icfg, cert=cert, g=g, log=log, stage=f"round{r}-adapter+head",
                                 history=history, t0=t0, adapter=module_c.adapter, h=h_, adapter_lr=cfg.adapter_lr,
-                                h_shuffle=cfg.feature_shuffle, h_keep=module_c.cfg.last_proposal)
+                                h_shuffle=cfg.feature_shuffle, h_keep=module_c.cfg.last_proposal,
+                                h_allowed=allowed)
             else:
                 fit_head_cached(head, deployed_x(s_, h_, module_c.adapter), y, sets, cfg=icfg, cert=cert, g=g,
                                 log=log, stage=f"round{r}-head", history=history, t0=t0)

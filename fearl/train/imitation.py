@@ -305,7 +305,7 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
                     cfg: ImitationConfig, cert: CertifiedTerm | None, g: torch.Generator,
                     log: Callable[[str], None], stage: str, history: list, t0: float,
                     adapter: nn.Module | None = None, h: torch.Tensor | None = None, adapter_lr: float = 0.0,
-                    h_shuffle: float = 0.0, h_keep: int = 0) -> None:
+                    h_shuffle: float = 0.0, h_keep: int = 0, h_allowed: torch.Tensor | None = None) -> None:
     """:func:`fit_head` on given inputs: ``x = [s; z]`` ``(N, d_s + d_c)``, expert actions ``y`` ``(N,)``,
     their action sets ``(N, A)`` bool (``None``: ``cfg.labels == "action"``); uses ``cfg.head_*``.
 
@@ -316,17 +316,27 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
     ``h_shuffle`` (with ``adapter``): the probability that a training sample's features ``h`` are another
     sample's of its batch, all but the last ``h_keep`` columns (its own remembered action stays); such a
     sample cannot be fitted by its features, so the head learns what ``s`` and the kept columns say alone.
+    ``h_allowed`` ``(h_keep, A)`` bool (needs ``sets``): a shuffled sample's label set is then not its own
+    but ``h_allowed[k]`` for its remembered action ``k`` (every action where none is remembered), e.g.
+    "anything but undoing the previous move": the head learns that rule without copying the previous action.
     """
-    def inputs(idx=slice(None), train: bool = False) -> torch.Tensor:
+    def inputs(idx=slice(None), train: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The head's input rows and, for a training batch with ``h_allowed``, their label sets."""
         if adapter is None:
-            return x[idx]
-        hh = h[idx]
+            return x[idx], None if sets is None else sets[idx]
+        hh, rows = h[idx], None if sets is None else sets[idx]
         if train and h_shuffle > 0:
             other = h[idx[torch.randperm(len(idx), generator=g)]].clone()
             if h_keep:
                 other[:, -h_keep:] = hh[:, -h_keep:]
-            hh = torch.where((torch.rand(len(idx), generator=g) < h_shuffle)[:, None], other, hh)
-        return torch.cat([x[idx], torch.tanh(adapter(hh))], 1)
+            moved = torch.rand(len(idx), generator=g) < h_shuffle
+            if h_allowed is not None:
+                kept = hh[:, -h_keep:]
+                allowed = torch.where(kept.sum(1, keepdim=True) > 0, (kept @ h_allowed.to(kept.dtype)) > 0,
+                                      torch.ones_like(rows))
+                rows = torch.where(moved[:, None], allowed, rows)
+            hh = torch.where(moved[:, None], other, hh)
+        return torch.cat([x[idx], torch.tanh(adapter(hh))], 1), rows
 
     groups = [{"params": head.parameters(), "lr": cfg.head_lr}]
     if adapter is not None:
@@ -340,7 +350,8 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
         nb = 0
         for i in range(0, n, cfg.head_batch):
             idx = perm[i : i + cfg.head_batch]
-            ce = label_loss(head(inputs(idx, train=True)), y[idx], None if sets is None else sets[idx])
+            rows, row_sets = inputs(idx, train=True)
+            ce = label_loss(head(rows), y[idx], row_sets)
             use = cert is not None and cfg.head_spec_weight > 0 and ramp > 0
             spec = cert(head, ramp) if use else torch.zeros((), dtype=torch.float64)
             loss = ce + cfg.head_spec_weight * ramp * spec.float()
@@ -351,7 +362,7 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
             tot_spec += float(spec.detach())
             nb += 1
     with torch.no_grad():
-        acc = float(correct(head(inputs()), y, sets).float().mean())
+        acc = float(correct(head(inputs()[0]), y, sets).float().mean())
     share = cert.share(head) if cert is not None else None
     row = {"stage": stage, "epoch": cfg.head_epochs, "ramp": ramp, "samples": n,
            "wall_s": round(time.perf_counter() - t0, 1), "ce": tot_ce / max(nb, 1), "aux": 0.0,

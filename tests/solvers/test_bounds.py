@@ -237,3 +237,42 @@ def test_single_blas_in_the_race_thread_leaves_the_setting_alone(monkeypatch):
         with bd.single_blas():  # nested in one thread: still one limit, one restore
             pass
     assert fake.calls == [("limit", 1), ("restore",)]
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), sizes=st.sampled_from([[3, 8, 8, 3], [27, 32, 32, 3], [5, 6, 6, 6, 4]]))
+def test_layer_bounds_first_step_in_halves_equals_the_full_product(seed, sizes):
+    """Both bounds of a layer's neurons take the first step as ``W (a+s)/2`` and ``|W| (a-s)/2``
+    (``pm_rows``); that is the same lower line as the one product over ``[a, s]``, to round-off."""
+    rng = np.random.default_rng(seed)
+    net = Network.random(sizes, seed)
+    lo, hi = random_boxes(rng, sizes[0], 24, width=0.8)
+    ib = bd.interval_bounds(net, lo, hi)
+    for k in range(1, net.n_layers - 1):
+        rows = np.flatnonzero(np.any((ib[k][0] < 0) & (ib[k][1] > 0), axis=0))
+        if rows.size == 0:
+            continue
+        E = np.eye(net.weights[k].shape[0])[rows]
+        C = np.vstack([E, -E])
+        full, lam_f = bd._backward(net, ib, k, C, lo, hi)
+        half, lam_h = bd._backward(net, ib, k, C, lo, hi, pm_rows=rows)
+        np.testing.assert_allclose(half, full, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(lam_h, lam_f, rtol=1e-12, atol=1e-12)
+
+
+def test_layer_bounds_in_sub_batches_agree_and_stay_sound(monkeypatch):
+    """``_crown_chunk`` back-substitutes a layer in cache-sized sub-batches: the same bounds up to the
+    GEMM's blocking-dependent round-off (covered by the allowance), and sound."""
+    rng = np.random.default_rng(3)
+    net = Network.random([27, 32, 32, 3], 3)
+    lo = np.hstack([rng.uniform(0, 3, (300, 11)), -np.ones((300, 16))])
+    hi = np.hstack([lo[:, :11] + 0.05, np.ones((300, 16))])
+    whole = bd.crown_layer_bounds(net, lo, hi)
+    monkeypatch.setattr(bd, "_LAM_FLOATS", 2 * 32 * 27 * 7)  # sub-batches of 7 boxes
+    split = bd.crown_layer_bounds(net, lo, hi)
+    x = lo[:, None, :] + rng.random((300, 40, 27)) * (hi - lo)[:, None, :]
+    for (l, u), (l2, u2), z in zip(whole, split, net.pre_activations(x.reshape(-1, 27))):
+        np.testing.assert_allclose(l2, l, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(u2, u, rtol=1e-12, atol=1e-12)
+        z = z.reshape(300, 40, -1)
+        assert np.all(z >= l2[:, None, :]) and np.all(z <= u2[:, None, :])

@@ -148,6 +148,10 @@ def test_last_proposal_head_run_grows_the_adapter_and_acts_with_it(train_tiny):
         HeadConfig(policy="x", feature_shuffle=0.3)
     with pytest.raises(ConfigError, match="feature_shuffle"):
         HeadConfig(policy="x", adapter=True, feature_shuffle=1.0)
+    with pytest.raises(ConfigError, match="not_reverse' needs"):
+        HeadConfig(policy="x", adapter=True, last_proposal=True, shuffle_labels="not_reverse")
+    with pytest.raises(ConfigError, match="shuffle_labels must"):
+        HeadConfig(policy="x", shuffle_labels="reverse")
 
 
 def test_collecting_remembers_the_executed_action():
@@ -170,3 +174,39 @@ def test_collecting_remembers_the_executed_action():
     tail = np.stack(buf.h)[:, -4:]
     assert len(buf) == 6 and not tail[0].any()
     np.testing.assert_array_equal(tail[1:], np.eye(4, dtype=np.float32)[buf.a[:-1]])
+
+
+def test_shuffled_samples_learn_not_to_undo_the_remembered_action():
+    """``h_allowed``: a sample whose features were shuffled is labelled "anything but the reverse of its
+    remembered action", so the head learns that rule from the kept columns. Here every sample's own label
+    IS the reverse, so the head follows ``h_allowed`` only where it is applied (and copies the labels without it)."""
+    import torch
+
+    from fearl.envs.playground import REVERSE_ACTIONS
+    from fearl.policy.module_s import ModuleS
+    from fearl.train.imitation import ImitationConfig, fit_head_cached
+
+    assert REVERSE_ACTIONS == (1, 0, 3, 2)
+    allowed = ~torch.eye(4, dtype=torch.bool)[list(REVERSE_ACTIONS)]
+    n, d_s, d_h = 512, 2, 3
+    g = torch.Generator().manual_seed(0)
+    prev = torch.randint(0, 4, (n,), generator=g)
+    h = torch.cat([torch.randn(n, d_h, generator=g), torch.nn.functional.one_hot(prev, 4).float()], 1)
+    s = torch.rand(n, d_s, generator=g)
+    rev = torch.tensor(REVERSE_ACTIONS)[prev]
+    sets = torch.nn.functional.one_hot(rev, 4).bool()
+    cfg = ImitationConfig(head_epochs=60, head_lr=1e-2, labels="set")
+
+    def greedy_reverses(h_allowed):
+        torch.manual_seed(0)
+        head = ModuleS(d_s + 4, (32, 32), 4)
+        adapter = torch.nn.Linear(d_h + 4, 4)
+        fit_head_cached(head, s, rev, sets, cfg=cfg, cert=None, g=torch.Generator().manual_seed(1), log=lambda m: None,
+                        stage="t", history=[], t0=0.0, adapter=adapter, h=h, adapter_lr=1e-2, h_shuffle=0.9,
+                        h_keep=4, h_allowed=h_allowed)
+        with torch.no_grad():
+            a = head(torch.cat([s, torch.tanh(adapter(h))], 1)).argmax(1)
+        return float((a == rev).float().mean())
+
+    assert greedy_reverses(None) > 0.9  # own labels: the head copies them (undoes its move)
+    assert greedy_reverses(allowed) < 0.1  # shuffled rows labelled "not the reverse" outweigh them
