@@ -276,3 +276,32 @@ def test_layer_bounds_in_sub_batches_agree_and_stay_sound(monkeypatch):
         np.testing.assert_allclose(u2, u, rtol=1e-12, atol=1e-12)
         z = z.reshape(300, 40, -1)
         assert np.all(z >= l2[:, None, :]) and np.all(z <= u2[:, None, :])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 100_000))
+def test_crown_layer_bounds_hold_in_long_double_on_badly_scaled_nets(seed):
+    """Weights from 1e-3 to 1e4 per layer, columns that nearly cancel, boxes from 1e-6 to 10 wide: every
+    sampled point's and corner's pre-activations, computed in long double, lie inside the CROWN bounds."""
+    rng = np.random.default_rng(seed)
+    sizes = [int(rng.integers(1, 12))] + [int(rng.integers(1, 40)) for _ in range(int(rng.integers(2, 4)))] + [3]
+    layers = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        sc = 10.0 ** rng.uniform(-3, 4)
+        W = rng.standard_normal((b, a)) * sc
+        if rng.random() < 0.5:
+            m2 = a // 2
+            W[:, 0 : 2 * m2 : 2] = -W[:, 1 : 2 * m2 : 2] * (1 + 1e-12)
+        layers.append((W, rng.standard_normal(b) * sc))
+    net = Network.from_layers(layers)
+    c = rng.uniform(-1, 1, (8, sizes[0])) * 10.0 ** rng.uniform(-2, 2)
+    r = rng.uniform(0, 1, (8, sizes[0])) * 10.0 ** rng.uniform(-6, 1)
+    lo, hi = c - r, c + r
+    cr = bd.crown_layer_bounds(net, lo, hi)
+    x = lo[:, None, :] + rng.random((8, 64, sizes[0])) * (hi - lo)[:, None, :]
+    corners = np.where(rng.random((8, 64, sizes[0])) < 0.5, lo[:, None, :], hi[:, None, :])
+    h = np.concatenate([x, corners], 1).astype(np.longdouble)
+    for (W, b), (l, u) in zip(layers, cr):
+        z = h @ W.T.astype(np.longdouble) + b.astype(np.longdouble)
+        assert np.all(z >= l[:, None, :]) and np.all(z <= u[:, None, :])
+        h = np.maximum(z, 0)
