@@ -66,6 +66,9 @@ class BenchRun:
     """
 
     def __init__(self, name: str, args: Any = None) -> None:
+        from fearl.allocator import tune_malloc
+
+        self.malloc_tuned = tune_malloc()  # as the CLI runs: recorded in the report
         self.name = name
         self.args = _jsonable_args(args)
         self.started_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -83,7 +86,8 @@ class BenchRun:
             "argv": sys.argv[1:],
             "args": self.args,
             "versions": versions(),
-            "machine": machine() | {"load_avg_start": self._load_start, "load_avg_end": load_avg()},
+            "machine": machine() | {"load_avg_start": self._load_start, "load_avg_end": load_avg(),
+                                    "malloc_tuned": self.malloc_tuned},
         }
         clash = sorted(set(meta) & set(payload))
         if clash:

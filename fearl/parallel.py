@@ -243,6 +243,9 @@ _SHARED: list = [None]
 def _init_local(shared) -> None:
     """Pool initializer: keep the shared context; BLAS to one thread (one item per core)."""
     _SHARED[0] = shared
+    from fearl.allocator import tune_malloc
+
+    tune_malloc()
     try:
         import numpy  # noqa: F401 -- load BLAS before limiting it
         import threadpoolctl
@@ -378,6 +381,9 @@ def _import_ray():
 
 
 def _run_ray(fn, shared, item, seed, slot):
+    from fearl.allocator import tune_malloc
+
+    tune_malloc()  # once per worker process
     return fn(shared, item, seed, slot)
 
 

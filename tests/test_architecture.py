@@ -23,7 +23,7 @@ PKG = ROOT / "fearl"
 LAYERS: dict[str, int] = {
     # 0: foundations (data types, errors, config, versions, package data)
     "fearl.errors": 0, "fearl.config": 0, "fearl.versions": 0, "fearl.box": 0, "fearl.result": 0,
-    "fearl.resources": 0, "fearl.parallel": 0,
+    "fearl.resources": 0, "fearl.parallel": 0, "fearl.allocator": 0,
     # 1: inputs: the spec language and the networks
     "fearl.spec": 1, "fearl.nn": 1,
     # 2: decision procedures for one query, and the one orchestration loop built on them

@@ -51,6 +51,9 @@ standard_app(app, "fearl")
 
 
 def main() -> None:
+    from fearl.allocator import tune_malloc
+
+    tune_malloc()  # numpy's large temporaries: no trim / re-fault cycle in a fresh process
     run_app(app)
 
 

@@ -181,8 +181,8 @@ def _relax(l: np.ndarray, u: np.ndarray):
 
 _U = np.finfo(np.float64).eps / 2.0
 _TCACHE: dict = {}
-#: floats per sub-batch of a layer's back-substitution tensor: 1M (8 MB) keeps it near the cache
-#: (measured: chunks of 512 boxes ran 1.6x faster than 4096 on the 27-32-32-3 bench net)
+#: floats per sub-batch of a layer's back-substitution tensor (2 MB, near the cache): on the 27-32-32-3
+#: bench net 2^18 was the fastest of 2^15 .. 2^20 and of the whole 4096-box chunk (shared machine, noisy)
 _LAM_FLOATS = 1 << 18
 _GEMM_FIRST = True
 
@@ -271,7 +271,7 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
         T, Tb, Tbabs, ln = _first_step_tensor(C, net, k)
         a, s, t = _relax(*bounds[k - 1])
         As = np.hstack([a, s])
-        if pm_rows is not None and k >= 1:
+        if pm_rows is not None:
             T_W, T_A = _pm_tensors(net, k, pm_rows)
             r_ = pm_rows.size
             H = (0.5 * (a + s) @ T_W).reshape(B, r_, -1)

@@ -320,11 +320,14 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
     but ``h_allowed[k]`` for its remembered action ``k`` (every action where none is remembered), e.g.
     "anything but undoing the previous move": the head learns that rule without copying the previous action.
     """
+    if h_allowed is not None and (sets is None or adapter is None or not h_keep):
+        raise ValueError("h_allowed needs label sets, an adapter and h_keep remembered columns")
+
     def inputs(idx=slice(None), train: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The head's input rows and, for a training batch with ``h_allowed``, their label sets."""
         if adapter is None:
             return x[idx], None if sets is None else sets[idx]
-        hh, rows = h[idx], None if sets is None else sets[idx]
+        hh, row_sets = h[idx], None if sets is None else sets[idx]
         if train and h_shuffle > 0:
             other = h[idx[torch.randperm(len(idx), generator=g)]].clone()
             if h_keep:
@@ -333,10 +336,10 @@ def fit_head_cached(head: nn.Module, x: torch.Tensor, y: torch.Tensor, sets: tor
             if h_allowed is not None:
                 kept = hh[:, -h_keep:]
                 allowed = torch.where(kept.sum(1, keepdim=True) > 0, (kept @ h_allowed.to(kept.dtype)) > 0,
-                                      torch.ones_like(rows))
-                rows = torch.where(moved[:, None], allowed, rows)
+                                      torch.ones_like(row_sets))
+                row_sets = torch.where(moved[:, None], allowed, row_sets)
             hh = torch.where(moved[:, None], other, hh)
-        return torch.cat([x[idx], torch.tanh(adapter(hh))], 1), rows
+        return torch.cat([x[idx], torch.tanh(adapter(hh))], 1), row_sets
 
     groups = [{"params": head.parameters(), "lr": cfg.head_lr}]
     if adapter is not None:
