@@ -29,12 +29,11 @@ from fearl.bench import BenchRun
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBE_SEED0 = 950_000
-REVERSE = {0: 1, 1: 0, 2: 3, 3: 2}  # Right <-> Left, Up <-> Down (PlaygroundEnv.ACTIONS)
 
 
 def run(policy: Path, episodes: int, no_reverse: bool) -> dict:
     import fearl.evaluation.episodes as ep
-    from fearl.envs.playground import PlaygroundEnv
+    from fearl.envs.playground import REVERSE_ACTIONS, PlaygroundEnv
     from fearl.policy.deployed import DeployedPolicy
 
     pol = DeployedPolicy(policy)
@@ -44,7 +43,7 @@ def run(policy: Path, episodes: int, no_reverse: bool) -> dict:
         sc = pol.scores(obs, keys).copy()
         for r, k in enumerate(keys):
             a = int(np.argmax(sc[r]))
-            if no_reverse and k in last and a == REVERSE[last[k]]:
+            if no_reverse and k in last and a == REVERSE_ACTIONS[last[k]]:
                 sc[r, a] = -np.inf  # the diagnostic's filter: next-best action
                 a = int(np.argmax(sc[r]))
             last[k] = a

@@ -96,6 +96,7 @@ class PlaygroundEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    reverse_actions = REVERSE_ACTIONS  #: per action, the one that undoes it (``fearl train head``'s ``not_reverse``)
 
     def __init__(
         self,

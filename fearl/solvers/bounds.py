@@ -187,30 +187,32 @@ _LAM_FLOATS = 1 << 18
 _GEMM_FIRST = True
 
 
-def _first_step_tensor(C: np.ndarray, net: Network, k: int):
+def _first_step_tensor(C: np.ndarray, net: Network, k: int, *, tensor: bool = True):
     """Precomputed ``T`` so that one GEMM ``[a, s] @ T`` gives the first back-substitution step.
 
     For shared ``C`` and ``lam = C W_k`` (fixed signs), the step through
     ReLU layer ``k-1`` and affine layer ``k-1`` is
     ``(lam+ * a + lam- * s) @ W_{k-1}`` = ``[a, s] @ [T+; T-]`` with
-    ``T+[j, (i, p)] = lam+[i, j] W_{k-1}[j, p]``.  Returns ``(T, Tb, Tbabs, ln)``
+    ``T+[j, (i, p)] = lam+[i, j] W_{k-1}[j, p]``.  Returns ``(T, Tb, Tbabs, ln, |lam|)``
     with the bias terms ``Tb[j, i] = lam+-[i, j] b_{k-1}[j]`` kept apart so the
-    coefficient tensor comes out contiguous.
+    coefficient tensor comes out contiguous.  ``tensor=False``: ``T`` is not built
+    (``None``; the halved step of :func:`_pm_tensors` does without it).
     """
     # cache keyed by the network object (kept alive by the entry, checked by identity) and C
     key = (id(net), k, C.shape, C.tobytes())
     hit = _TCACHE.get(key)
-    if hit is not None and hit[0] is net:
-        return hit[1:]
-    lam = C @ net.weights[k]
-    lp, ln = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
-    W, bb = net.weights[k - 1], net.biases[k - 1]
-    T = np.concatenate([lp.T[:, :, None] * W[:, None, :], ln.T[:, :, None] * W[:, None, :]]).reshape(2 * lam.shape[1], -1)
-    Tb = np.concatenate([lp.T * bb[:, None], ln.T * bb[:, None]])
-    if len(_TCACHE) > 64:
-        _TCACHE.clear()
-    _TCACHE[key] = (net, T, Tb, np.abs(Tb), ln)
-    return T, Tb, np.abs(Tb), ln
+    if hit is None or hit[0] is not net:
+        lam = C @ net.weights[k]
+        lp, ln = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
+        bb = net.biases[k - 1]
+        Tb = np.concatenate([lp.T * bb[:, None], ln.T * bb[:, None]])
+        if len(_TCACHE) > 64:
+            _TCACHE.clear()
+        hit = _TCACHE[key] = [net, None, Tb, np.abs(Tb), ln, np.abs(lam), lp]
+    if tensor and hit[1] is None:
+        lp, ln, W = hit[6], hit[4], net.weights[k - 1]
+        hit[1] = np.concatenate([lp.T[:, :, None] * W[:, None, :], ln.T[:, :, None] * W[:, None, :]]).reshape(2 * lp.shape[1], -1)
+    return tuple(hit[1:6])
 
 
 def _pm_tensors(net: Network, k: int, rows: np.ndarray):
@@ -268,7 +270,7 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
     if C.ndim == 2 and k >= 1 and _GEMM_FIRST:
         # first step as one GEMM over the batch (signs of C W_k are shared)
         m = C.shape[0]
-        T, Tb, Tbabs, ln = _first_step_tensor(C, net, k)
+        T, Tb, Tbabs, ln, lam_abs = _first_step_tensor(C, net, k, tensor=pm_rows is None)
         a, s, t = _relax(*bounds[k - 1])
         As = np.hstack([a, s])
         if pm_rows is not None:
@@ -283,7 +285,7 @@ def _backward(net: Network, bounds: Bounds, k: int, C: np.ndarray, lo: np.ndarra
             lam = (As @ T).reshape(B, m, -1)
         const = (C @ b)[None, :] + t @ ln.T + As @ Tb
         cabs = (np.abs(C) @ np.abs(b))[None, :] + np.abs(t) @ np.abs(ln).T + As @ Tbabs
-        err = err + M[k - 1] @ np.abs(C @ net.weights[k]).T  # |lam| over layer k-1, before cancellation in As @ T
+        err = err + M[k - 1] @ lam_abs.T  # |lam| over layer k-1, before cancellation in As @ T
         j0 = k - 2
     else:
         if C.ndim == 2:

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import copy
 import json
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -83,7 +82,7 @@ class HeadConfig:
         shuffle_labels: the label set of such a shuffled sample: ``"own"`` (its expert's set: the
             head learns to repeat the previous action, the copycat trap) or ``"not_reverse"`` (every
             action but the one that undoes the remembered one; needs ``last_proposal`` and an env
-            whose module defines ``REVERSE_ACTIONS``).
+            with ``reverse_actions``).
         time_budget_s: no new round starts once the run's wall time passes this (0 = none).
     """
 
@@ -270,9 +269,9 @@ def train_head(env: str, cfg: HeadConfig, out: str | Path, *, log: Callable[[str
     env_ = run.make_env(max_steps=cfg.val_max_steps)
     allowed = None
     if cfg.shuffle_labels == "not_reverse":
-        reverse = getattr(sys.modules[type(env_.unwrapped).__module__], "REVERSE_ACTIONS", None)
+        reverse = getattr(env_.unwrapped, "reverse_actions", None)
         if reverse is None or len(reverse) != module_c.cfg.last_proposal:
-            raise ConfigError(f"shuffle_labels = 'not_reverse': {env} defines no REVERSE_ACTIONS for its "
+            raise ConfigError(f"shuffle_labels = 'not_reverse': {env} defines no reverse_actions for its "
                               f"{module_c.cfg.last_proposal} actions")
         allowed = ~torch.eye(len(reverse), dtype=torch.bool)[list(reverse)]
     expert = expert_for(env_, clearance=cfg.expert_clearance)
